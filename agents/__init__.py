@@ -1,0 +1,1 @@
+"""Advisory policies: baselines, SB3 training and evaluation rollouts."""
