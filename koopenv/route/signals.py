@@ -1,0 +1,45 @@
+"""Fixed-time traffic-signal timing.
+
+A fixed-time (pre-timed) signal repeats one cycle of length ``C``: green for ``g``, yellow for
+``y``, red for ``r = C - g - y``. The cycle's green starts at ``t = offset + k C``. With the
+time into the cycle ``tau = (t - offset) mod C`` (in ``[0, C)``)::
+
+    phase = GREEN   if tau < g            time_to_change = g - tau
+            YELLOW  if g <= tau < g + y   time_to_change = g + y - tau
+            RED     otherwise             time_to_change = C - tau
+
+so at an exact change instant the *new* phase holds. ``time_to_change`` is the time until the
+phase changes, always in ``(0, C]``. (Phase order and fixed timing as in the Highway Capacity
+Manual's pre-timed signal model; yellow 3-5 s per ITE practice.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+GREEN = 0
+"""Phase code for green."""
+YELLOW = 1
+"""Phase code for yellow."""
+RED = 2
+"""Phase code for red."""
+
+
+def fixed_time_phase(t_s: np.ndarray, cycle_s: np.ndarray, green_s: np.ndarray,
+                     yellow_s: np.ndarray, offset_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Phase and time to the next change of fixed-time signals, broadcast over all arguments.
+
+    :param t_s: time [s]
+    :param cycle_s: cycle length [s], > 0
+    :param green_s: green duration [s]
+    :param yellow_s: yellow duration [s]
+    :param offset_s: start of a green [s]
+    :return: ``(phase, time_to_change_s)``: int array of GREEN/YELLOW/RED and float array [s]
+    """
+    tau = np.mod(np.asarray(t_s, dtype=float) - offset_s, cycle_s)
+    # np.mod of a tiny negative number can round up to exactly the cycle length.
+    tau = np.where(tau >= cycle_s, tau - cycle_s, tau)
+    end_yellow = green_s + yellow_s
+    phase = np.where(tau < green_s, GREEN, np.where(tau < end_yellow, YELLOW, RED))
+    change_at = np.where(phase == GREEN, green_s, np.where(phase == YELLOW, end_yellow, cycle_s))
+    return phase.astype(np.int64), change_at - tau
