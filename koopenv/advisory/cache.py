@@ -10,8 +10,8 @@ is never stale.
 * In memory: a small LRU of :class:`EcoProfile` objects (their arrays are read-only, so
   sharing them is safe). A hit returns the very same object.
 * On disk: ``<cache dir>/<key>.npz`` written by :meth:`EcoProfile.save` (atomic). The folder is
-  ``$KOOPENV_CACHE_DIR`` if set, else ``~/.cache/koopenv/dp``. A file that cannot be read or
-  has another format version is treated as a miss and overwritten.
+  ``$KOOPENV_CACHE_DIR/dp`` if the variable is set, else ``~/.cache/koopenv/dp``. A file that
+  cannot be read or has another format version is treated as a miss and overwritten.
 
 :func:`cache_info` counts memory hits, disk hits and misses (solves) for this process.
 """
@@ -45,9 +45,9 @@ _stats = {"memory_hits": 0, "disk_hits": 0, "misses": 0}
 
 
 def default_cache_dir() -> Path:
-    """The on-disk cache folder: ``$KOOPENV_CACHE_DIR`` or ``~/.cache/koopenv/dp``."""
+    """The on-disk cache folder: ``$KOOPENV_CACHE_DIR/dp``, by default ``~/.cache/koopenv/dp``."""
     env = os.environ.get(CACHE_ENV_VAR)
-    return Path(env) if env else Path.home() / ".cache" / "koopenv" / "dp"
+    return (Path(env) if env else Path.home() / ".cache" / "koopenv") / "dp"
 
 
 @functools.lru_cache(maxsize=1)

@@ -571,7 +571,7 @@ def solve_eco_driving(
     :param config: base configuration
     :param progress: show a tqdm bar over the distance steps while solving
     :param cache: look up / store the solution (memory and, with ``disk_cache``, disk)
-    :param disk_cache: also use the on-disk cache (``$KOOPENV_CACHE_DIR`` or
+    :param disk_cache: also use the on-disk cache (``$KOOPENV_CACHE_DIR/dp`` or
         ``~/.cache/koopenv/dp``, or ``cache_dir``)
     :param cache_dir: folder of the on-disk cache
     :raises ValueError: on invalid parameters (unknown option names are listed) or an

@@ -89,7 +89,7 @@ def test_shape_mismatch_is_rejected(small_profile):
 
 def test_cache_dir_follows_environment(tmp_path, monkeypatch):
     monkeypatch.setenv("KOOPENV_CACHE_DIR", str(tmp_path / "x"))
-    assert default_cache_dir() == tmp_path / "x"
+    assert default_cache_dir() == tmp_path / "x" / "dp"
     monkeypatch.delenv("KOOPENV_CACHE_DIR")
     assert default_cache_dir().parts[-3:] == (".cache", "koopenv", "dp")
 
@@ -120,7 +120,7 @@ def test_any_parameter_change_is_a_new_entry(small_route):
 def test_unreadable_disk_entry_is_a_miss(small_route, tmp_path, monkeypatch):
     solve_eco_driving(small_route, **FAST)
     clear_memory_cache()
-    for f in (tmp_path / "dp-cache").glob("*.npz"):
+    for f in (tmp_path / "dp-cache" / "dp").glob("*.npz"):
         f.write_text("corrupt")
     again = solve_eco_driving(small_route, **FAST)
     assert cache_info()["misses"] == 1 and np.isfinite(again.J)
