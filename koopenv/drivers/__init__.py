@@ -1,5 +1,7 @@
 """koopenv.drivers: every driver that can sit in the loop.
 
+- :mod:`~koopenv.drivers.human`, :mod:`~koopenv.drivers.road`: the synthetic people of the
+  study and the batched view of the road they drive from;
 - :mod:`~koopenv.drivers.lifting`, :mod:`~koopenv.drivers.koopman`: the paper's Koopman model
   (polynomial observables, EDMD fit, open-loop rollout);
 - :mod:`~koopenv.drivers.rls`: its recursive-least-squares online update (Algorithm 1);
@@ -7,11 +9,18 @@
   first-order-lag follower of the advisory).
 """
 
+from koopenv.drivers.human import (
+    HumanDriver,
+    HumanParams,
+    sample_population,
+    study_population,
+)
 from koopenv.drivers.idm import IDMDriver, IDMParams, idm_acceleration, stop_line_gap_m
 from koopenv.drivers.koopman import KoopmanDriverModel, KoopmanFitWarning
 from koopenv.drivers.lag import FirstOrderLagDriver, LagParams
 from koopenv.drivers.lifting import PolynomialLifting
 from koopenv.drivers.rls import RLSHistory, RLSKoopman
+from koopenv.drivers.road import RoadAhead, RoadSensor
 
 IDM = IDMDriver
 """Alias: the intelligent driver model seated as a driver."""
@@ -19,6 +28,8 @@ IDM = IDMDriver
 __all__ = [
     "IDM",
     "FirstOrderLagDriver",
+    "HumanDriver",
+    "HumanParams",
     "IDMDriver",
     "IDMParams",
     "KoopmanDriverModel",
@@ -26,7 +37,11 @@ __all__ = [
     "LagParams",
     "PolynomialLifting",
     "RLSHistory",
+    "RoadAhead",
+    "RoadSensor",
     "RLSKoopman",
     "idm_acceleration",
+    "sample_population",
     "stop_line_gap_m",
+    "study_population",
 ]

@@ -1,0 +1,241 @@
+"""Reading and writing studies and driving logs.
+
+**Study folder** (:func:`save_study` / :func:`load_study`)::
+
+    <dir>/manifest.json          format, schema version, metadata, per-driver entries, route
+    <dir>/driver_01.parquet      one log per driver, in the schema of koopenv.data.schema
+    ...
+
+Each manifest entry names its file, row count and SHA-256, and for synthetic studies the
+driver's :class:`~koopenv.drivers.human.HumanParams`. Saving is atomic: everything is written
+into a fresh temporary folder next to the target and only then renamed into place (an existing
+study there is first renamed aside and removed after the swap), so an interrupted save never
+leaves a half-written study under the target's name, and a manifest is only ever next to
+complete files. Loading checks the format, the schema version, every file's row count and
+checksum, and validates every log.
+
+**Real logs** (:func:`load_logs`): CSV or Parquet files in the log schema, one driver per file.
+A log at another constant sample rate is resampled to 40 Hz with a warning; NaN, missing
+columns, non-monotonic time, gaps and irregular sampling raise
+:class:`~koopenv.data.schema.LogValidationError` (a ``ValueError``) naming the file, the column
+and the (0-based data) row.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from koopenv.data.schema import (
+    COLUMN_NAMES,
+    SAMPLE_RATE_HZ,
+    SCHEMA_VERSION,
+    conform_log,
+    validate_log,
+)
+from koopenv.data.study import Study
+from koopenv.drivers.human import HumanParams
+from koopenv.route import Route
+
+MANIFEST = "manifest.json"
+"""Name of the manifest file inside a study folder."""
+
+STUDY_FORMAT = "koopenv-study"
+"""Value of the manifest's ``format`` field."""
+
+PathLike = str | os.PathLike[str]
+
+
+def _log_file_name(driver_id: int) -> str:
+    return f"driver_{driver_id:02d}.parquet"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _write_log(df: pd.DataFrame, path: Path) -> None:
+    """Write one log as Parquet (pyarrow, no index)."""
+    df.to_parquet(path, engine="pyarrow", index=False)
+
+
+def _write_json(doc: Any, path: Path) -> None:
+    with path.open("w", encoding="utf-8") as f:
+        json.dump(doc, f, indent=2, allow_nan=False)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _manifest(study: Study, files: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    return {
+        "format": STUDY_FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "sample_rate_hz": SAMPLE_RATE_HZ,
+        "columns": list(COLUMN_NAMES),
+        "meta": study.meta,
+        "drivers": files,
+        "route": study.route.to_dict() if study.route is not None else None,
+    }
+
+
+def save_study(study: Study, directory: PathLike) -> Path:
+    """Write a study folder atomically (see the module docstring).
+
+    :param study: the study
+    :param directory: the folder to create, or to replace if it holds a study (or is empty)
+    :return: the folder written
+    :raises FileExistsError: if ``directory`` exists and is neither empty nor a study
+    """
+    target = Path(directory)
+    if target.exists() and not _replaceable(target):
+        raise FileExistsError(f"{target}: exists and is not a study folder (no {MANIFEST}); "
+                              "refusing to replace it")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    try:
+        files: dict[str, dict[str, Any]] = {}
+        for driver_id, df in study.items():
+            name = _log_file_name(driver_id)
+            _write_log(df, tmp / name)
+            entry: dict[str, Any] = {"file": name, "rows": len(df),
+                                     "sha256": _sha256(tmp / name)}
+            if driver_id in study.params:
+                entry["params"] = study.params[driver_id].to_dict()
+            files[str(driver_id)] = entry
+        _write_json(_manifest(study, files), tmp / MANIFEST)  # last: marks the folder complete
+        _swap_into_place(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return target
+
+
+def _replaceable(target: Path) -> bool:
+    return target.is_dir() and ((target / MANIFEST).is_file() or not any(target.iterdir()))
+
+
+def _swap_into_place(tmp: Path, target: Path) -> None:
+    """Rename the finished folder to ``target``; an old study there is moved aside first."""
+    if not target.exists():
+        os.rename(tmp, target)
+        return
+    aside = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent))
+    aside.rmdir()  # only the unique name is wanted; rename needs it not to exist
+    os.rename(target, aside)
+    try:
+        os.rename(tmp, target)
+    except BaseException:
+        os.rename(aside, target)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+def load_study(directory: PathLike) -> Study:
+    """Read a study folder written by :func:`save_study`.
+
+    :param directory: the study folder
+    :raises FileNotFoundError: no such folder or no manifest in it
+    :raises ValueError: another format or schema version, a missing, truncated or altered log
+        file, or a log that fails validation
+    """
+    folder = Path(directory)
+    manifest_path = folder / MANIFEST
+    if not manifest_path.is_file():
+        raise FileNotFoundError(f"{folder}: not a study folder (no {MANIFEST})")
+    try:
+        doc = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{manifest_path}: not valid JSON ({e})") from e
+    if doc.get("format") != STUDY_FORMAT:
+        raise ValueError(f"{manifest_path}: format {doc.get('format')!r} is not "
+                         f"{STUDY_FORMAT!r}")
+    if doc.get("schema_version") != SCHEMA_VERSION:
+        raise ValueError(f"{manifest_path}: schema_version {doc.get('schema_version')!r} is not "
+                         f"supported (this koopenv reads version {SCHEMA_VERSION})")
+    logs: dict[int, pd.DataFrame] = {}
+    params: dict[int, HumanParams] = {}
+    for key, entry in doc["drivers"].items():
+        driver_id = int(key)
+        logs[driver_id] = _read_study_log(folder, driver_id, entry)
+        if "params" in entry:
+            params[driver_id] = HumanParams.from_dict(entry["params"])
+    route = Route.from_dict(doc["route"]) if doc.get("route") else None
+    return Study(logs, doc.get("meta", {}), params, route=route)
+
+
+def _read_study_log(folder: Path, driver_id: int, entry: dict[str, Any]) -> pd.DataFrame:
+    path = folder / entry["file"]
+    if not path.is_file():
+        raise ValueError(f"{path}: log of driver {driver_id} listed in {MANIFEST} is missing")
+    if _sha256(path) != entry["sha256"]:
+        raise ValueError(f"{path}: checksum differs from {MANIFEST} (file altered or "
+                         "truncated)")
+    df = validate_log(pd.read_parquet(path, engine="pyarrow"), source=str(path))
+    if len(df) != entry["rows"]:
+        raise ValueError(f"{path}: {len(df)} rows, {MANIFEST} says {entry['rows']}")
+    if int(df["driver_id"].iloc[0]) != driver_id:
+        raise ValueError(f"{path}: column 'driver_id', row 0: {df['driver_id'].iloc[0]} but "
+                         f"{MANIFEST} lists it as driver {driver_id}")
+    return df
+
+
+def read_log(path: PathLike) -> pd.DataFrame:
+    """Read one log file (``.csv`` or ``.parquet``/``.pq``) as it is, without validation.
+
+    :param path: the file
+    :raises ValueError: unknown file type
+    :raises FileNotFoundError: no such file
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such log file")
+    if suffix == ".csv":
+        return pd.read_csv(path)
+    if suffix in (".parquet", ".pq"):
+        return pd.read_parquet(path, engine="pyarrow")
+    raise ValueError(f"{path}: unknown log file type {suffix!r} (use .csv or .parquet)")
+
+
+def load_logs(paths: PathLike | Iterable[PathLike], *, route: Route | None = None) -> Study:
+    """Read real (or exported) logs in the schema into a :class:`Study`.
+
+    Each file holds one driver (its ``driver_id`` column). Logs at another constant sample
+    rate are resampled to 40 Hz with a :class:`~koopenv.data.schema.ResampleWarning`.
+
+    :param paths: one file or several (CSV or Parquet)
+    :param route: the route they were driven on, if known (signal-aware summaries need it)
+    :raises LogValidationError: (a ``ValueError``) naming the file, the column and the row
+    :raises ValueError: unknown file type, or two files of the same driver
+    """
+    if isinstance(paths, str | os.PathLike):
+        paths = [paths]
+    logs: dict[int, pd.DataFrame] = {}
+    sources: dict[int, str] = {}
+    for p in paths:
+        source = str(p)
+        df = conform_log(read_log(p), source=source)
+        driver_id = int(df["driver_id"].iloc[0])
+        if driver_id in logs:
+            raise ValueError(f"{source}: column 'driver_id', row 0: driver {driver_id} again "
+                             f"(already in {sources[driver_id]}); one file per driver")
+        logs[driver_id], sources[driver_id] = df, source
+    if not logs:
+        raise ValueError("load_logs: no files given")
+    meta = {"schema_version": SCHEMA_VERSION, "sample_rate_hz": SAMPLE_RATE_HZ,
+            "source": "logs", "files": {str(k): v for k, v in sources.items()},
+            "route_name": route.name if route is not None else None, "seed": None}
+    return Study(logs, meta, route=route)

@@ -1,0 +1,276 @@
+"""The driving-log schema: columns, units, dtypes, sample rate, and validation of real logs.
+
+One log is one driver's drive, sampled at a constant 40 Hz (``dt = 0.025 s``). Row ``k`` holds
+the state at ``t_k`` and the force applied over ``[t_k, t_{k+1})``:
+
+==============  =======  =======  ========================================================
+column          unit     dtype    meaning
+==============  =======  =======  ========================================================
+``t_s``         s        float64  time since the start of the drive, strictly increasing
+``s_m``         m        float64  distance travelled along the route
+``v_mps``       m/s      float64  vehicle speed (>= 0)
+``f_tr_n``      N        float64  net tractive force at the wheels (+ drive, - braking)
+``v_ref_mps``   m/s      float64  advisory (reference) speed shown to the driver (>= 0)
+``a_mps2``      m/s^2    float64  acceleration, ``(v_{k+1} - v_k) / dt``
+``grade``       -        float64  road grade, rise/run
+``soc``         -        float64  battery state of charge, fraction in [0, 1]
+``fuel_g``      g        float64  fuel used since the start of the drive (cumulative)
+``ice_on``      -        bool     engine running
+``driver_id``   -        int64    driver number (>= 1), constant within a log
+==============  =======  =======  ========================================================
+
+Further columns are allowed and kept. :func:`validate_log` checks a table against the schema
+and raises :class:`LogValidationError` (a ``ValueError``) naming the file, the column and the
+row; :func:`conform_log` additionally resamples a log of another *constant* rate to 40 Hz
+(with a :class:`ResampleWarning`). Rules:
+
+* every required column present (extra columns are kept);
+* no NaN or infinity in any required column;
+* ``t_s`` strictly increasing (a repeated or decreasing time is "non-monotonic");
+* constant sample interval: each step within :data:`INTERVAL_RTOL` of the median step. A step
+  of 1.5 median intervals or more is a *gap*, any other off-interval step *irregular
+  sampling*; both are errors
+  (the Koopman fit needs uniform samples; interpolating across a gap would invent data);
+* median interval other than 0.025 s: resampled to 40 Hz on ``t_0 + k dt`` within the log's
+  span: linear interpolation for continuous columns, previous value (zero-order hold) for
+  ``ice_on``, the constant for ``driver_id``;
+* ``v_mps`` and ``v_ref_mps`` >= 0, ``soc`` in [0, 1], ``driver_id`` a constant integer >= 1,
+  ``ice_on`` boolean (or 0/1).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+SCHEMA_VERSION = 1
+"""Version of the log schema and the study manifest; bumped on any incompatible change."""
+
+SAMPLE_RATE_HZ = 40.0
+"""Sample rate of every log [Hz] (the paper's simulator rate)."""
+
+DT_S = 1.0 / SAMPLE_RATE_HZ
+"""Sample interval [s]."""
+
+INTERVAL_RTOL = 0.01
+"""Relative tolerance on each sample interval against the log's median interval [-]."""
+
+GAP_FACTOR = 1.5
+"""A step at least this many times the median interval is reported as a gap (missing samples);
+other off-interval steps as irregular sampling [-]."""
+
+RATE_RTOL = 1e-6
+"""Relative difference of the median interval from ``DT_S`` above which a log is resampled."""
+
+
+@dataclass(frozen=True)
+class Column:
+    """One column of the log schema."""
+
+    name: str
+    """Column name (SI unit in the suffix)."""
+    unit: str
+    """Unit, for documentation."""
+    dtype: str
+    """numpy dtype of the column: ``float64``, ``bool`` or ``int64``."""
+    description: str
+    """What the column holds."""
+
+
+COLUMNS: tuple[Column, ...] = (
+    Column("t_s", "s", "float64", "time since the start of the drive"),
+    Column("s_m", "m", "float64", "distance travelled along the route"),
+    Column("v_mps", "m/s", "float64", "vehicle speed"),
+    Column("f_tr_n", "N", "float64", "net tractive force at the wheels (+ drive, - braking)"),
+    Column("v_ref_mps", "m/s", "float64", "advisory (reference) speed shown to the driver"),
+    Column("a_mps2", "m/s^2", "float64", "acceleration (v[k+1] - v[k]) / dt"),
+    Column("grade", "-", "float64", "road grade, rise/run"),
+    Column("soc", "-", "float64", "battery state of charge"),
+    Column("fuel_g", "g", "float64", "cumulative fuel used"),
+    Column("ice_on", "-", "bool", "engine running"),
+    Column("driver_id", "-", "int64", "driver number (>= 1)"),
+)
+"""The required columns, in their canonical order."""
+
+COLUMN_NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
+"""Names of the required columns, in order."""
+
+_DTYPES = {c.name: c.dtype for c in COLUMNS}
+
+
+class LogValidationError(ValueError):
+    """A log does not follow the schema; names the file, the column and the row."""
+
+    def __init__(self, source: str, column: str | None, row: int | None, problem: str) -> None:
+        self.source, self.column, self.row, self.problem = source, column, row, problem
+        where = f"column {column!r}" if column is not None else "table"
+        at = f", row {row}" if row is not None else ""
+        super().__init__(f"{source}: {where}{at}: {problem}")
+
+
+class ResampleWarning(UserWarning):
+    """A log at another constant sample rate was resampled to 40 Hz."""
+
+
+def _fail(source: str, column: str | None, row: int | None, problem: str) -> None:
+    raise LogValidationError(source, column, row, problem)
+
+
+def _first(mask: np.ndarray) -> int:
+    return int(np.flatnonzero(mask)[0])
+
+
+def _check_columns(df: pd.DataFrame, source: str) -> None:
+    missing = [name for name in COLUMN_NAMES if name not in df.columns]
+    if missing:
+        _fail(source, missing[0], None,
+              f"missing (required columns: {', '.join(COLUMN_NAMES)}; missing: "
+              f"{', '.join(missing)})")
+    if len(df) < 2:
+        _fail(source, None, None, f"needs at least 2 rows, has {len(df)}")
+
+
+def _check_values(df: pd.DataFrame, source: str) -> None:
+    """NaN/inf, dtypes and physical ranges of the required columns."""
+    for name in COLUMN_NAMES:
+        col = df[name]
+        if col.isna().any():
+            _fail(source, name, _first(col.isna().to_numpy()), "NaN / missing value")
+        if _DTYPES[name] == "float64":
+            values = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
+            bad = ~np.isfinite(values)
+            if bad.any():
+                _fail(source, name, _first(bad), f"not a finite number: {col.iloc[_first(bad)]!r}")
+    for name in ("v_mps", "v_ref_mps"):
+        bad = df[name].to_numpy(dtype=float) < 0.0
+        if bad.any():
+            _fail(source, name, _first(bad), f"negative speed {df[name].iloc[_first(bad)]!r}")
+    soc = df["soc"].to_numpy(dtype=float)
+    bad = (soc < 0.0) | (soc > 1.0)
+    if bad.any():
+        _fail(source, "soc", _first(bad), f"{soc[_first(bad)]!r} outside [0, 1] (a fraction, "
+              "not percent)")
+    ice = df["ice_on"].to_numpy()
+    if ice.dtype != bool:
+        bad = ~np.isin(ice, (0, 1))
+        if bad.any():
+            _fail(source, "ice_on", _first(bad), f"{ice[_first(bad)]!r} is not boolean / 0 / 1")
+    ids = df["driver_id"].to_numpy()
+    as_float = np.asarray(ids, dtype=float)
+    bad = (as_float != np.round(as_float)) | (as_float < 1)
+    if bad.any():
+        _fail(source, "driver_id", _first(bad), f"{ids[_first(bad)]!r} is not an integer >= 1")
+    bad = as_float != as_float[0]
+    if bad.any():
+        _fail(source, "driver_id", _first(bad), f"changes from {ids[0]!r} to "
+              f"{ids[_first(bad)]!r}; one log holds one driver")
+
+
+def sample_interval_s(df: pd.DataFrame, source: str = "<log>") -> float:
+    """The log's constant sample interval [s], checking monotonic time and uniform sampling.
+
+    :param df: a log with a ``t_s`` column
+    :param source: name used in errors (the file)
+    :raises LogValidationError: non-monotonic time, a gap or irregular sampling
+    """
+    t = df["t_s"].to_numpy(dtype=float)
+    steps = np.diff(t)
+    bad = steps <= 0.0
+    if bad.any():
+        k = _first(bad) + 1
+        _fail(source, "t_s", k, f"time not strictly increasing ({t[k - 1]!r} s then {t[k]!r} s)")
+    median = float(np.median(steps))
+    off = np.abs(steps - median) > INTERVAL_RTOL * median
+    if off.any():
+        k = _first(off) + 1
+        kind = "gap" if steps[k - 1] >= GAP_FACTOR * median else "irregular sampling"
+        _fail(source, "t_s", k, f"{kind}: step {steps[k - 1]:.6g} s from row {k - 1} to {k}, "
+              f"the log's interval is {median:.6g} s (uniform sampling required)")
+    return median
+
+
+def _coerce(df: pd.DataFrame) -> pd.DataFrame:
+    """Required columns to their schema dtypes and canonical order, extras after them."""
+    out = df.copy()
+    for name in COLUMN_NAMES:
+        out[name] = out[name].astype(_DTYPES[name])
+    extras = [c for c in out.columns if c not in COLUMN_NAMES]
+    return out[list(COLUMN_NAMES) + extras].reset_index(drop=True)
+
+
+def validate_log(df: pd.DataFrame, source: str = "<log>") -> pd.DataFrame:
+    """Check a 40 Hz log against the schema; return it with the schema's dtypes and order.
+
+    :param df: the log
+    :param source: name used in errors (the file)
+    :raises LogValidationError: missing column, NaN, bad value, non-monotonic time, gap,
+        irregular sampling, or a sample rate other than 40 Hz
+    """
+    _check_columns(df, source)
+    _check_values(df, source)
+    dt = sample_interval_s(df, source)
+    if abs(dt - DT_S) > RATE_RTOL * DT_S:
+        _fail(source, "t_s", None, f"sample interval {dt:.6g} s is not {DT_S} s "
+              f"({SAMPLE_RATE_HZ:g} Hz); use conform_log / load_logs to resample")
+    return _coerce(df)
+
+
+def resample_log(df: pd.DataFrame, dt_s: float = DT_S) -> pd.DataFrame:
+    """Resample a uniformly sampled, validated log onto ``t_0 + k dt_s`` within its span.
+
+    Continuous (float) columns by linear interpolation, ``ice_on`` by zero-order hold,
+    ``driver_id`` as its constant; other numeric extras linearly, non-numeric extras dropped.
+    ``a_mps2`` is recomputed as ``(v_{k+1} - v_k) / dt`` on the new grid (the last row keeps
+    the interpolated value).
+
+    :param df: the log (schema dtypes)
+    :param dt_s: new sample interval [s]
+    """
+    t = df["t_s"].to_numpy(dtype=float)
+    n = int(np.floor((t[-1] - t[0]) / dt_s + 1e-9)) + 1
+    t_new = t[0] + dt_s * np.arange(n)
+    out = {"t_s": t_new}
+    hold = np.clip(np.searchsorted(t, t_new + 1e-9 * dt_s, side="right") - 1, 0, t.size - 1)
+    for name in df.columns:
+        if name == "t_s":
+            continue
+        col = df[name]
+        if name == "ice_on" or col.dtype == bool:
+            out[name] = col.to_numpy()[hold]
+        elif name == "driver_id":
+            out[name] = np.full(n, col.iloc[0], dtype=np.int64)
+        elif pd.api.types.is_numeric_dtype(col):
+            out[name] = np.interp(t_new, t, col.to_numpy(dtype=float))
+    if "a_mps2" in out and "v_mps" in out and n > 1:
+        # keep the schema's definition of the acceleration on the new grid
+        a = out["a_mps2"]
+        a[:-1] = np.diff(out["v_mps"]) / dt_s
+    return pd.DataFrame(out)
+
+
+def conform_log(df: pd.DataFrame, source: str = "<log>") -> pd.DataFrame:
+    """Validate a log of any constant sample rate and bring it to 40 Hz.
+
+    A log at another constant rate is resampled (:func:`resample_log`) with a
+    :class:`ResampleWarning` that says so; a 40 Hz log is returned unchanged (schema dtypes).
+
+    :param df: the log
+    :param source: name used in errors and the warning (the file)
+    :raises LogValidationError: see :func:`validate_log`
+    """
+    _check_columns(df, source)
+    _check_values(df, source)
+    dt = sample_interval_s(df, source)
+    df = _coerce(df)
+    if abs(dt - DT_S) <= RATE_RTOL * DT_S:
+        return df
+    dropped = [c for c in df.columns if c not in COLUMN_NAMES
+               and not pd.api.types.is_numeric_dtype(df[c])]
+    note = f"; non-numeric extra columns dropped: {dropped}" if dropped else ""
+    warnings.warn(f"{source}: sampled at {1.0 / dt:.6g} Hz (interval {dt:.6g} s); resampled to "
+                  f"{SAMPLE_RATE_HZ:g} Hz (linear; ice_on held){note}", ResampleWarning,
+                  stacklevel=2)
+    return _coerce(resample_log(df))

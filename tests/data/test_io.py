@@ -1,0 +1,202 @@
+"""Study folders (round trip, atomic save) and real-log loading (resampling, clear errors)."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from koopenv.data import (
+    COLUMN_NAMES,
+    DT_S,
+    LogValidationError,
+    ResampleWarning,
+    load_logs,
+    load_study,
+    save_study,
+    validate_log,
+)
+from koopenv.data import io as study_io
+
+
+@pytest.fixture(scope="module")
+def saved(study, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("saved") / "study"
+    study.save(folder)
+    return folder
+
+
+def test_round_trip_is_identical(study, saved):
+    back = load_study(saved)
+    assert list(back) == list(study)
+    for i in study:
+        pd.testing.assert_frame_equal(back[i], study[i], check_exact=True)
+        for col in COLUMN_NAMES:
+            np.testing.assert_array_equal(back[i][col].to_numpy(), study[i][col].to_numpy())
+    assert back.meta == study.meta
+    assert back.params == study.params
+    assert back.route == study.route
+    assert back.equals(study)
+
+
+def test_manifest_lists_files_and_versions(saved):
+    doc = json.loads((saved / "manifest.json").read_text())
+    assert doc["schema_version"] == 1 and doc["sample_rate_hz"] == 40.0
+    assert sorted(doc["drivers"], key=int) == [str(i) for i in range(1, 19)]
+    entry = doc["drivers"]["18"]
+    assert (saved / entry["file"]).is_file() and len(entry["sha256"]) == 64
+    assert entry["params"]["inattention_start_s"] == [515.0]
+
+
+def _small(study, n=3):
+    from koopenv.data import Study
+
+    return Study({i: study[i].iloc[:400].reset_index(drop=True) for i in range(1, n + 1)},
+                 study.meta, {i: study.params[i] for i in range(1, n + 1)}, study.route)
+
+
+def test_interrupted_save_leaves_no_study(study, tmp_path, monkeypatch):
+    target = tmp_path / "new"
+    real = study_io._write_log
+    calls = []
+
+    def failing(df, path):
+        calls.append(path)
+        if len(calls) > 1:
+            raise OSError("disk full (simulated)")
+        real(df, path)
+
+    monkeypatch.setattr(study_io, "_write_log", failing)
+    with pytest.raises(OSError, match="simulated"):
+        save_study(_small(study), target)
+    assert not target.exists()
+    assert list(tmp_path.iterdir()) == []  # the temporary folder is gone too
+    with pytest.raises(FileNotFoundError):
+        load_study(target)
+
+
+def test_interrupted_replace_keeps_the_old_study(study, tmp_path, monkeypatch):
+    target = tmp_path / "study"
+    old = _small(study, 2)
+    old.save(target)
+    monkeypatch.setattr(study_io, "_write_log",
+                        lambda df, path: (_ for _ in ()).throw(OSError("simulated")))
+    with pytest.raises(OSError):
+        save_study(_small(study, 3), target)
+    assert load_study(target).equals(old)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["study"]
+
+
+def test_replace_existing_study_and_refuse_foreign_folder(study, tmp_path):
+    target = tmp_path / "study"
+    _small(study, 2).save(target)
+    _small(study, 3).save(target)
+    assert len(load_study(target)) == 3
+    foreign = tmp_path / "photos"
+    foreign.mkdir()
+    (foreign / "cat.jpg").write_bytes(b"x")
+    with pytest.raises(FileExistsError, match="not a study"):
+        _small(study, 2).save(foreign)
+
+
+def test_altered_file_and_version_are_refused(study, tmp_path):
+    target = tmp_path / "study"
+    _small(study, 2).save(target)
+    log = target / "driver_02.parquet"
+    log.write_bytes(log.read_bytes()[:-100])
+    with pytest.raises(ValueError, match="checksum"):
+        load_study(target)
+    _small(study, 2).save(target)
+    doc = json.loads((target / "manifest.json").read_text())
+    doc["schema_version"] = 99
+    (target / "manifest.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="schema_version 99"):
+        load_study(target)
+
+
+# ------------------------------------------------------------------------------ real logs
+@pytest.fixture
+def log(study):
+    return study[5].iloc[:2000].reset_index(drop=True)
+
+
+def test_load_logs_csv_and_parquet(log, study, tmp_path):
+    other = study[6].iloc[:1000].reset_index(drop=True)
+    log.to_csv(tmp_path / "d5.csv", index=False)
+    other.to_parquet(tmp_path / "d6.parquet", index=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # 40 Hz: no resampling warning
+        back = load_logs([tmp_path / "d5.csv", tmp_path / "d6.parquet"])
+    assert list(back) == [5, 6]
+    pd.testing.assert_frame_equal(back[6], other, check_exact=True)
+    pd.testing.assert_frame_equal(back[5], log, check_exact=False, rtol=1e-12, atol=1e-12)
+
+
+def test_other_constant_rate_is_resampled_with_a_warning(log, tmp_path):
+    slow = log.iloc[::4].reset_index(drop=True)  # 10 Hz
+    slow.to_csv(tmp_path / "d5_10hz.csv", index=False)
+    with pytest.warns(ResampleWarning, match=r"d5_10hz.csv.*10 Hz.*resampled to 40 Hz"):
+        back = load_logs(tmp_path / "d5_10hz.csv")[5]
+    np.testing.assert_allclose(np.diff(back["t_s"]), DT_S, rtol=0, atol=1e-12)
+    assert back["t_s"].iloc[-1] == pytest.approx(slow["t_s"].iloc[-1])
+    # linear interpolation hits the original samples exactly
+    np.testing.assert_allclose(back["v_mps"].to_numpy()[::4], slow["v_mps"], atol=1e-9)
+    assert back["ice_on"].dtype == bool and back["driver_id"].eq(5).all()
+    validate_log(back)
+
+
+def _bad(log, case):
+    df = log.copy()
+    if case == "nan":
+        df.loc[123, "f_tr_n"] = np.nan
+        return df, "f_tr_n", 123, "NaN"
+    if case == "missing":
+        return df.drop(columns="v_ref_mps"), "v_ref_mps", None, "missing"
+    if case == "non-monotonic":
+        df.loc[300, "t_s"] = df.loc[299, "t_s"]
+        return df, "t_s", 300, "not strictly increasing"
+    if case == "gap":
+        return df.drop(index=range(500, 540)).reset_index(drop=True), "t_s", 500, "gap"
+    if case == "irregular":
+        df.loc[700, "t_s"] += 0.4 * DT_S
+        return df, "t_s", 700, "irregular"
+    if case == "negative speed":
+        df.loc[50, "v_mps"] = -1.0
+        return df, "v_mps", 50, "negative"
+    if case == "soc percent":
+        df["soc"] = df["soc"] * 100
+        return df, "soc", 0, "outside"
+    raise AssertionError(case)
+
+
+@pytest.mark.parametrize("case", ["nan", "missing", "non-monotonic", "gap", "irregular",
+                                  "negative speed", "soc percent"])
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_bad_logs_name_file_column_and_row(log, tmp_path, case, suffix):
+    df, column, row, words = _bad(log, case)
+    path = tmp_path / f"bad{suffix}"
+    if suffix == ".csv":
+        df.to_csv(path, index=False)
+    else:
+        df.to_parquet(path, index=False)
+    with pytest.raises(LogValidationError, match=words) as info:
+        load_logs([path])
+    err = info.value
+    assert isinstance(err, ValueError)
+    assert str(path) in str(err) and f"'{column}'" in str(err)
+    assert err.column == column and err.row == row
+    if row is not None:
+        assert f"row {row}" in str(err)
+
+
+def test_duplicate_driver_and_unknown_type(log, tmp_path):
+    log.to_csv(tmp_path / "a.csv", index=False)
+    log.to_csv(tmp_path / "b.csv", index=False)
+    with pytest.raises(ValueError, match="driver 5 again"):
+        load_logs([tmp_path / "a.csv", tmp_path / "b.csv"])
+    (tmp_path / "c.xlsx").write_bytes(b"")
+    with pytest.raises(ValueError, match="unknown log file type"):
+        load_logs(tmp_path / "c.xlsx")
