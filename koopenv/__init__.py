@@ -11,3 +11,7 @@ Pipeline (one subpackage per stage, lower layers never import higher ones)::
 """
 
 __version__ = "0.1.0"
+
+from koopenv.envs.registration import register_envs  # noqa: E402
+
+register_envs()  # Gymnasium 1.x reads no entry points: `import koopenv` registers the envs

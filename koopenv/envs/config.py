@@ -1,0 +1,189 @@
+"""Configuration of the speed-advisory environment: one frozen dataclass.
+
+``gym.make("koopenv/SpeedAdvisory-v0", **kwargs)`` maps its keyword arguments onto
+:class:`EnvConfig` with :meth:`EnvConfig.from_kwargs`; an unknown key or a value of the wrong
+type is an error that lists the valid keys and their types. Variants with
+``dataclasses.replace``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+import os
+from dataclasses import dataclass
+from typing import Any
+
+ACTION_MODES = ("offset", "absolute")
+"""Ways an action becomes the displayed advisory (see the env docstring)."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines a SpeedAdvisory episode (SI units)."""
+
+    route: Any = None
+    """The route: None (the default synthetic commute), a :class:`koopenv.route.Route`, or a
+    path to a route JSON file."""
+    driver: Any = "koopman:17"
+    """Who sits in the seat: ``"koopman:<id>"``, ``"koopman:population"``, ``"human:<id>"``,
+    ``"idm"`` or an object implementing the batched driver interface
+    (:mod:`koopenv.envs.seats`). Default: the Koopman model of study driver 17, the study's
+    attentive, low-noise driver who follows the advisory well (the paper's test driver)."""
+    profile: Any = None
+    """The advisory profile the action is relative to: None (the eco-driving DP,
+    :func:`koopenv.advisory.solve_eco_driving`, cached) or any object with ``speed_at(s)``."""
+    study_seed: int = 0
+    """Seed of the synthetic study the seated models come from [-]."""
+    decision_period_s: float = 1.0
+    """Advisory decision period, one env step [s]; a whole number of 0.025 s samples."""
+    action_mode: str = "offset"
+    """``"offset"``: ``v_adv = clip(v_dp(s_look) + a * offset_range_mps, 0, cap)``;
+    ``"absolute"``: ``v_adv = (a + 1) / 2 * cap``."""
+    offset_range_mps: float = 5.0
+    """Largest offset of the advisory from the DP profile [m/s] (offset mode)."""
+    preview_s: float = 1.0
+    """Look-ahead of the DP reference [s]: ``s_look = s + max(v, 3 m/s) * preview_s``."""
+    gamma: float = 0.5
+    """Fuel-versus-time weight of the stage cost [-] (the DP's)."""
+    mdot_norm_gps: float | None = None
+    """Normalising fuel rate of the stage cost [g/s]; None: the DP's
+    (:func:`koopenv.advisory.reference_mdot_norm`)."""
+    red_light_penalty: float = 20.0
+    """Penalty per red light run [cost units = s]."""
+    stop_sign_penalty: float = 20.0
+    """Penalty per stop sign passed without stopping [cost units = s]."""
+    speeding_penalty: float = 0.5
+    """Penalty per (m/s above the limit + tolerance) per second [cost units per m]."""
+    speeding_tolerance_mps: float = 0.5
+    """Speed above the posted limit that is not yet speeding [m/s]."""
+    max_time_s: float = 1500.0
+    """Time limit of an episode [s]; the episode truncates there."""
+    soc0: float = 0.40
+    """Initial state of charge [-] (the DP's)."""
+    random_signal_phase: bool = True
+    """Draw the signal clocks' start uniformly in [0, longest cycle) each episode."""
+    online_model: bool = False
+    """Run the advisory's own driver model (population Koopman + RLS) and put its prediction
+    and recent error into the observation."""
+    rls_forgetting: float = 0.9
+    """RLS forgetting factor per 1 s block [-] (the paper's lambda)."""
+    drift: bool = False
+    """The seated driver has an inattentive spell during the episode (attention to the display
+    fades out and back; the driver drifts to an own speed)."""
+    drift_duration_s: tuple = (60.0, 120.0)
+    """Range of the spell's duration [s] (driver 18's lasts 115 s)."""
+    drift_start_s: tuple = (60.0, 400.0)
+    """Range of the spell's start [s]."""
+    obs_noise_mps: float = 0.0
+    """Std of Gaussian noise on the observed speed [m/s] (sensor noise)."""
+    seed: int | None = None
+    """Seed used at the first reset when ``reset`` gets none."""
+
+    def __post_init__(self) -> None:
+        if self.action_mode not in ACTION_MODES:
+            raise ValueError(f"EnvConfig.action_mode: {self.action_mode!r} is not one of "
+                             f"{ACTION_MODES}")
+        k = self.decision_period_s / 0.025
+        if not (k >= 1 and abs(k - round(k)) < 1e-9):
+            raise ValueError("EnvConfig.decision_period_s: must be a whole number >= 1 of "
+                             f"0.025 s samples, got {self.decision_period_s!r}")
+        for name in ("offset_range_mps", "max_time_s", "preview_s", "speeding_tolerance_mps",
+                     "red_light_penalty", "stop_sign_penalty", "speeding_penalty",
+                     "obs_noise_mps"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"EnvConfig.{name}: must be finite and >= 0, got {value!r}")
+        if self.max_time_s < self.decision_period_s:
+            raise ValueError("EnvConfig.max_time_s: must be at least one decision period")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"EnvConfig.gamma: must be in [0, 1], got {self.gamma!r}")
+        if not 0.0 < self.soc0 < 1.0:
+            raise ValueError(f"EnvConfig.soc0: must be in (0, 1), got {self.soc0!r}")
+        if not 0.0 < self.rls_forgetting <= 1.0:
+            raise ValueError(f"EnvConfig.rls_forgetting: must be in (0, 1], got "
+                             f"{self.rls_forgetting!r}")
+        for name in ("drift_duration_s", "drift_start_s"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                raise ValueError(f"EnvConfig.{name}: need 0 <= low <= high, got {(lo, hi)!r}")
+        if self.mdot_norm_gps is not None and not self.mdot_norm_gps > 0:
+            raise ValueError(f"EnvConfig.mdot_norm_gps: must be > 0, got {self.mdot_norm_gps!r}")
+
+    @property
+    def substeps(self) -> int:
+        """Samples of 0.025 s per decision period."""
+        return int(round(self.decision_period_s / 0.025))
+
+    @classmethod
+    def field_types(cls) -> dict[str, str]:
+        """Field name -> annotated type, as written in the class."""
+        return {f.name: str(f.type) for f in dataclasses.fields(cls)}
+
+    @classmethod
+    def from_kwargs(cls, base: EnvConfig | None = None, **kwargs: Any) -> EnvConfig:
+        """Config from ``gym.make`` keyword arguments (``config=`` may pass a whole one).
+
+        :param base: config to override (default: the defaults)
+        :raises TypeError: on an unknown key or a value of the wrong type, listing the valid
+            keys with their types
+        """
+        types = cls.field_types()
+        unknown = sorted(set(kwargs) - set(types))
+        if unknown:
+            raise TypeError(f"unknown SpeedAdvisory-v0 argument(s) {unknown}; valid keys: "
+                            + ", ".join(f"{k}: {t}" for k, t in types.items()))
+        for key, value in kwargs.items():
+            problem = _type_problem(key, value)
+            if problem:
+                raise TypeError(f"SpeedAdvisory-v0 argument {key}={value!r}: {problem}; valid "
+                                "keys: " + ", ".join(f"{k}: {t}" for k, t in types.items()))
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
+        return dataclasses.replace(base if base is not None else cls(), **values)
+
+
+_FLOATS = {"decision_period_s", "offset_range_mps", "preview_s", "gamma", "red_light_penalty",
+           "stop_sign_penalty", "speeding_penalty", "speeding_tolerance_mps", "max_time_s",
+           "soc0", "rls_forgetting", "obs_noise_mps"}
+_BOOLS = {"random_signal_phase", "online_model", "drift"}
+
+
+def _type_problem(key: str, value: Any) -> str | None:
+    """Why ``value`` does not fit field ``key`` (None if it does)."""
+    is_bool = isinstance(value, bool | __import__("numpy").bool_)
+    if key in _FLOATS:
+        ok = isinstance(value, numbers.Real) and not is_bool
+        return None if ok else f"expected a number, got {type(value).__name__}"
+    if key == "mdot_norm_gps":
+        ok = value is None or (isinstance(value, numbers.Real) and not is_bool)
+        return None if ok else f"expected a number or None, got {type(value).__name__}"
+    if key in _BOOLS:
+        return None if is_bool else f"expected a bool, got {type(value).__name__}"
+    if key in ("study_seed",):
+        ok = isinstance(value, numbers.Integral) and not is_bool
+        return None if ok else f"expected an int, got {type(value).__name__}"
+    if key == "seed":
+        ok = value is None or (isinstance(value, numbers.Integral) and not is_bool)
+        return None if ok else f"expected an int or None, got {type(value).__name__}"
+    if key == "action_mode":
+        return None if isinstance(value, str) else f"expected a str, got {type(value).__name__}"
+    if key in ("drift_duration_s", "drift_start_s"):
+        ok = (isinstance(value, tuple | list) and len(value) == 2
+              and all(isinstance(x, numbers.Real) for x in value))
+        return None if ok else "expected a pair (low, high) of numbers"
+    if key == "route":
+        from koopenv.route import Route
+
+        ok = value is None or isinstance(value, Route | str | os.PathLike)
+        return None if ok else f"expected None, a Route or a path, got {type(value).__name__}"
+    if key == "driver":
+        ok = isinstance(value, str) or (callable(getattr(value, "reset", None))
+                                        and callable(getattr(value, "step", None)))
+        return None if ok else ("expected a seat string or an object with reset()/step(), got "
+                                f"{type(value).__name__}")
+    if key == "profile":
+        ok = value is None or callable(getattr(value, "speed_at", None))
+        return None if ok else f"expected None or an object with speed_at(s), got " \
+                               f"{type(value).__name__}"
+    return None

@@ -1,0 +1,149 @@
+"""Loading and caching of what the environment needs: route, DP profile, driver models.
+
+Everything here is computed at most once per process (``functools.lru_cache``) and, where it
+takes seconds, once per machine (on disk), never per episode:
+
+* the eco-driving DP profile: :func:`koopenv.advisory.solve_eco_driving`'s own memory and disk
+  cache (``$KOOPENV_CACHE_DIR`` or ``~/.cache/koopenv/dp``);
+* the Koopman models of the study drivers and of the population: fitted once on the
+  synthetic study (:func:`koopenv.data.generate_study`) and stored as ``.npz`` + JSON
+  metadata (:meth:`KoopmanDriverModel.save`) under :func:`cache_root` ``/envs``, keyed by the
+  route's fingerprint, the study seed and the fit's hyper-parameters. A file of another
+  format version is refitted.
+
+``KOOPENV_CACHE_DIR`` moves the whole cache (tests and ``SubprocVecEnv`` workers share it).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+from koopenv.route import Route
+
+CACHE_ENV_VAR = "KOOPENV_CACHE_DIR"
+"""Environment variable naming the cache folder."""
+
+N_STUDY_DRIVERS = 18
+"""Number of people in the study the seats come from (the paper's 18)."""
+
+KOOPMAN_DEGREE = 3
+"""Degree of the seated Koopman models' polynomial observables (the paper's)."""
+
+KOOPMAN_PREVIEW = "auto"
+"""Input look-ahead of the seated models: chosen by validation error (DESIGN.md: people
+anticipate; the current advisory as input gave an unstable operator)."""
+
+_FIT_TAG = f"d{KOOPMAN_DEGREE}-p{KOOPMAN_PREVIEW}-v1"
+
+
+def cache_root() -> Path:
+    """``$KOOPENV_CACHE_DIR`` or ``~/.cache/koopenv``."""
+    env = os.environ.get(CACHE_ENV_VAR)
+    return Path(env) if env else Path.home() / ".cache" / "koopenv"
+
+
+def resolve_route(route: Any) -> Route:
+    """A :class:`Route` from None (default), a Route, or a JSON path."""
+    if route is None:
+        return Route.default()
+    if isinstance(route, Route):
+        return route
+    return _route_from_file(str(route))
+
+
+@functools.lru_cache(maxsize=8)
+def _route_from_file(path: str) -> Route:
+    return Route.from_json(path)
+
+
+@functools.lru_cache(maxsize=8)
+def dp_profile(route: Route, soc0: float = 0.40, gamma: float = 0.5) -> Any:
+    """The eco-driving DP profile of ``route`` (memory + disk cache of koopenv.advisory)."""
+    from koopenv.advisory import solve_eco_driving
+
+    return solve_eco_driving(route, soc0=soc0, gamma=gamma)
+
+
+@functools.lru_cache(maxsize=8)
+def mdot_norm(soc0: float = 0.40) -> float:
+    """The DP's default normalising fuel rate [g/s]."""
+    from koopenv.advisory import reference_mdot_norm
+
+    return reference_mdot_norm(soc=soc0)
+
+
+@functools.lru_cache(maxsize=4)
+def study(route: Route, seed: int = 0) -> Any:
+    """The synthetic study on ``route`` (computed only when a model is not on disk)."""
+    from koopenv.data.study import generate_study
+
+    return generate_study(N_STUDY_DRIVERS, seed=seed, route=route)
+
+
+def study_driver_ids(seed: int = 0) -> list[int]:
+    """Ids of the study's drivers (1..18)."""
+    return list(range(1, N_STUDY_DRIVERS + 1))
+
+
+def human_params(driver_id: int, seed: int = 0) -> Any:
+    """The :class:`HumanParams` of study driver ``driver_id``.
+
+    :raises ValueError: for an id outside the study
+    """
+    from koopenv.drivers.human import study_population
+
+    _check_id(driver_id)
+    return study_population(N_STUDY_DRIVERS, seed)[driver_id - 1]
+
+
+def _check_id(driver_id: int) -> None:
+    if not 1 <= driver_id <= N_STUDY_DRIVERS:
+        raise ValueError(f"study driver id {driver_id} does not exist; valid ids: "
+                         f"1..{N_STUDY_DRIVERS}")
+
+
+def _model_path(route: Route, seed: int, key: str) -> Path:
+    name = f"koopman-{route.fingerprint()[:16]}-s{seed}-{_FIT_TAG}-{key}.npz"
+    return cache_root() / "envs" / name
+
+
+@functools.lru_cache(maxsize=64)
+def koopman_driver(driver_id: int, route: Route | None = None, seed: int = 0) -> Any:
+    """The Koopman model of study driver ``driver_id`` (disk-cached fit).
+
+    :param driver_id: 1..18
+    :param route: the study's route (default route if None)
+    :param seed: study seed
+    """
+    _check_id(driver_id)
+    route = resolve_route(route)
+    return _cached_fit(route, seed, f"driver{driver_id}", (driver_id,))
+
+
+@functools.lru_cache(maxsize=8)
+def koopman_population(route: Route | None = None, seed: int = 0) -> Any:
+    """The population Koopman model, fitted on all study drivers (disk-cached)."""
+    route = resolve_route(route)
+    return _cached_fit(route, seed, "population", tuple(study_driver_ids(seed)))
+
+
+def _cached_fit(route: Route, seed: int, key: str, ids: tuple[int, ...]) -> Any:
+    from koopenv.drivers.koopman import KoopmanDriverModel
+
+    path = _model_path(route, seed, key)
+    if path.exists():
+        try:
+            return KoopmanDriverModel.load(path)
+        except (ValueError, OSError, KeyError) as err:
+            warnings.warn(f"refitting {path.name}: {err}", stacklevel=3)
+    data = study(route, seed)
+    xs = [data[i][["v_mps", "f_tr_n"]].to_numpy() for i in ids]
+    us = [data[i]["v_ref_mps"].to_numpy() for i in ids]
+    model = KoopmanDriverModel(degree=KOOPMAN_DEGREE, preview_s=KOOPMAN_PREVIEW).fit(xs, us)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model.save(path)
+    return model

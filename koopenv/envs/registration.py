@@ -1,0 +1,28 @@
+"""Registration of ``koopenv/SpeedAdvisory-v0`` with Gymnasium.
+
+Gymnasium 1.x reads no package entry points, so ``import koopenv`` calls
+:func:`register_envs`; ``gym.make("koopenv:koopenv/SpeedAdvisory-v0")`` imports ``koopenv``
+first and therefore works in a fresh process (e.g. SB3 ``SubprocVecEnv`` workers started by
+spawn or forkserver).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+ENV_ID = "koopenv/SpeedAdvisory-v0"
+"""The environment id."""
+MAX_EPISODE_STEPS = 1500
+"""Time limit in decision periods (1500 s at the default 1 s period; ``max_time_s``)."""
+
+
+def register_envs() -> None:
+    """Register the env ids (idempotent: a second call changes nothing)."""
+    if ENV_ID in gym.registry:
+        return
+    gym.register(
+        id=ENV_ID,
+        entry_point="koopenv.envs.speed_advisory:SpeedAdvisoryEnv",
+        vector_entry_point="koopenv.envs.vector:SpeedAdvisoryVectorEnv",
+        max_episode_steps=MAX_EPISODE_STEPS,
+    )

@@ -1,0 +1,462 @@
+r"""The driver's seat: every kind of driver behind one batched interface, plus the stop guard.
+
+The batched driver interface
+----------------------------
+Anything with these two methods can sit in the loop (N drivers at once, 40 Hz)::
+
+    driver.reset(v0_mps: (N,), f0_n: (N,), *, rng: numpy.random.Generator | None = None)
+    driver.step(v_adv_mps: (N,), road: koopenv.drivers.road.RoadAhead)
+        -> f_tr_cmd_n: (N,)                       # the tractive-force command [N], or
+        -> (v_next_mps: (N,), f_tr_next_n: (N,))  # the driver's own next speed and force
+
+``road`` carries the measured speed ``road.v_mps``; a driver that integrates its own speed
+must take it from there. Whatever the driver returns, only the force reaches the car: the
+vehicle model (:mod:`koopenv.envs.physics`) makes the speed, so a driver's own speed
+prediction is ignored. The env passes ``rng`` (a Generator derived from its seed) at every
+reset; a deterministic driver may ignore it.
+
+Seat specifications (``driver=`` of the env)
+--------------------------------------------
+=======================  ===============================================================
+``"koopman:<id>"``       Koopman EDMD model fitted to study driver ``<id>`` (cached on disk)
+``"koopman:population"`` one study driver's Koopman model per episode, drawn uniformly
+``"human:<id>"``         the synthetic person ``<id>`` of the study (its ``HumanParams``)
+``"idm"``                the Intelligent Driver Model with the advisory as desired speed
+object                   any object implementing the interface above
+=======================  ===============================================================
+
+A Koopman seat is stepped in closed form over a decision period (the advisory is constant
+within it): from the lifted *measured* state ``psi_0 = psi(v, F)`` at the period start,
+``x_k = C A^k psi_0 + C (sum_{i<k} A^i) B u`` for ``k = 1..K``, and the predicted force
+``F_{k+1}`` is the command over sample ``k``. Re-lifting from the measured state every period
+keeps the model's lifted state consistent with what the car actually does (after a guard
+intervention too).
+
+The stop guard
+--------------
+People obey stop signs and red lights whatever the advisory says; models fitted to advisory
+following need not. :class:`StopGuard` clips every guarded seat's force command so the car
+behaves at stops like the synthetic people of :mod:`koopenv.drivers.human`:
+
+* a stop line at effective distance ``d`` (position less ``standoff_m``) is approached under
+  the braking envelope ``v_allow(d) = sqrt(2 b max(d, 0))`` with
+  ``a_stop = k (v_allow - v) - b [d > 0]``, floored at the emergency deceleration, and the
+  force is ``min(F_cmd, m_eff a_stop + F_rl(v) + m g sin(theta))`` (at rest the cap is not
+  below 0: the brakes hold the car);
+* at a stop sign the car dwells ``dwell_s`` at rest within ``STOP_ZONE_M`` of the line, then
+  the sign is served and released;
+* at the first sample a light shows yellow the driver decides (Gazis-Herman-Maradudin
+  dilemma zone): stop if ``v^2 / (2 d) <= yellow_stop_decel``, else go (kept until the light
+  is passed); red without a decision means stop; a stop is released at green.
+
+The synthetic people obey stops themselves and are not guarded (their rolling stops are
+theirs, and they are penalised as violations).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from koopenv.drivers.road import RoadAhead, RoadSensor
+from koopenv.route import Route
+from koopenv.vehicle import PACIFICA_HYBRID, PHEVParams
+
+FloatArray = NDArray[np.float64]
+
+STOP_ZONE_M = 3.0
+"""A car at rest within this distance of its stop line has stopped there [m] (the same
+figure as :data:`koopenv.drivers.human.STOP_ZONE_M`)."""
+
+STOPPED_MPS = 0.1
+"""Speed below which a car counts as standing [m/s]."""
+
+
+@runtime_checkable
+class BatchedDriver(Protocol):
+    """The batched driver interface (see the module docstring)."""
+
+    def reset(self, v0_mps: Any, f0_n: Any, *, rng: Any = None) -> None:  # pragma: no cover
+        """Start a drive from speeds ``v0_mps`` [m/s] and forces ``f0_n`` [N], (N,)."""
+        ...
+
+    def step(self, v_adv_mps: Any, road: RoadAhead) -> Any:  # pragma: no cover
+        """One 40 Hz sample: the force command (N,) [N] or ``(v_next, f_next)``."""
+        ...
+
+
+@dataclass(frozen=True)
+class GuardParams:
+    """How the stop guard brings a seated driver to a stop (defaults: an average person of
+    :class:`koopenv.drivers.human.HumanParams`)."""
+
+    stop_decel_mps2: float = 2.0
+    """Planned deceleration of the braking envelope [m/s^2]."""
+    envelope_gain_per_s: float = 1.5
+    """Feedback gain on the envelope [1/s] (``koopenv.drivers.human.STOP_ENVELOPE_GAIN_PER_S``)."""
+    emergency_decel_mps2: float = 6.0
+    """Hardest braking the guard commands [m/s^2]."""
+    standoff_m: float = 1.0
+    """Where the car stops, before the line [m]."""
+    dwell_s: float = 1.2
+    """Time at rest at a stop sign before going [s]."""
+    yellow_stop_decel_mps2: float = 3.0
+    """Dilemma-zone threshold [m/s^2]: at yellow, stop if ``v^2 / (2 d)`` is at most this."""
+
+
+class StopGuard:
+    """Batched stop-sign and traffic-light logic of N cars on one route (see module doc).
+
+    It also counts violations for every car, guarded or not: passing a stop sign that was not
+    served, or passing a light while it is red.
+
+    :param route: the route
+    :param n: number of cars
+    :param params: guard parameters
+    :param vehicle: vehicle parameters (force for an acceleration)
+    """
+
+    def __init__(self, route: Route, n: int, params: GuardParams = GuardParams(),
+                 vehicle: PHEVParams = PACIFICA_HYBRID) -> None:
+        self.p = params
+        self.vehicle = vehicle
+        self.n = n
+        self.stop_pos = np.append(np.asarray(route.stop_positions_m, dtype=float), np.inf)
+        self.light_pos = np.append(np.asarray(route.light_positions_m, dtype=float), np.inf)
+        lights = route.traffic_lights
+        self.cycle = np.array([x.cycle_s for x in lights] + [1.0])
+        self.green = np.array([x.green_s for x in lights] + [1.0])
+        self.yellow = np.array([x.yellow_s for x in lights] + [0.0])
+        self.offset = np.array([x.offset_s for x in lights] + [0.0])
+        self.n_lights = len(lights)
+        self.reset(np.ones(n, dtype=bool))
+
+    def reset(self, mask: NDArray[np.bool_]) -> None:
+        """Start a drive for the cars in ``mask``.
+
+        :param mask: (N,) bool
+        """
+        if not hasattr(self, "stop_idx"):
+            self.stop_idx = np.zeros(self.n, dtype=np.int64)
+            self.light_idx = np.zeros(self.n, dtype=np.int64)
+            self.dwell = np.zeros(self.n)
+            self.decision = np.zeros(self.n, dtype=np.int8)
+        self.stop_idx[mask] = 0
+        self.light_idx[mask] = 0
+        self.dwell[mask] = 0.0
+        self.decision[mask] = 0
+        self.gather_light()
+
+    def gather_light(self) -> None:
+        """Timing of each car's next light, gathered once per change of light (not per
+        sample)."""
+        i = self.light_idx
+        self._cyc = self.cycle[i]
+        self._off = self.offset[i]
+        self._g = self.green[i]
+        self._gy = self._g + self.yellow[i]
+        self._none = i >= self.n_lights
+
+    def phase(self, t_signal: FloatArray) -> tuple[NDArray[np.int64], FloatArray]:
+        """Phase (0 green, 1 yellow, 2 red) and time to change [s] of each car's next light.
+
+        :param t_signal: signal-clock time per car [s], (N,)
+        """
+        cyc, g, gy, none = self._cyc, self._g, self._gy, self._none
+        tau = np.mod(t_signal - self._off, cyc)
+        tau = np.where(tau >= cyc, tau - cyc, tau)
+        phase = np.where(tau < g, 0, np.where(tau < gy, 1, 2))
+        phase = np.where(none, 0, phase)
+        ttc = np.where(phase == 0, g, np.where(phase == 1, gy, cyc)) - tau
+        return phase, np.where(none, np.inf, ttc)
+
+    def force_cap(self, s: FloatArray, v: FloatArray, grade_force: FloatArray,
+                  t_signal: FloatArray, dt: float) -> FloatArray:
+        """Advance the stop logic one sample and return the highest allowed force [N].
+
+        ``inf`` where nothing constrains the car.
+
+        :param s: positions [m]
+        :param v: speeds [m/s]
+        :param grade_force: ``m g sin(theta)`` per car [N]
+        :param t_signal: signal-clock time [s]
+        :param dt: sample time [s]
+        """
+        p = self.p
+        d_stop = self.stop_pos[self.stop_idx] - s - p.standoff_m
+        at_line = (v < STOPPED_MPS) & (d_stop < STOP_ZONE_M)
+        self.dwell = np.where(at_line, self.dwell + dt, 0.0)
+        served = at_line & (self.dwell >= p.dwell_s)
+        self.stop_idx = self.stop_idx + served
+        self.dwell = np.where(served, 0.0, self.dwell)
+        d_stop = np.where(served, self.stop_pos[self.stop_idx] - s - p.standoff_m, d_stop)
+        phase, _ = self.phase(t_signal)
+        d_light = self.light_pos[self.light_idx] - s - p.standoff_m
+        dec = self.decision
+        dec = np.where((phase == 0) & (dec == 1), 0, dec)
+        first_yellow = (phase == 1) & (dec == 0)
+        can_stop = v * v <= 2.0 * p.yellow_stop_decel_mps2 * np.maximum(d_light, 0.1)
+        dec = np.where(first_yellow, np.where(can_stop, 1, 2), dec)
+        dec = np.where((phase == 2) & (dec == 0), 1, dec)
+        dec = np.where(self.light_idx >= self.n_lights, 0, dec)
+        self.decision = dec.astype(np.int8)
+        d = np.minimum(d_stop, np.where(dec == 1, d_light, np.inf))
+        b = p.stop_decel_mps2
+        v_allow = np.sqrt(2.0 * b * np.maximum(d, 0.0))
+        a = p.envelope_gain_per_s * (v_allow - v) - b * (d > 0.0)
+        a = np.maximum(a, -p.emergency_decel_mps2)
+        veh = self.vehicle
+        f_rl = np.where(v > 0.0, veh.road_load_a_n + v * (veh.road_load_b_n_per_mps
+                                                          + veh.road_load_c_n_per_mps2 * v), 0.0)
+        cap = veh.m_eff_kg * a + f_rl + grade_force
+        # a car at rest is held by its brakes: no backward force (as the people of
+        # koopenv.drivers.human), so a seated model re-lifts from a standing, not braking, car
+        cap = np.where(v > 0.0, cap, np.maximum(cap, 0.0))
+        return np.where(np.isfinite(d), cap, np.inf)
+
+    def passed(self, s_old: FloatArray, s_new: FloatArray,
+               t_signal: FloatArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Advance past lines crossed in a sample; report violations.
+
+        :param s_old: positions before the sample [m]
+        :param s_new: positions after it [m]
+        :param t_signal: signal-clock time at the end of the sample [s]
+        :return: ``(ran_stop_sign, ran_red_light)`` per car
+        """
+        ran_stop = s_new > self.stop_pos[self.stop_idx]
+        self.stop_idx = self.stop_idx + ran_stop
+        self.dwell = np.where(ran_stop, 0.0, self.dwell)
+        crossed = s_new > self.light_pos[self.light_idx]
+        if not crossed.any():
+            return ran_stop, crossed
+        phase, _ = self.phase(t_signal)
+        ran_red = crossed & (phase == 2)
+        self.light_idx = self.light_idx + crossed
+        self.decision = np.where(crossed, 0, self.decision).astype(np.int8)
+        self.gather_light()
+        return ran_stop, ran_red
+
+
+# ------------------------------------------------------------------------------- seats
+class Seat:
+    """A driver in the seat of one env (N = 1), stepped sample by sample.
+
+    :param driver: a :class:`BatchedDriver`
+    :param guarded: whether the stop guard clips its commands
+    :param name: the seat specification, for ``repr`` and ``info``
+    """
+
+    closed_form = False
+
+    def __init__(self, driver: Any, *, guarded: bool = True, name: str = "custom") -> None:
+        if not (callable(getattr(driver, "reset", None)) and callable(getattr(driver, "step",
+                                                                                None))):
+            raise TypeError(f"driver {driver!r} does not implement the batched driver interface:"
+                            " it needs reset(v0_mps, f0_n, *, rng=None) and "
+                            "step(v_adv_mps, road) -> f_tr_cmd_n (see koopenv.envs.seats)")
+        self.driver = driver
+        self.guarded = guarded
+        self.name = name
+
+    def reset(self, v0: float, f0: float, rng: np.random.Generator) -> None:
+        """Start a drive.
+
+        :param v0: initial speed [m/s]
+        :param f0: initial force [N]
+        :param rng: Generator for the driver's noise
+        """
+        self.driver.reset(np.array([v0]), np.array([f0]), rng=rng)
+
+    def step(self, v_adv: FloatArray, road: RoadAhead) -> FloatArray:
+        """One sample: the force command, shape (1,) [N].
+
+        :param v_adv: perceived advisory [m/s], (1,)
+        :param road: the road ahead
+        """
+        out = self.driver.step(v_adv, road)
+        if isinstance(out, tuple):
+            out = out[1]
+        f = np.asarray(out, dtype=float).reshape(-1)
+        if f.shape != (1,):
+            raise ValueError(f"seat {self.name}: step() returned shape {f.shape}, expected (1,)")
+        return np.nan_to_num(f, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+class _IDMRoad:
+    """The road as IDM sees it: a virtual stopped leader at the next stop line (if any)."""
+
+    def __init__(self, road: RoadAhead, gap: FloatArray) -> None:
+        self.grade = road.grade
+        self.gap_m = gap
+        self.lead_speed_mps = np.zeros_like(gap)
+
+
+class IDMSeatDriver:
+    """IDM with the advisory (capped at the speed cap) as desired speed; the stop guard does
+    the stopping, so IDM drives a free road."""
+
+    def __init__(self, dt: float) -> None:
+        from koopenv.drivers.idm import IDMDriver
+
+        self.idm = IDMDriver(dt=dt)
+
+    def reset(self, v0_mps, f0_n, *, rng=None) -> None:
+        self.idm.reset(v0_mps, f0_n, rng=rng)
+
+    def step(self, v_adv_mps, road):
+        self.idm.v_mps = np.array(road.v_mps, dtype=float)
+        desired = np.maximum(np.minimum(v_adv_mps, road.cap_mps), 0.0)
+        return self.idm.step(desired, _IDMRoad(road, np.full(road.n, np.inf)))
+
+
+class KoopmanSeat:
+    """A Koopman model in the seat, stepped in closed form per decision period.
+
+    :param model: a fitted :class:`koopenv.drivers.koopman.KoopmanDriverModel`
+    :param k_steps: samples per decision period
+    :param name: seat specification
+    """
+
+    closed_form = True
+    guarded = True
+
+    def __init__(self, model: Any, k_steps: int, *, name: str = "koopman") -> None:
+        self.model = model
+        self.name = name
+        self.k_steps = k_steps
+        self.force_rows, self.force_gain = closed_form_force(model, k_steps)
+        lift = model.lifting
+        self.exponents = tuple((int(a), int(b)) for a, b in lift.exponents)
+        self.include_constant = bool(lift.include_constant)
+        self.inv_sv = 1.0 / lift.speed_scale
+        self.inv_sf = 1.0 / lift.force_scale
+        self.sf = lift.force_scale
+
+    def lift_scaled(self, v: FloatArray, f: FloatArray) -> FloatArray:
+        """Scaled observables of measured states, (N, n_obs)."""
+        vs = v * self.inv_sv
+        fs = f * self.inv_sf
+        cols = [vs ** a * fs ** b for a, b in self.exponents]
+        if self.include_constant:
+            cols.append(np.ones_like(vs))
+        return np.stack(cols, axis=-1)
+
+    def plan(self, v: FloatArray, f: FloatArray, u: FloatArray) -> FloatArray:
+        """Force commands of the next ``K`` samples [N], (N, K).
+
+        :param v: measured speed [m/s], (N,)
+        :param f: measured (last applied) force [N], (N,)
+        :param u: perceived advisory [m/s], (N,), constant over the period
+        """
+        psi = self.lift_scaled(v, f)
+        return (psi @ self.force_rows.T + (u * self.inv_sv)[:, None] * self.force_gain) * self.sf
+
+
+def closed_form_force(model: Any, k_steps: int) -> tuple[FloatArray, FloatArray]:
+    """Rows ``C_F A^(k+1)`` and gains ``C_F sum_{i<=k} A^i B`` (scaled), ``k = 0..K-1``.
+
+    With them the force predicted for sample ``k + 1`` of a period is
+    ``rows[k] @ psi_0 + gains[k] u`` (scaled units): the command over sample ``k``.
+
+    :param model: fitted Koopman model (``A_scaled_``, ``B_scaled_``)
+    :param k_steps: samples per period ``K``
+    :return: ``rows`` (K, n_obs), ``gains`` (K,)
+    """
+    a = np.asarray(model.A_scaled_, dtype=float)
+    b = np.asarray(model.B_scaled_, dtype=float).reshape(-1)
+    n = a.shape[0]
+    rows = np.empty((k_steps, n))
+    gains = np.empty(k_steps)
+    power = np.eye(n)
+    acc_b = np.zeros(n)
+    for k in range(k_steps):
+        acc_b = a @ acc_b + b      # sum_{i<=k} A^i B
+        power = a @ power          # A^(k+1)
+        rows[k] = power[1]
+        gains[k] = acc_b[1]
+    return rows, gains
+
+
+def make_seat(spec: Any, *, k_steps: int, dt: float, route: Route,
+              vehicle: PHEVParams = PACIFICA_HYBRID, study_seed: int = 0) -> Any:
+    """Build the seat for a ``driver=`` specification (see the module docstring).
+
+    :param spec: seat string or a driver object (deep-copied, so envs do not share state)
+    :param k_steps: samples per decision period
+    :param dt: sample time [s]
+    :param route: the route
+    :param vehicle: vehicle parameters
+    :param study_seed: seed of the study the models come from
+    :raises ValueError: on an unknown specification
+    """
+    if not isinstance(spec, str):
+        return Seat(copy.deepcopy(spec), guarded=True, name=type(spec).__name__)
+    kind, _, arg = spec.partition(":")
+    from koopenv.envs import models
+
+    if kind == "koopman":
+        if arg == "population":
+            ids = models.study_driver_ids(study_seed)
+            return PopulationSeat([KoopmanSeat(models.koopman_driver(i, route=route,
+                                                                    seed=study_seed),
+                                               k_steps, name=f"koopman:{i}") for i in ids])
+        return KoopmanSeat(models.koopman_driver(_driver_id(spec, arg), route=route,
+                                                 seed=study_seed), k_steps, name=spec)
+    if kind == "human":
+        from koopenv.drivers.human import HumanDriver
+
+        params = models.human_params(_driver_id(spec, arg), seed=study_seed)
+        return Seat(HumanDriver([params], vehicle=vehicle, dt_s=dt), guarded=False, name=spec)
+    if kind == "idm" and not arg:
+        return Seat(IDMSeatDriver(dt), guarded=True, name="idm")
+    raise ValueError(f"unknown driver {spec!r}; valid: 'koopman:<id>', 'koopman:population', "
+                     f"'human:<id>', 'idm', or an object with reset()/step() "
+                     f"(see koopenv.envs.seats)")
+
+
+def _driver_id(spec: str, arg: str) -> int:
+    try:
+        return int(arg)
+    except ValueError:
+        raise ValueError(f"driver {spec!r}: expected a study driver id after ':', e.g. "
+                         f"'koopman:17'") from None
+
+
+class PopulationSeat:
+    """One of several Koopman seats, drawn uniformly at every reset.
+
+    :param seats: the candidate :class:`KoopmanSeat` s
+    """
+
+    closed_form = True
+    guarded = True
+
+    def __init__(self, seats: list[KoopmanSeat]) -> None:
+        if not seats:
+            raise ValueError("koopman:population: no study drivers")
+        self.seats = seats
+        self.current = seats[0]
+        self.name = "koopman:population"
+
+    def draw(self, rng: np.random.Generator) -> KoopmanSeat:
+        """Seat a new driver for the episode."""
+        self.current = self.seats[int(rng.integers(len(self.seats)))]
+        return self.current
+
+
+def road_sensor(route: Route) -> RoadSensor:
+    """A :class:`RoadSensor` for the route (what generic seats perceive)."""
+    return RoadSensor(route)
+
+
+def attention_weight(w: float | FloatArray, attending: Any, period_s: float) -> Any:
+    """Attention weight after one period, relaxing to ``attending`` with 2 s time constant
+    (:data:`koopenv.drivers.human.ATTENTION_SHIFT_S`)."""
+    from koopenv.drivers.human import ATTENTION_SHIFT_S
+
+    return w + (1.0 - math.exp(-period_s / ATTENTION_SHIFT_S)) * (attending - w)

@@ -1,0 +1,191 @@
+"""The speed-advisory environment ``koopenv/SpeedAdvisory-v0``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from koopenv.envs.config import EnvConfig
+from koopenv.envs.fleet import OBS_NAMES, ONLINE_OBS_NAMES, Fleet
+
+
+class SpeedAdvisoryEnv(gym.Env):
+    r"""
+    ## Description
+
+    A 2017 Chrysler Pacifica Hybrid (a plug-in hybrid minivan, :mod:`koopenv.vehicle`) drives
+    the synthetic 7.4 km Columbus-like urban commute (:meth:`koopenv.route.Route.default`:
+    25/35/45 mph limits, stop signs, fixed-time signals, turns). The agent is the speed-
+    advisory system: every decision period (1 s) it sets the speed shown on the head-up
+    display. A driver sits in the loop and responds to what is shown at 40 Hz, by default the
+    Koopman EDMD model (Ozkan et al., ``paper/koopman_driver_rls.tex``) of study driver 17;
+    synthetic people, IDM or a lab's own model can take the seat (``driver=``). The driver
+    only commands a tractive force; the vehicle model makes speed, position, fuel and battery
+    energy, and a stop guard makes every model driver obey stop signs and red lights as people
+    do (:mod:`koopenv.envs.seats`). The task: show advice that makes *this* driver's trip
+    cheap in the eco-driving DP's own currency (energy and time).
+
+    ## Action Space
+
+    ``Box(-1, 1, (1,), float32)``. With ``action_mode="offset"`` (default) the displayed
+    advisory is ``v_adv = clip(v_dp(s_look) + a * offset_range_mps, 0, cap(s))``, where
+    ``v_dp`` is the DP eco profile, ``s_look = s + max(v, 3 m/s) * preview_s`` and ``cap`` the
+    speed limit lowered in turn zones; ``a = 0`` is the paper's system (show the DP profile).
+    With ``action_mode="absolute"``: ``v_adv = (a + 1) / 2 * cap(s)``. The advisory is held for
+    the decision period.
+
+    ## Observation Space
+
+    ``Box(low, high, (20,), float32)`` (23 with ``online_model=True``); every entry is
+    normalised and clipped to its bounds:
+
+    | idx | observation                          | unit / scale          | min | max |
+    |-----|--------------------------------------|-----------------------|-----|-----|
+    | 0   | position along the route             | m / route length      | 0   | 1   |
+    | 1   | speed (``+ obs_noise_mps`` noise)    | m/s / 40              | 0   | 1   |
+    | 2   | net tractive force                   | N / 10 000            | -1  | 1   |
+    | 3   | battery state of charge              | fraction              | 0   | 1   |
+    | 4   | posted speed limit here              | m/s / 40              | 0   | 1   |
+    | 5   | next speed limit                     | m/s / 40              | 0   | 1   |
+    | 6   | distance to the next limit change    | m / 1000 (far = 1)    | 0   | 1   |
+    | 7   | distance to the next unserved stop   | m / 1000 (none = 1)   | 0   | 1   |
+    | 8   | distance to the next traffic light   | m / 1000 (none = 1)   | 0   | 1   |
+    | 9   | that light is green                  | 0/1                   | 0   | 1   |
+    | 10  | that light is yellow                 | 0/1                   | 0   | 1   |
+    | 11  | that light is red                    | 0/1                   | 0   | 1   |
+    | 12  | time until its phase changes         | s / 120               | 0   | 1   |
+    | 13-17 | DP profile 0, 50, 100, 200, 400 m ahead | m/s / 40          | 0   | 1   |
+    | 18  | last displayed advisory              | m/s / 40              | 0   | 1   |
+    | 19  | elapsed time                         | s / ``max_time_s``    | 0   | 1   |
+    | 20  | online model: speed after one period if the display is held | m/s / 40 | 0 | 1 |
+    | 21  | online model: force after one period | N / 10 000            | -1  | 1   |
+    | 22  | online model: recent RMS speed error | m/s / 5               | 0   | 1   |
+
+    The online model (``online_model=True``) is the advisory system's own model of its
+    driver: the study's population Koopman model updated by RLS (:class:`koopenv.drivers.rls.
+    RLSKoopman`, one update per 1 s block, forgetting ``rls_forgetting``) from the seated
+    driver's measured ``(v, F)``; its error is that of its one-period speed prediction for
+    what was displayed, averaged over about 10 periods.
+
+    ## Rewards
+
+    ``r = -c - p_red n_red - p_stop n_stop - p_speed * int max(v - v_lim - tol, 0) dt`` where
+    ``c = gamma * m_eqf / mdot_norm + (1 - gamma) * T`` is the DP's stage cost over the step
+    (:mod:`koopenv.advisory.cost`; ``m_eqf`` the equivalent fuel [g] of the period, ``T`` its
+    driven time [s], same ``gamma`` and ``mdot_norm`` as the DP), so the undiscounted return
+    of a completed trip is ``-(J + penalties)`` and compares with the profile's ``J``. The
+    terms are in ``info["rewards"]`` (``stage_cost``, ``red_light``, ``stop_sign``,
+    ``speeding``). The engine mode each sample is the one with the smaller equivalent fuel
+    rate (ECMS with the DP's equivalence factor).
+
+    ## Starting State
+
+    At rest (``v = 0``, ``F = 0``) at the start of the route with ``SoC = soc0`` (0.40, the
+    DP's). Drawn from the episode's seed: the signal clocks' start in ``[0, longest cycle)``
+    (``random_signal_phase``), the study driver for ``koopman:population``, and the
+    inattentive spell for ``drift=True``.
+
+    ## Episode End
+
+    Terminates when the car reaches the end of the route; truncates at ``max_time_s``
+    (1500 s; the registration's ``max_episode_steps`` is 1500 periods).
+
+    ## Arguments
+
+    ``gym.make("koopenv/SpeedAdvisory-v0", render_mode=None, **config)`` where ``config``
+    are the fields of :class:`koopenv.envs.config.EnvConfig` (unknown or ill-typed keys are
+    errors listing the valid ones): ``route``, ``driver`` (``"koopman:<id>"``,
+    ``"koopman:population"``, ``"human:<id>"``, ``"idm"`` or an object implementing the
+    batched driver interface, see ``docs/driver_interface.md``), ``profile``,
+    ``study_seed``, ``decision_period_s``, ``action_mode``, ``offset_range_mps``,
+    ``preview_s``, ``gamma``, ``mdot_norm_gps``, the penalty weights, ``max_time_s``,
+    ``soc0``, ``random_signal_phase``, ``online_model``, ``rls_forgetting``, ``drift``,
+    ``drift_start_s``, ``drift_duration_s``, ``obs_noise_mps``, ``seed``. ``render_mode``:
+    ``"rgb_array"`` or ``"human"`` (the head-up display, :mod:`koopenv.envs.render`).
+
+    ## Vectorized Environment
+
+    ``gym.make_vec("koopenv/SpeedAdvisory-v0", num_envs=N,
+    vectorization_mode="vector_entry_point")`` gives :class:`koopenv.envs.vector.
+    SpeedAdvisoryVectorEnv`: N episodes as numpy arrays, Gymnasium's next-step autoreset,
+    env ``i`` seeded ``seed + i`` equal to this env seeded ``seed + i``;
+    :class:`koopenv.envs.sb3.SB3SpeedAdvisoryVecEnv` is the same for Stable-Baselines3.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(self, render_mode: str | None = None, config: EnvConfig | None = None,
+                 **kwargs: Any) -> None:
+        self.config = EnvConfig.from_kwargs(config, **kwargs)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r} is not one of "
+                             f"{self.metadata['render_modes']}")
+        self.render_mode = render_mode
+        self.fleet = Fleet(self.config, 1)
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.observation_space = spaces.Box(self.fleet.obs_low, self.fleet.obs_high,
+                                            dtype=np.float32)
+        self.obs_names = OBS_NAMES + (ONLINE_OBS_NAMES if self.config.online_model else ())
+        self._mask = np.ones(1, dtype=bool)
+        self._history: list[tuple[float, float, float, float]] = []
+        self._renderer = None
+        self._started = False
+        self._first_seed = self.config.seed
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is None and not self._started:
+            seed = self._first_seed
+        super().reset(seed=seed)
+        self._started = True
+        self.fleet.reset(0, self.np_random)
+        self._history = []
+        self._record()
+        obs = self.fleet.observe()[0]
+        if self.render_mode == "human":
+            self.render()
+        return obs, self.fleet.info(0)
+
+    def step(self, action):
+        if not self._started:
+            raise RuntimeError("SpeedAdvisoryEnv.step: call reset() first")
+        a = np.asarray(action, dtype=float).reshape(-1)
+        if a.shape != (1,):
+            raise ValueError(f"action must have shape (1,), got {np.shape(action)}")
+        res = self.fleet.step(a, self._mask)
+        self._record()
+        obs = self.fleet.observe()[0]
+        info = self.fleet.info(0, res.terms)
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]), info
+
+    def _record(self) -> None:
+        f = self.fleet
+        lim = float(f.route.speed_limit_at(min(float(f.s[0]), f.length)))
+        self._history.append((float(f.t[0]), float(f.v[0]), float(f.v_adv[0]), lim))
+        if len(self._history) > 600:
+            del self._history[:100]
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; set render_mode="
+                            "'rgb_array' or 'human' in gym.make")
+            return None
+        from koopenv.envs.render import HudRenderer
+
+        if self._renderer is None:
+            self._renderer = HudRenderer(self.fleet.route, self.render_mode,
+                                         fps=self.metadata["render_fps"])
+        return self._renderer.draw(self.fleet, 0, self._history)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
