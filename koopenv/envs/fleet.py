@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from koopenv.advisory import DP_EQUIVALENCE_FACTOR
 from koopenv.envs import models
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.physics import DT_S, period_energy, step_speed_scalar
@@ -255,7 +256,7 @@ class Fleet:
         f_plan = self._plan(u_seen, mask)
         trace_f, trace_v, trace_dt, vs, fs = self._integrate(f_plan, u_seen, mask)
         energy = period_energy(trace_f, trace_v, trace_dt, self.soc, self.vehicle,
-                               None)
+                               DP_EQUIVALENCE_FACTOR)
         dt_used = trace_dt.sum(axis=1)
         self._last_dt = trace_dt
         self.soc = np.clip(self.soc + energy.dsoc, 0.0, 1.0)

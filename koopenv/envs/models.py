@@ -4,9 +4,10 @@ Everything here is computed at most once per process (``functools.lru_cache``) a
 takes seconds, once per machine (on disk), never per episode:
 
 * the eco-driving DP profile: :func:`koopenv.advisory.solve_eco_driving`'s own memory and disk
-  cache (``$KOOPENV_CACHE_DIR`` or ``~/.cache/koopenv/dp``);
+  cache (``$KOOPENV_CACHE_DIR/dp``, by default ``~/.cache/koopenv/dp``);
 * the Koopman models of the study drivers and of the population: fitted once on the
-  synthetic study (:func:`koopenv.data.generate_study`) and stored as ``.npz`` + JSON
+  synthetic study (:func:`koopenv.data.generate_study`) by
+  :func:`koopenv.data.fitting.fit_study_model` (signal stops cut out) and stored as ``.npz`` + JSON
   metadata (:meth:`KoopmanDriverModel.save`) under :func:`cache_root` ``/envs``, keyed by the
   route's fingerprint, the study seed and the fit's hyper-parameters. A file of another
   format version is refitted.
@@ -37,7 +38,7 @@ KOOPMAN_PREVIEW = "auto"
 """Input look-ahead of the seated models: chosen by validation error (DESIGN.md: people
 anticipate; the current advisory as input gave an unstable operator)."""
 
-_FIT_TAG = f"d{KOOPMAN_DEGREE}-p{KOOPMAN_PREVIEW}-v1"
+_FIT_TAG = f"d{KOOPMAN_DEGREE}-p{KOOPMAN_PREVIEW}-v2"
 
 
 def cache_root() -> Path:
@@ -140,10 +141,10 @@ def _cached_fit(route: Route, seed: int, key: str, ids: tuple[int, ...]) -> Any:
             return KoopmanDriverModel.load(path)
         except (ValueError, OSError, KeyError) as err:
             warnings.warn(f"refitting {path.name}: {err}", stacklevel=3)
-    data = study(route, seed)
-    xs = [data[i][["v_mps", "f_tr_n"]].to_numpy() for i in ids]
-    us = [data[i]["v_ref_mps"].to_numpy() for i in ids]
-    model = KoopmanDriverModel(degree=KOOPMAN_DEGREE, preview_s=KOOPMAN_PREVIEW).fit(xs, us)
+    from koopenv.data.fitting import fit_study_model
+
+    model = fit_study_model(study(route, seed), ids, degree=KOOPMAN_DEGREE,
+                            preview_s=KOOPMAN_PREVIEW, route=route)
     path.parent.mkdir(parents=True, exist_ok=True)
     model.save(path)
     return model

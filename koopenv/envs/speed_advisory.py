@@ -79,7 +79,7 @@ class SpeedAdvisoryEnv(gym.Env):
     of a completed trip is ``-(J + penalties)`` and compares with the profile's ``J``. The
     terms are in ``info["rewards"]`` (``stage_cost``, ``red_light``, ``stop_sign``,
     ``speeding``). The engine mode each sample is the one with the smaller equivalent fuel
-    rate (ECMS with the DP's equivalence factor).
+    rate (ECMS with the DP's equivalence factor, koopenv.advisory.DP_EQUIVALENCE_FACTOR).
 
     ## Starting State
 
