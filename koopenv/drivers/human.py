@@ -686,10 +686,13 @@ DRIVER_18_EPISODE_S = (515.0, 115.0)
 where the paper's Driver 18 drifts away from the advisory."""
 
 
-DRIVER_18_OWN_SPEED_RATIO = 0.8
-"""Driver 18's own speed while inattentive, as a fraction of the cap [-]: distracted drivers
+DRIVER_18_OWN_SPEED_RATIO = 0.55
+"""Driver 18's own speed while inattentive, as a fraction of the cap [-]. Distracted drivers
 slow down (compensatory speed reduction; Caird et al., *Accident Analysis & Prevention* 71,
-2014 and 2018 meta-analyses of phone use while driving)."""
+2014 and 2018 meta-analyses of phone use while driving); how much is calibrated here to the
+paper's data: with 0.55 the offline Koopman model's speed error inside the episode at a 50 s
+horizon is 11.7 mph on the default study (the paper's Table I: 12.57 mph). With 0.8 it was
+5.8 mph, a driver much closer to the advisory than the paper's."""
 
 
 def study_population(n: int = 18, seed: int = 0) -> tuple[HumanParams, ...]:

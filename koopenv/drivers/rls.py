@@ -55,9 +55,20 @@ all ``Theta_m`` by one batched solve.
 Adoption guard (both modes)
 ---------------------------
 At each refresh (every block) the candidate's ``A`` (polynomial part) must have spectral
-radius <= 1; otherwise the last stable operator stays in use and ``n_rejected`` counts it.
-The estimate itself keeps evolving (it is the least-squares solution of the data seen), only
-the operator that is *used* is guarded.
+radius <= 1. The estimate itself keeps evolving (it is the least-squares solution of the data
+seen); only the operator that is *used* is guarded, in one of two ways:
+
+* ``stability="clip"`` (default): the eigenvalues of ``A`` outside the cap radius (the prior's
+  own spectral radius, at most 1) are scaled onto it, ``w -> w rho_cap / |w|``, and the result
+  is adopted: the smallest change of the spectrum that makes it stable, every stable mode as
+  the data estimated it;
+* ``stability="reject"``: the last stable operator stays in use.
+
+``n_rejected`` counts the refreshes at which the guard acted. A driver model has a mode
+within 1e-4 of the unit circle (speed integrates force, at 40 Hz): candidates estimated from
+10 s of data cross it often, and on the default study's driver 18 (515-630 s, lambda = 0.9)
+rejecting them kept the offline operator in use for 50-80 % of the refreshes, so that the
+online model gained little (``scripts/reproduce_paper.py`` reports both guards).
 
 Wind-up, measured (``scripts/bench_koopman.py``; the synthetic delayed, previewing follower
 of ``tests/drivers``; offline fit on 4 drivers x 5 min with 0.9 s look-ahead, then RLS on 8 min
@@ -106,7 +117,12 @@ __all__ = ["RLSKoopman", "RLSHistory", "DEFAULT_P_MAX"]
 
 DEFAULT_P_MAX = 1e4
 """Default bound on the eigenvalues of ``P`` (scaled units) [-]; raised to ``P0``'s largest
-eigenvalue when that is larger. Design choice: 1e4 is ~1e3 times the paper's ``P0``."""
+eigenvalue when that is larger. Design choice: 1e4 is ~1e3 times the paper's ``P0``, so the
+regularised forgetting hardly biases the estimate (an exactly linear switching system is
+tracked to 1e-4). A bound at ``P0`` itself (``p_max = 1 / lambda``) pulls unexcited directions
+back to the offline operator within the memory: it biased that linear system by ~20 %, but on
+the default study's driver 18 it was the better online model at every horizon
+(``scripts/reproduce_paper.py`` reports both)."""
 
 _MAX_CHUNK_GROWTH = 1e50
 """Largest ``lambda^-L`` allowed inside one vectorised chunk of ``L`` blocks (no overflow)."""
@@ -137,18 +153,27 @@ class RLSKoopman:
         literal per-sample update).
     :param p0: initial covariance: None (``lambda^-1 I``, the paper), a scalar (times ``I``),
         a ``(p, p)`` or ``(n_drivers, p, p)`` array.
-    :param p_max: bound on ``P``'s eigenvalues (block) / trace (sample); None: ``DEFAULT_P_MAX``
-        or ``P0``'s largest eigenvalue (block) / trace (sample) if larger; ``inf``: no guard.
+    :param p_max: bound on ``P``'s eigenvalues (block) / trace (sample); None:
+        :data:`DEFAULT_P_MAX` or ``P0``'s largest eigenvalue (block) / trace (sample) if
+        larger; ``inf``: no guard.
     :param n_drivers: batch size when one model is replicated; None with a single model means
         unbatched (arrays without the driver axis).
+    :param stability: the adoption guard for a candidate whose ``A`` has spectral radius above
+        the cap (the prior's radius, at most 1): ``"clip"`` (default) scales its unstable
+        eigenvalues onto the cap and adopts the result; ``"reject"`` keeps the last adopted
+        operator. ``n_rejected`` counts the refreshes at which the guard acted.
     """
 
     def __init__(self, model: KoopmanDriverModel | Sequence[KoopmanDriverModel],
                  forgetting: float = 0.9, update_every_s: float = 1.0,
                  dt: float | None = None, *, mode: str = "block", p0=None,
-                 p_max: float | None = None, n_drivers: int | None = None) -> None:
+                 p_max: float | None = None, n_drivers: int | None = None,
+                 stability: str = "clip") -> None:
         models = list(model) if isinstance(model, Sequence) else [model]
         self._init_models(models, n_drivers)
+        if stability not in ("clip", "reject"):
+            raise ValueError(f"stability must be 'clip' or 'reject', got {stability!r}")
+        self.stability = stability
         self.forgetting = float(forgetting)
         if not 0 < self.forgetting <= 1:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting}")
@@ -200,6 +225,9 @@ class RLSKoopman:
         self.n_reg, self.n_out = self.theta0.shape[1:]
         self.theta = self.theta0.copy()
         self.adopted_theta = self.theta0.copy()
+        # the guard's cap: the prior's own radius (it was good enough to be fitted), at most 1
+        rho0 = spectral_radius(np.swapaxes(self.theta0[:, : self.n_out, :], -1, -2))
+        self.rho_cap = np.minimum(rho0, 1.0)
 
     def _init_covariance(self, p0, p_max) -> None:
         eye = np.eye(self.n_reg)
@@ -285,6 +313,40 @@ class RLSKoopman:
     def _stable(self, theta: np.ndarray) -> np.ndarray:
         a_poly = np.swapaxes(theta[..., : self.n_out, :], -1, -2)
         return spectral_radius(a_poly) <= 1.0 + STABILITY_TOL
+
+    def _clip_unstable(self, cands: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Scale the eigenvalues of unstable candidates' ``A`` onto the cap radius.
+
+        ``A = V diag(w) V^-1`` becomes ``V diag(w') V^-1`` with ``w' = w rho_cap / |w|`` where
+        ``|w| > rho_cap`` (conjugate pairs stay pairs, so the result is real): the smallest
+        change of the spectrum that makes the operator stable, leaving every stable mode as
+        the data estimated it. A candidate whose eigenvectors are too ill-conditioned for
+        that, or that is still unstable afterwards, stays rejected.
+
+        :return: candidates with the clipped ones replaced, and which are now usable.
+        """
+        bad = ~ok
+        if not bad.any():
+            return cands, ok
+        n = self.n_out
+        a = np.swapaxes(cands[bad][..., :n, :], -1, -2)  # (n_bad, n, n)
+        cap = np.broadcast_to(self.rho_cap, ok.shape)[bad][:, None]
+        w, v = np.linalg.eig(a)
+        r = np.abs(w)
+        w_clip = np.where(r > cap, w * (cap / np.maximum(r, 1e-300)), w)
+        usable = np.linalg.cond(v) < 1e8
+        v_safe = np.where(usable[:, None, None], v, np.eye(n))
+        a_new = np.real(np.linalg.solve(np.swapaxes(v_safe, -1, -2),
+                                        np.swapaxes(v_safe * w_clip[:, None, :], -1, -2)))
+        a_new = np.swapaxes(a_new, -1, -2)  # V diag(w') V^-1, solved without an inverse
+        usable &= spectral_radius(a_new) <= cap[:, 0] + 1e-9
+        fixed = cands[bad].copy()
+        fixed[..., :n, :] = np.swapaxes(a_new, -1, -2)
+        out = cands.copy()
+        out[bad] = np.where(usable[:, None, None], fixed, cands[bad])
+        ok = ok.copy()
+        ok[bad] = usable
+        return out, ok
 
     # ------------------------------------------------------------------ data preparation
     def _regressors(self, x_k, u_k, x_next) -> tuple[np.ndarray, np.ndarray]:
@@ -495,6 +557,8 @@ class RLSKoopman:
         ok = self._stable(cands)  # (n_refresh, n_drivers)
         self.n_refreshes += n_ref
         self.n_rejected += np.sum(~ok, axis=0)
+        if self.stability == "clip":
+            cands, ok = self._clip_unstable(cands, ok)
         # index of the latest stable candidate at or before each refresh (-1: none yet)
         idx = np.where(ok, np.arange(n_ref)[:, None], -1)
         last = np.maximum.accumulate(idx, axis=0)

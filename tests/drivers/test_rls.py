@@ -164,14 +164,18 @@ def test_without_guard_per_sample_rls_winds_up(offline):
     assert not np.all(np.trace(rls.P, axis1=1, axis2=2) < 1e20)
 
 
-def test_unstable_candidates_are_not_adopted():
+def _unstable_case():
     rng = np.random.default_rng(0)
     u = np.repeat(rng.uniform(0.0, 1.0, 100), 40)
     b = np.array([0.01, 10.0])
     stable = linear_system(np.array([[0.99, 0.0], [0.0, 0.9]]), b, u, [1.0, 0.0])
     unstable = linear_system(np.array([[1.002, 0.0], [0.0, 0.9]]), b, u, [1.0, 0.0])
-    off = KoopmanDriverModel(degree=1).fit(stable, u)
-    rls = RLSKoopman(off, forgetting=0.9)
+    return KoopmanDriverModel(degree=1).fit(stable, u), unstable, u
+
+
+def test_unstable_candidates_are_not_adopted_when_rejecting():
+    off, unstable, u = _unstable_case()
+    rls = RLSKoopman(off, forgetting=0.9, stability="reject")
     hist = rls.update_trajectory(unstable, u, return_history=True)
     assert rls.n_rejected[0] > 0 and not np.all(hist.adopted)
     assert spectral_radius(rls.A_) <= 1.0
@@ -180,9 +184,26 @@ def test_unstable_candidates_are_not_adopted():
     np.testing.assert_array_equal(hist.sample_index, 40 * np.arange(1, len(hist.adopted) + 1))
 
 
+def test_unstable_candidates_are_clipped_onto_the_prior_radius():
+    off, unstable, u = _unstable_case()
+    rls = RLSKoopman(off, forgetting=0.9)  # stability="clip" is the default
+    hist = rls.update_trajectory(unstable, u, return_history=True)
+    assert rls.n_rejected[0] > 0 and np.all(hist.adopted)
+    assert spectral_radius(rls.theta[0][:2].T) > 1.0  # the estimate went unstable ...
+    adopted = np.linalg.eigvals(rls.adopted_theta[0][:2].T)
+    estimate = np.linalg.eigvals(rls.theta[0][:2].T)
+    # ... the adopted operator has the estimate's stable eigenvalue and the unstable one
+    # scaled onto the prior's radius (0.99 here)
+    np.testing.assert_allclose(np.sort(np.abs(adopted)),
+                               np.sort(np.minimum(np.abs(estimate), rls.rho_cap[0])), rtol=1e-9)
+    assert rls.rho_cap[0] == pytest.approx(spectral_radius(off.A_), rel=1e-9)
+
+
 def test_bad_arguments(offline):
     with pytest.raises(ValueError, match="forgetting"):
         RLSKoopman(offline, forgetting=1.5)
+    with pytest.raises(ValueError, match="stability"):
+        RLSKoopman(offline, stability="ignore")
     with pytest.raises(ValueError, match="update_every_s"):
         RLSKoopman(offline, update_every_s=0.03)
     with pytest.raises(ValueError, match="mode"):
