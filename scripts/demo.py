@@ -3,7 +3,12 @@
 Stages, each printing what it measured and writing its figure or table under ``results/``:
 
 1. the eco-driving advisory: the paper's dynamic program on the default 7.4 km route
-   (trip time, fuel, battery energy, MPGe, final SoC; ``results/dp_profile.png``).
+   (trip time, fuel, battery energy, MPGe, final SoC; ``results/dp_profile.png``);
+2. the synthetic human-subject study: 18 people follow that advisory at 40 Hz
+   (``scripts/generate_study.py``: ``results/study_*``);
+3. the paper's results on that study: Koopman fits, open-loop tests on drivers 17 and 18,
+   offline against online (RLS) on driver 18, computation time
+   (``scripts/reproduce_paper.py``: ``results/paper/``).
 
 Usage::
 
@@ -13,6 +18,8 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -31,6 +38,13 @@ def advisory_stage(route: Route, out: Path) -> None:
     print(f"figure: {plot_profile(profile, route, out / 'dp_profile.png')}")
 
 
+def run_script(name: str, *args: str) -> None:
+    """Run one stage's own script (each stage stays a documented command of its own)."""
+    print(f"\n== {name} {' '.join(args)}", flush=True)
+    script = Path(__file__).resolve().parent / name
+    subprocess.run([sys.executable, str(script), *args], check=True)
+
+
 def main() -> None:
     """Command-line entry point."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -39,6 +53,8 @@ def main() -> None:
     args = parser.parse_args()
     route = Route.default()
     advisory_stage(route, args.out)
+    run_script("generate_study.py")
+    run_script("reproduce_paper.py", "--out", str(args.out / "paper"))
 
 
 if __name__ == "__main__":

@@ -159,3 +159,15 @@ def time_retraining(model: KoopmanDriverModel, x_train: Sequence[np.ndarray],
             KoopmanDriverModel(**params).fit(list(x_train) + [x[start: end + 1]],
                                              list(u_train) + [u[start: end + 1]])
     return time.perf_counter() - t0, len(ends)
+
+
+def simulated_predictor(model, u: np.ndarray, grade: np.ndarray | float = 0.0) -> Predictor:
+    """:data:`Predictor` of a reference model with ``simulate(x0, u_seq, grade)`` (the IDM
+    and first-order-lag drivers) on a log's advisory ``u`` and grade."""
+    u = np.asarray(u, dtype=float)
+    grade = np.broadcast_to(np.asarray(grade, dtype=float), u.shape)
+
+    def predict(x0: np.ndarray, k0: int, k1: int) -> np.ndarray:
+        return model.simulate(x0, u[k0:k1], grade[k0:k1])
+
+    return predict

@@ -86,8 +86,10 @@ FORMAT_NAME = "koopenv.KoopmanDriverModel"
 """Name written into saved model files."""
 FORMAT_VERSION = 1
 """Version of the saved-model format; :meth:`KoopmanDriverModel.load` accepts only this one."""
-DEFAULT_PREVIEW_GRID_S = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0)
-"""Look-aheads [s] tried by ``preview_s="auto"``."""
+DEFAULT_PREVIEW_GRID_S = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0)
+"""Look-aheads [s] tried by ``preview_s="auto"``. The range reaches well past a person's
+reaction time: the input's look-ahead also stands in for the intention the linear model
+cannot form itself; on the default study the validation error kept falling up to 4-5 s."""
 STABILITY_TOL = 1e-9
 """Slack [-] above 1 before a spectral radius counts as unstable (rounding of eigvals)."""
 
