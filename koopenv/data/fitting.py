@@ -20,6 +20,7 @@ The paper's split
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -27,12 +28,18 @@ import numpy as np
 import pandas as pd
 
 from koopenv.data.study import signal_stop_mask
-from koopenv.drivers.koopman import KoopmanDriverModel
+from koopenv.drivers.koopman import KoopmanDriverModel, KoopmanFitWarning
 from koopenv.route import Route
 
 MIN_SEGMENT_S = 5.0
 """Shortest piece of a log kept as a training trajectory [s]: shorter pieces between two
 signal stops carry a transient the model cannot learn from."""
+
+STABLE_RADIUS = 0.99999
+"""Spectral radius that :func:`fit_study_model` gives an unstable fit's modes [-]: per 25 ms
+sample, a time constant of 40 min, so the model is stable over any route. Fits of one
+driver's ~11 min of data land a mode just outside the unit circle now and then (radius
+1.00005-1.0001 on the default study); a model seated in the environment must not grow."""
 
 Trajectories = tuple[list[np.ndarray], list[np.ndarray]]
 """``(xs, us)``: states ``(T_i, 2)`` [v m/s, F_tr N] and advisories ``(T_i,)`` [m/s]."""
@@ -138,7 +145,8 @@ def cascade_split(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int],
 def fit_study_model(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int], *,
                     degree: int = 3, preview_s: float | str = "auto",
                     include_constant: bool = False, route: Route | None = None,
-                    exclude_signal_stops: bool = True) -> KoopmanDriverModel:
+                    exclude_signal_stops: bool = True, stabilize: bool = True
+                    ) -> KoopmanDriverModel:
     """A Koopman model of the given drivers (one driver: personal; several: population).
 
     With ``preview_s="auto"`` the look-ahead is chosen on the last 20 % of every trajectory
@@ -151,9 +159,18 @@ def fit_study_model(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int]
     :param include_constant: add the constant observable
     :param route: see :func:`study_trajectories`
     :param exclude_signal_stops: see :func:`advisory_segments`
+    :param stabilize: if the fitted ``A`` has spectral radius above 1, scale its unstable
+        eigenvalues onto :data:`STABLE_RADIUS` (:meth:`KoopmanDriverModel.stabilized`; the
+        fitted radius is kept in ``stabilized_from_``)
     """
     xs, us = study_trajectories(study, driver_ids, route=route,
                                 exclude_signal_stops=exclude_signal_stops)
     model = KoopmanDriverModel(degree=degree, preview_s=preview_s,
                                include_constant=include_constant)
-    return model.fit(xs, us)
+    if not stabilize:
+        return model.fit(xs, us)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="fitted Koopman operator is unstable",
+                                category=KoopmanFitWarning)
+        model.fit(xs, us)
+    return model.stabilized(STABLE_RADIUS)

@@ -78,8 +78,8 @@ from koopenv.drivers.lifting import (
     PolynomialLifting,
 )
 
-__all__ = ["KoopmanDriverModel", "KoopmanFitWarning", "FORMAT_NAME", "FORMAT_VERSION",
-           "DEFAULT_PREVIEW_GRID_S", "spectral_radius", "preview_input",
+__all__ = ["KoopmanDriverModel", "KoopmanFitWarning", "clip_spectrum", "FORMAT_NAME",
+           "FORMAT_VERSION", "DEFAULT_PREVIEW_GRID_S", "spectral_radius", "preview_input",
            "rollout_scaled"]
 
 FORMAT_NAME = "koopenv.KoopmanDriverModel"
@@ -162,6 +162,35 @@ def _least_squares(z: np.ndarray, y: np.ndarray, rcond: float | None):
         return theta, len(sv), sv
     theta, _, rank, sv = np.linalg.lstsq(z, y, rcond=rcond)
     return theta, int(rank), sv
+
+
+def clip_spectrum(a: np.ndarray, rho_max) -> tuple[np.ndarray, np.ndarray]:
+    """Scale the eigenvalues of ``a`` whose modulus exceeds ``rho_max`` onto that radius.
+
+    ``a = V diag(w) V^-1`` becomes ``V diag(w') V^-1`` with ``w' = w rho_max / |w|`` where
+    ``|w| > rho_max``: the smallest change of the spectrum that makes the operator stable,
+    every other mode unchanged (conjugate pairs stay pairs, so the result is real). A matrix
+    whose eigenvectors are too ill-conditioned for that is returned unchanged and not ok;
+    one already within the cap is returned unchanged and ok.
+
+    :param a: ``(..., n, n)`` square matrices.
+    :param rho_max: cap on the spectral radius, scalar or broadcastable to ``a.shape[:-2]``.
+    :return: ``(clipped, ok)``; ``ok`` is True where the result's radius is within the cap.
+    """
+    a = np.asarray(a, dtype=float)
+    cap = np.broadcast_to(np.asarray(rho_max, dtype=float), a.shape[:-2])
+    w, v = np.linalg.eig(a)
+    r = np.abs(w)
+    w_clip = np.where(r > cap[..., None], w * (cap[..., None] / np.maximum(r, 1e-300)), w)
+    usable = np.linalg.cond(v) < 1e8
+    v = np.where(usable[..., None, None], v, np.eye(a.shape[-1]))
+    # V diag(w') V^-1 as the solution of V^T X = (V diag(w'))^T, without an explicit inverse
+    out = np.swapaxes(np.real(np.linalg.solve(np.swapaxes(v, -1, -2),
+                                              np.swapaxes(v * w_clip[..., None, :], -1, -2))),
+                      -1, -2)
+    needed = np.any(r > cap[..., None], axis=-1)
+    clipped = needed & usable & (spectral_radius(out) <= cap + 1e-9)
+    return np.where(clipped[..., None, None], out, a), ~needed | clipped
 
 
 def preview_input(u: np.ndarray, steps: int) -> np.ndarray:
@@ -439,6 +468,29 @@ class KoopmanDriverModel:
         """
         model = cls(**params)
         model._set_theta(theta_scaled, preview_steps)
+        return model
+
+    def stabilized(self, rho_max: float = 1.0) -> KoopmanDriverModel:
+        """This model with its unstable modes' eigenvalues scaled onto ``rho_max``
+        (:func:`clip_spectrum`); ``self`` if it is already within it.
+
+        :param rho_max: largest admissible spectral radius of ``A`` (polynomial part).
+        """
+        self._require_fitted()
+        n_poly = self.lifting.n_poly
+        if self.spectral_radius_ <= rho_max:
+            return self
+        a_poly, ok = clip_spectrum(self._theta[:, :n_poly], rho_max)
+        if not ok:
+            raise ValueError(f"cannot stabilise the operator (spectral radius "
+                             f"{self.spectral_radius_:.6f}): ill-conditioned eigenvectors")
+        theta = self._theta.copy()
+        theta[:, :n_poly] = a_poly
+        model = type(self).from_operator(theta, self.preview_steps_, **self.get_params())
+        for name, value in vars(self).items():  # keep the fit's diagnostics
+            if name.endswith("_") and not hasattr(model, name):
+                setattr(model, name, value)
+        model.stabilized_from_ = self.spectral_radius_
         return model
 
     def _require_fitted(self) -> None:

@@ -108,6 +108,7 @@ import numpy as np
 from koopenv.drivers.koopman import (
     STABILITY_TOL,
     KoopmanDriverModel,
+    clip_spectrum,
     preview_input,
     rollout_scaled,
     spectral_radius,
@@ -315,13 +316,9 @@ class RLSKoopman:
         return spectral_radius(a_poly) <= 1.0 + STABILITY_TOL
 
     def _clip_unstable(self, cands: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Scale the eigenvalues of unstable candidates' ``A`` onto the cap radius.
-
-        ``A = V diag(w) V^-1`` becomes ``V diag(w') V^-1`` with ``w' = w rho_cap / |w|`` where
-        ``|w| > rho_cap`` (conjugate pairs stay pairs, so the result is real): the smallest
-        change of the spectrum that makes the operator stable, leaving every stable mode as
-        the data estimated it. A candidate whose eigenvectors are too ill-conditioned for
-        that, or that is still unstable afterwards, stays rejected.
+        """Scale the unstable candidates' eigenvalues onto the cap radius
+        (:func:`koopenv.drivers.koopman.clip_spectrum`); a candidate that cannot be clipped
+        stays rejected.
 
         :return: candidates with the clipped ones replaced, and which are now usable.
         """
@@ -329,21 +326,12 @@ class RLSKoopman:
         if not bad.any():
             return cands, ok
         n = self.n_out
-        a = np.swapaxes(cands[bad][..., :n, :], -1, -2)  # (n_bad, n, n)
-        cap = np.broadcast_to(self.rho_cap, ok.shape)[bad][:, None]
-        w, v = np.linalg.eig(a)
-        r = np.abs(w)
-        w_clip = np.where(r > cap, w * (cap / np.maximum(r, 1e-300)), w)
-        usable = np.linalg.cond(v) < 1e8
-        v_safe = np.where(usable[:, None, None], v, np.eye(n))
-        a_new = np.real(np.linalg.solve(np.swapaxes(v_safe, -1, -2),
-                                        np.swapaxes(v_safe * w_clip[:, None, :], -1, -2)))
-        a_new = np.swapaxes(a_new, -1, -2)  # V diag(w') V^-1, solved without an inverse
-        usable &= spectral_radius(a_new) <= cap[:, 0] + 1e-9
+        cap = np.broadcast_to(self.rho_cap, ok.shape)[bad]
+        a_new, usable = clip_spectrum(np.swapaxes(cands[bad][..., :n, :], -1, -2), cap)
         fixed = cands[bad].copy()
         fixed[..., :n, :] = np.swapaxes(a_new, -1, -2)
         out = cands.copy()
-        out[bad] = np.where(usable[:, None, None], fixed, cands[bad])
+        out[bad] = fixed
         ok = ok.copy()
         ok[bad] = usable
         return out, ok
@@ -425,8 +413,8 @@ class RLSKoopman:
         n_blocks, rest = divmod(z.shape[1], self.block_size)
         used = n_blocks * self.block_size
         if self.mode == "block":
-            zb = z[:, :used].reshape(self.n_drivers, n_blocks, self.block_size, -1)
-            yb = y[:, :used].reshape(self.n_drivers, n_blocks, self.block_size, -1)
+            zb = z[:, :used].reshape(self.n_drivers, n_blocks, self.block_size, self.n_reg)
+            yb = y[:, :used].reshape(self.n_drivers, n_blocks, self.block_size, self.n_out)
             cands = self._block_steps(zb, yb)
         else:
             cands = self._sample_trajectory(z[:, offset:], y[:, offset:], offset, n_blocks)

@@ -71,3 +71,14 @@ def test_bad_inputs_are_errors(study, route):
         study_trajectories(study, [1, 99], route=route)
     with pytest.raises(ValueError, match="route"):
         advisory_segments(study[1], None)
+
+
+def test_study_models_are_stabilised(study, route):
+    """Driver 11's own data fit a mode just outside the unit circle; the seated model not."""
+    from koopenv.data.fitting import STABLE_RADIUS
+
+    raw = fit_study_model(study, [11], preview_s=1.5, route=route, stabilize=False)
+    assert raw.spectral_radius_ > 1.0
+    seated = fit_study_model(study, [11], preview_s=1.5, route=route)
+    assert seated.spectral_radius_ <= STABLE_RADIUS + 1e-12
+    assert seated.stabilized_from_ == pytest.approx(raw.spectral_radius_)

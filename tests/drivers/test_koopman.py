@@ -260,3 +260,34 @@ def test_simulate_rejects_bad_shapes(model):
 
 def test_lifting_is_consistent(model):
     assert model.lifting == PolynomialLifting(3, False, 35.0, 1e4)
+
+
+def test_clip_spectrum_moves_only_the_unstable_modes():
+    from koopenv.drivers.koopman import clip_spectrum
+
+    rng = np.random.default_rng(4)
+    v = rng.normal(size=(4, 4))
+    w = np.array([1.02, 0.5, 0.9, -1.1])
+    a = v @ np.diag(w) @ np.linalg.inv(v)
+    clipped, ok = clip_spectrum(a, 0.99)
+    assert ok
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(clipped).real),
+                               np.sort([0.99, 0.5, 0.9, -0.99]), atol=1e-9)
+    same, ok = clip_spectrum(a, 2.0)
+    assert ok and np.array_equal(same, a)
+
+
+def test_stabilized_model_keeps_stable_modes_and_predictions_stay_bounded():
+    a = np.array([[1.001, 0.0], [0.0, 0.9]])
+    b = np.array([0.0, 1.0])
+    theta = np.c_[a, b]  # degree 1: observables [v, F], rows [A_s B_s]
+    model = KoopmanDriverModel.from_operator(theta, degree=1)
+    assert model.spectral_radius_ > 1
+    stable = model.stabilized(0.999)
+    assert stable.spectral_radius_ == pytest.approx(0.999)
+    np.testing.assert_allclose(np.sort(np.abs(np.linalg.eigvals(stable.A_scaled_))),
+                               [0.9, 0.999])
+    run = stable.simulate(np.array([1.0, 0.0]), np.zeros(20000))
+    assert np.abs(run).max() <= 1.0 + 1e-12
+    assert stable.stabilized_from_ == pytest.approx(1.001)
+    assert model.stabilized(1.5) is model

@@ -225,3 +225,13 @@ def test_bad_arguments(offline):
         batched.update(np.zeros(2), 1.0, np.zeros(2))
     with pytest.raises(ValueError, match="batched"):
         _ = batched.model
+
+
+def test_a_piece_shorter_than_one_block_is_buffered(offline, data):
+    """The end of a route feeds fewer samples than a block: they wait for the next one."""
+    x, u = data
+    rls = RLSKoopman(offline, forgetting=0.9)
+    assert rls.update_trajectory(x[2][:11], u[2][:11]) is None  # 10 pairs < 40
+    assert rls.n_refreshes == 0 and rls.n_samples == 10
+    rls.update_trajectory(x[2][10:51], u[2][10:51])  # 40 more: one block complete
+    assert rls.n_refreshes == 1
