@@ -1,0 +1,280 @@
+r"""Evaluation machinery shared by every advisor: envs, rollouts, metrics, the perfect follower.
+
+One episode of an advisor with one driver in the seat is a Gymnasium rollout of
+``koopenv/SpeedAdvisory-v0`` (:func:`run_episode`); all advisors of a comparison see the same
+episode seeds, hence the same signal phases. Metrics (:func:`episode_metrics`) come from the
+env's final ``info``:
+
+* ``J`` -- the env's DP cost of the trip, ``sum_k [gamma m_eqf,k / mdot_norm + (1 - gamma)
+  T_k]`` over all periods (``info["cost"]``), i.e. the undiscounted return without the
+  penalties; ``penalties`` the red-light, stop-sign and speeding terms, so
+  ``return = -(J + penalties)``;
+* ``fuel_g``, ``battery_kwh`` (net out of the battery terminals), ``eq_fuel_g`` (the ECMS
+  equivalent fuel with the DP's equivalence factor), ``mpge`` (EPA: 33.7 kWh per gallon
+  equivalent, fuel at the vehicle's density), ``trip_time_s``, ``finished``;
+* ``compliance_rmse_mph`` -- RMS over decision periods of ``v(t_k+1) - v_adv,k``, the speed at
+  the end of each period against what was shown during it;
+* ``red_light``, ``stop_sign`` (counts), ``violations`` (their sum), ``speeding_m``
+  (``int max(v - v_lim - tol, 0) dt`` [m]).
+
+The perfect follower
+--------------------
+``perfect`` is the vehicle tracking the DP profile exactly: :class:`PerfectFollower` in the
+seat (the advisory is ignored) commands the force that puts the car on ``v_dp(s)`` at the
+next sample, within the DP's own acceleration bounds, and the env prices the trip with the
+same reward terms as every advisor. It is *not* the DP's own ``J``
+(:func:`dp_reference_cost`, ``evaluate_profile_cost`` on the profile): the DP's (v, SoC)
+programme cannot know signal phases, so its J contains no red-light waits, while the
+follower in the env must stop at red lights (the stop guard) and re-accelerate; it is
+priced at 40 Hz with per-sample ECMS instead of 2 m steps. Hence
+
+    J_perfect(env) = J_DP + (cost of the signal waits and re-accelerations of that seed)
+                     + (pricing differences, < 1 %),
+
+and ``J_perfect`` is the lower bound of what *advice along the DP profile* can achieve with a
+driver who obeys the lights -- the reference of the "gap closed" target. It is not a bound
+on advice that times the lights better than the DP profile does, so an advisor may beat it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+
+import koopenv  # noqa: F401  (registers koopenv/SpeedAdvisory-v0)
+from koopenv.advisory import DPConfig, evaluate_profile_cost
+from koopenv.envs import models
+from koopenv.route import Route
+from koopenv.vehicle import PACIFICA_HYBRID, grade_force_n, road_load_force_n
+from koopenv.vehicle.params import KWH_PER_GALLON_EQUIVALENT, LITRES_PER_US_GALLON
+
+ENV_ID = "koopenv/SpeedAdvisory-v0"
+"""The environment every rollout runs."""
+MPS_PER_MPH = 0.44704
+"""Metres per second in one mile per hour [m/s / mph] (exact, by definition of the mile)."""
+METRES_PER_MILE = 1609.344
+"""Metres in a statute mile [m] (exact)."""
+
+LAUNCH_SPEED_MPS = 2.0
+"""Least speed of the perfect follower's look-ahead [m/s]: at rest on a stop line the DP
+profile reads 0 there, and a look-ahead of ``v dt`` would never start the car."""
+
+LAUNCH_LOOKAHEAD_M = 3.0
+"""Look-ahead of the perfect follower when slow [m] (past the profile's zero at a stop)."""
+
+METRIC_COLUMNS = ("J", "penalties", "return", "fuel_g", "battery_kwh", "eq_fuel_g", "mpge",
+                  "trip_time_s", "finished", "compliance_rmse_mph", "violations", "red_light",
+                  "stop_sign", "speeding_m")
+"""Per-episode metrics, in the order of the results table."""
+
+
+def driver_spec(driver: str | int) -> str:
+    """Seat specification from a short form: ``18`` -> ``"koopman:18"``, others as given."""
+    text = str(driver)
+    return f"koopman:{text}" if text.isdigit() else text
+
+
+def driver_id(spec: str) -> int | None:
+    """Study driver id of a seat specification (None for population, IDM, objects)."""
+    tail = str(spec).rpartition(":")[2]
+    return int(tail) if tail.isdigit() else None
+
+
+def make_env(advisor: Any, driver: Any, **config: Any) -> gym.Env:
+    """The single env an advisor runs in: its ``action_mode`` and, if it asks, the online
+    model; MPC-style advisors (with ``bind``) are bound to it.
+
+    :param advisor: object with ``predict`` (and optionally ``action_mode``, ``online_model``,
+        ``bind``)
+    :param driver: seat specification or driver object
+    :param config: further :class:`koopenv.envs.config.EnvConfig` fields
+    """
+    kw = {"action_mode": getattr(advisor, "action_mode", "offset")}
+    if getattr(advisor, "online_model", False):
+        kw["online_model"] = True
+    kw.update(config)
+    env = gym.make(ENV_ID, driver=driver, **kw)
+    if hasattr(advisor, "bind"):
+        advisor.bind(env)
+    return env
+
+
+@dataclasses.dataclass
+class Episode:
+    """One rollout: its metrics and, if recorded, its trace along the route."""
+
+    metrics: dict[str, float]
+    """Per-episode metrics (see the module docstring)."""
+    trace: dict[str, np.ndarray] | None = None
+    """``t_s, s_m, v_mps, v_adv_mps, limit_mps`` at each decision (when recorded)."""
+
+
+def run_episode(advisor: Any, env: gym.Env, seed: int, *, record: bool = False) -> Episode:
+    """Roll one episode of ``advisor`` in ``env`` from ``env.reset(seed=seed)``.
+
+    :param advisor: object with SB3's ``predict(obs, deterministic=True)``
+    :param env: the env (from :func:`make_env`)
+    :param seed: episode seed (signal phases, population draw)
+    :param record: keep the trace for figures
+    """
+    obs, info = env.reset(seed=seed)
+    gaps = []
+    rows = [(info["elapsed_s"], info["position_m"], info["speed_mps"], info["advisory_mps"])]
+    ret = 0.0
+    while True:
+        action, _ = advisor.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, info = env.step(action)
+        ret += reward
+        gaps.append(info["speed_mps"] - info["advisory_mps"])
+        if record:
+            rows.append((info["elapsed_s"], info["position_m"], info["speed_mps"],
+                         info["advisory_mps"]))
+        if terminated or truncated:
+            break
+    metrics = episode_metrics(info, np.asarray(gaps), ret, finished=bool(terminated))
+    trace = None
+    if record:
+        arr = np.asarray(rows)
+        route = env.unwrapped.fleet.route
+        trace = {"t_s": arr[:, 0], "s_m": arr[:, 1], "v_mps": arr[:, 2], "v_adv_mps": arr[:, 3],
+                 "limit_mps": np.asarray(route.speed_limit_at(np.minimum(arr[:, 1],
+                                                                         route.length_m)))}
+    return Episode(metrics, trace)
+
+
+def episode_metrics(info: dict, gaps_mps: np.ndarray, episode_return: float,
+                    finished: bool) -> dict[str, float]:
+    """Metrics of a finished rollout from its last ``info`` (see the module docstring).
+
+    :param info: the last step's info
+    :param gaps_mps: speed at the end of each period minus the advisory shown during it [m/s]
+    :param episode_return: undiscounted return
+    :param finished: the episode terminated at the end of the route
+    """
+    veh = PACIFICA_HYBRID
+    viol = info["violations"]
+    gallons = (info["fuel_g"] / 1000.0 / veh.fuel_density_kg_per_l / LITRES_PER_US_GALLON
+               + info["battery_kwh"] / KWH_PER_GALLON_EQUIVALENT)
+    miles = info["position_m"] / METRES_PER_MILE
+    rms = float(np.sqrt(np.mean(np.square(gaps_mps)))) if gaps_mps.size else 0.0
+    return {
+        "J": info["cost"], "penalties": -episode_return - info["cost"],
+        "return": episode_return, "fuel_g": info["fuel_g"], "battery_kwh": info["battery_kwh"],
+        "eq_fuel_g": info["eqf_g"], "mpge": miles / gallons if gallons > 0 else math.inf,
+        "trip_time_s": info["elapsed_s"], "finished": float(finished),
+        "compliance_rmse_mph": rms / MPS_PER_MPH,
+        "violations": float(viol["red_light"] + viol["stop_sign"]),
+        "red_light": float(viol["red_light"]), "stop_sign": float(viol["stop_sign"]),
+        "speeding_m": viol["speeding_excess_m"],
+    }
+
+
+class PerfectFollower:
+    """A driver who puts the car exactly on the DP profile (the batched driver interface).
+
+    Each 40 Hz sample it commands ``F = m_eff a + F_rl(v) + m g sin(theta)`` with
+    ``a = clip((v_dp(s + max(v, v_0) dt) - v) / dt, a_min, a_max)``, the DP's acceleration
+    bounds, so the speed reaches the profile's at the next sample wherever the bounds allow
+    (``v_0 = LAUNCH_SPEED_MPS``). Slower than ``v_0`` it aims at the larger of that and
+    ``v_dp(s + LAUNCH_LOOKAHEAD_M)``: the profile is 0 at a stop sign, and a car released
+    by the stop guard just short of the line would otherwise creep towards that zero
+    forever (the guard, not the follower, makes it stop and dwell). The
+    advisory is ignored; the env's stop guard still stops it at red lights.
+
+    :param profile: object with ``speed_at(s)`` (default: the env's DP profile)
+    :param dt: sample time [s]
+    """
+
+    def __init__(self, profile: Any = None, dt: float = 0.025) -> None:
+        self.profile = profile if profile is not None else models.dp_profile(Route.default())
+        self.dt = dt
+        dp = DPConfig()
+        self.a_min, self.a_max = dp.a_min_mps2, dp.a_max_mps2
+
+    def reset(self, v0_mps: Any, f0_n: Any, *, rng: Any = None) -> None:
+        """Nothing to reset: the follower has no state."""
+
+    def step(self, v_adv_mps: Any, road: Any) -> np.ndarray:
+        """Force command [N] for the next sample (``v_adv_mps`` is ignored)."""
+        v = np.asarray(road.v_mps, dtype=float)
+        look = road.s_m + np.maximum(v, LAUNCH_SPEED_MPS) * self.dt
+        target = np.asarray(self.profile.speed_at(look), dtype=float)
+        ahead = np.asarray(self.profile.speed_at(road.s_m + LAUNCH_LOOKAHEAD_M), dtype=float)
+        target = np.where(v < LAUNCH_SPEED_MPS, np.maximum(target, ahead), target)
+        a = np.clip((target - v) / self.dt, self.a_min, self.a_max)
+        veh = PACIFICA_HYBRID
+        return (veh.m_eff_kg * a + road_load_force_n(v, veh)
+                + grade_force_n(np.asarray(road.grade, dtype=float), veh))
+
+
+def dp_reference_cost(route: Route | None = None, soc0: float = 0.40,
+                      gamma: float = 0.5) -> dict[str, float]:
+    """The DP profile's own price (no signals): ``J``, trip time, fuel, battery, eq. fuel."""
+    route = models.resolve_route(route)
+    prof = models.dp_profile(route, soc0, gamma)
+    c = evaluate_profile_cost(route, prof.s, prof.v, gamma=gamma, soc0=soc0)
+    return {"J": c.J, "trip_time_s": c.trip_time_s, "fuel_g": c.fuel_g,
+            "battery_kwh": c.battery_kwh, "eq_fuel_g": c.eq_fuel_g}
+
+
+AdvisorFactory = Callable[[str], Any]
+"""Builds an advisor for a seat specification (policies may differ per driver)."""
+
+
+def evaluate(advisors: dict[str, AdvisorFactory], drivers: Sequence[str], episodes: int, *,
+             seed: int = 0, perfect: bool = True, record_driver: str | None = None,
+             progress: bool = True, **config: Any) -> tuple[pd.DataFrame, dict]:
+    """Every advisor with every driver for ``episodes`` seeds (``seed .. seed + episodes - 1``).
+
+    :param advisors: name -> factory(seat spec) -> advisor
+    :param drivers: seat specifications
+    :param episodes: episodes per advisor and driver
+    :param seed: first episode seed
+    :param perfect: add the perfect follower (advisor ``perfect``) for each driver
+    :param record_driver: keep the first episode's trace of this driver for every advisor
+    :param progress: tqdm bar over rollouts
+    :param config: further env configuration
+    :return: per-episode rows (advisor, driver, episode, seed, metrics...) and the traces
+        ``{advisor: trace}`` of ``record_driver``
+    """
+    from tqdm.auto import tqdm
+
+    jobs = [(name, drv) for drv in drivers for name in advisors]
+    if perfect:
+        jobs += [("perfect", drv) for drv in drivers]
+    rows, traces = [], {}
+    bar = tqdm(total=len(jobs) * episodes, desc="rollouts", disable=not progress)
+    for name, drv in jobs:
+        if name == "perfect":
+            from agents.baselines import DPAdvisor
+
+            advisor, env = DPAdvisor(), make_env(DPAdvisor(), PerfectFollower(), **config)
+        else:
+            advisor = advisors[name](drv)
+            env = make_env(advisor, drv, **config)
+        for e in range(episodes):
+            bar.set_postfix_str(f"{name} @ {drv}")
+            ep = run_episode(advisor, env, seed + e, record=(drv == record_driver and e == 0))
+            rows.append({"advisor": name, "driver": drv, "episode": e, "seed": seed + e,
+                         **ep.metrics})
+            if ep.trace is not None:
+                traces[name] = ep.trace
+            bar.update()
+        env.close()
+    bar.close()
+    return pd.DataFrame(rows), traces
+
+
+def summarise(per_episode: pd.DataFrame) -> pd.DataFrame:
+    """Means over episodes, one row per advisor and driver (in first-seen order)."""
+    cols = [c for c in METRIC_COLUMNS if c in per_episode]
+    out = per_episode.groupby(["advisor", "driver"], sort=False)[cols].mean().reset_index()
+    out.insert(2, "episodes", per_episode.groupby(["advisor", "driver"], sort=False)
+               .size().to_numpy())
+    return out

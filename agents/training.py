@@ -1,0 +1,429 @@
+"""Training of learned advisors: SB3 PPO (default) or SAC on the batched speed-advisory env.
+
+The env is :class:`koopenv.envs.sb3.SB3SpeedAdvisoryVecEnv` (one array step for all its
+episodes). A *personalised* policy trains with one study driver's Koopman model in every seat
+(``driver="koopman:18"``); the *population* policy with the study drivers except the held-out
+ones (:data:`HELD_OUT_DRIVERS`), spread round-robin over the envs by
+:class:`MultiDriverVecEnv` (``koopman:population`` would seat all 18, the held-out included).
+
+Reward shaping. The env's reward is the DP stage cost per period, about 0.5 per second at
+rest and about 1 per second cruising, and the trip's value lies in *finishing* (the costs
+stop). Discounted with ``gamma = 0.99`` (a 100 s horizon on a ~700 s trip) standing still
+looks cheaper than driving, and an unshaped PPO policy learns to stop the car (measured: the
+80k-step trial parked driver 18 until the time limit). Training therefore adds the
+progress term ``Phi(s') - Phi(s) = C_dp(s) - C_dp(s')`` with ``C_dp(s)`` the DP profile's
+cost-to-go from position ``s``, so every metre of progress is paid for at the DP's price as
+it is driven (:class:`DPProgressShaping`). Over a finished trip the term telescopes to the
+constant ``C_dp(0)``, so the undiscounted objective -- the trip's J -- and its optimal
+policy are unchanged (a potential-based shaping, Ng, Harada and Russell, ICML 1999). The
+discounted form ``gamma Phi(s') - Phi(s)`` was tried first and is wrong here: it contains
+``(1 - gamma) C_dp(s')``, about 2.7 per step at ``gamma = 0.995``, which pays for staying far
+from the goal (the 80k-step trial with it slowed driver 18 from 724 s to 908 s).
+Evaluation always uses the env's own reward and ``J``.
+
+Runs are resumable: :class:`~stable_baselines3.common.callbacks.CheckpointCallback` writes
+``<out>/checkpoints/<algo>_<steps>_steps.zip`` every ``checkpoint_every`` timesteps (with the
+replay buffer for SAC), and ``resume=True`` continues from the newest one, so an interrupted
+run loses at most one interval. Logs: CSV under ``<out>/logs`` always, TensorBoard event files
+under ``<out>/tb`` when the ``tensorboard`` package is installed. Progress: a tqdm bar
+(:class:`TqdmCallback`; SB3's own bar needs ``rich``). Artefacts are SB3 zips (SB3's format:
+PyTorch weights plus a JSON description) and ``<out>/settings.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
+
+from koopenv.envs.sb3 import SB3SpeedAdvisoryVecEnv
+
+ALGOS = ("ppo", "sac")
+"""Supported algorithms."""
+HELD_OUT_DRIVERS = (17, 18)
+"""Study drivers the population policy never sees in training (its evaluation drivers)."""
+POLICY_DIR = Path(__file__).resolve().parent / "policies"
+"""Where the shipped policies live."""
+SHIPPED_POLICIES = {"personalised_18": POLICY_DIR / "ppo_driver18.zip",
+                    "population": POLICY_DIR / "ppo_population.zip"}
+"""The shipped PPO policies (see :func:`shipped_policy`)."""
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Settings of one training run (``scripts/train_advisor.py`` exposes every field)."""
+
+    driver: str = "koopman:18"
+    """Who sits in the seat: ``"koopman:<id>"`` or ``<id>`` (personalised), ``"population"``
+    (study drivers 1..18 except :data:`HELD_OUT_DRIVERS`) or a comma list of ids."""
+    algo: str = "ppo"
+    """``"ppo"`` (default) or ``"sac"``."""
+    timesteps: int = 300_000
+    """Total environment steps (decision periods) to train for [-]."""
+    seed: int = 0
+    """Seed of the policy initialisation and of the episodes."""
+    n_envs: int = 16
+    """Episodes stepped together in the batched env [-]."""
+    checkpoint_every: int = 50_000
+    """Timesteps between checkpoints [-]."""
+    resume: bool = False
+    """Continue from the newest checkpoint in ``out`` (fresh run if there is none)."""
+    out: str = "runs/ppo_driver18"
+    """Output folder: checkpoints, logs, settings, the final policy."""
+    learning_rate: float = 3e-4
+    """Adam step size [-]."""
+    n_steps: int = 128
+    """PPO: steps per env between updates [-] (rollout = ``n_steps * n_envs``)."""
+    batch_size: int = 256
+    """Minibatch size [-]."""
+    n_epochs: int = 5
+    """PPO: passes over each rollout [-]."""
+    gamma: float = 0.995
+    """Discount factor per decision period [-] (a 200 s horizon on a ~700 s trip)."""
+    shaping: bool = True
+    """Add the DP cost-to-go progress shaping (see the module docstring)."""
+    log_std_init: float = -1.0
+    """Initial log standard deviation of the Gaussian policy [-] (std 0.37 of the action
+    range: enough to explore offsets, not so much that the advice jitters)."""
+    torch_threads: int = 1
+    """Torch CPU threads (the machine is shared) [-]."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"TrainSettings.algo: {self.algo!r} is not one of {ALGOS}")
+        for name in ("timesteps", "n_envs", "checkpoint_every", "n_steps", "batch_size",
+                     "n_epochs", "torch_threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"TrainSettings.{name}: must be >= 1")
+        seat_ids(self.driver)  # validates
+
+
+def seat_ids(driver: str) -> list[int] | None:
+    """Study ids of a population setting, or None for a single seat specification.
+
+    :raises ValueError: on an id outside 1..18
+    """
+    text = str(driver).strip()
+    if text == "population":
+        return [i for i in range(1, 19) if i not in HELD_OUT_DRIVERS]
+    if "," in text:
+        ids = [int(x) for x in text.split(",") if x.strip()]
+        bad = [i for i in ids if not 1 <= i <= 18]
+        if bad:
+            raise ValueError(f"driver ids {bad} are not study drivers (1..18)")
+        return ids
+    return None
+
+
+def seat_spec(driver: str) -> str:
+    """``"18"`` -> ``"koopman:18"``; other single specifications unchanged."""
+    text = str(driver).strip()
+    return f"koopman:{text}" if text.isdigit() else text
+
+
+class MultiDriverVecEnv(VecEnv):
+    """Several batched envs, each with its own seat, as one SB3 ``VecEnv``.
+
+    :param parts: the envs; env indices run through them in order
+    """
+
+    def __init__(self, parts: list[VecEnv]) -> None:
+        self.parts = parts
+        self._sizes = [p.num_envs for p in parts]
+        self._bounds = np.cumsum([0] + self._sizes)
+        self.render_mode = None
+        super().__init__(int(sum(self._sizes)), parts[0].observation_space,
+                         parts[0].action_space)
+
+    def reset(self):
+        obs = np.concatenate([p.reset() for p in self.parts])
+        self.reset_infos = [i for p in self.parts for i in p.reset_infos]
+        return obs
+
+    def seed(self, seed: int | None = None):
+        return [s for j, p in enumerate(self.parts)
+                for s in p.seed(None if seed is None else seed + int(self._bounds[j]))]
+
+    def step_async(self, actions: np.ndarray) -> None:
+        for j, p in enumerate(self.parts):
+            p.step_async(actions[self._bounds[j]:self._bounds[j + 1]])
+
+    def step_wait(self):
+        outs = [p.step_wait() for p in self.parts]
+        return (np.concatenate([o[0] for o in outs]), np.concatenate([o[1] for o in outs]),
+                np.concatenate([o[2] for o in outs]), [i for o in outs for i in o[3]])
+
+    def close(self) -> None:
+        for p in self.parts:
+            p.close()
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        return [getattr(self, method_name)(*args, **kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+class DPProgressShaping(VecEnvWrapper):
+    """Adds the progress term ``Phi(s') - Phi(s)``, ``Phi(s) = -C_dp(s)``, to every reward.
+
+    ``C_dp(s)`` is the DP profile's cost-to-go from ``s`` (:func:`dp_cost_to_go`), read at
+    the observed position (observation 0 times the route length); at an episode's end the
+    terminal observation's position is used, and the next episode starts from its own.
+
+    :param venv: the SpeedAdvisory VecEnv (observation 0 = position / route length)
+    :param config: ``route``, ``soc0``, ``gamma`` (the cost's) of the env
+    """
+
+    def __init__(self, venv: VecEnv, **config: Any) -> None:
+        super().__init__(venv)
+        self.s_grid, self.ctg = dp_cost_to_go(**config)
+        self.length = float(self.s_grid[-1])
+        self.phi = np.zeros(venv.num_envs)
+
+    def potential(self, obs: np.ndarray) -> np.ndarray:
+        """``Phi = -C_dp(position)`` for a batch of observations."""
+        return -np.interp(np.asarray(obs)[:, 0] * self.length, self.s_grid, self.ctg)
+
+    def reset(self) -> np.ndarray:
+        obs = self.venv.reset()
+        self.phi = self.potential(obs)
+        return obs
+
+    def step_wait(self):
+        obs, rew, done, infos = self.venv.step_wait()
+        last = obs.copy()
+        for i in np.flatnonzero(done):
+            last[i] = infos[i]["terminal_observation"]
+        phi_new = self.potential(last)
+        shaped = rew + (phi_new - self.phi).astype(np.float32)
+        self.phi = np.where(done, self.potential(obs), phi_new)
+        return obs, shaped, done, infos
+
+
+def dp_cost_to_go(route: Any = None, soc0: float = 0.40, gamma: float = 0.5,
+                  **_: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The DP profile's cost-to-go ``C_dp(s)`` on its grid: ``(s, C)`` (``C[-1] = 0``).
+
+    Priced by :func:`koopenv.advisory.evaluate_profile_cost` (the DP's stage cost).
+    """
+    from koopenv.advisory import evaluate_profile_cost
+    from koopenv.envs import models
+
+    route = models.resolve_route(route)
+    prof = models.dp_profile(route, soc0, gamma)
+    priced = evaluate_profile_cost(route, prof.s, prof.v, gamma=gamma, soc0=soc0)
+    cum = np.concatenate(([0.0], np.cumsum(priced.stage)))
+    return np.asarray(prof.s, dtype=float), cum[-1] - cum
+
+
+def make_vec_env(driver: str, n_envs: int, seed: int, **config: Any) -> VecEnv:
+    """The training env: one batched env, or one per driver for a population.
+
+    :param driver: see :attr:`TrainSettings.driver`
+    :param n_envs: total number of episodes stepped together
+    :param seed: env ``i`` is seeded ``seed + i``
+    :param config: further env configuration
+    """
+    ids = seat_ids(driver)
+    if ids is None:
+        venv: VecEnv = SB3SpeedAdvisoryVecEnv(n_envs, driver=seat_spec(driver), **config)
+    else:
+        counts = [len(range(j, n_envs, len(ids))) for j in range(len(ids))]
+        venv = MultiDriverVecEnv([SB3SpeedAdvisoryVecEnv(c, driver=f"koopman:{i}", **config)
+                                  for i, c in zip(ids, counts, strict=True) if c > 0])
+    venv.seed(seed)
+    return VecMonitor(venv)
+
+
+class TqdmCallback(BaseCallback):
+    """A tqdm bar over timesteps, with the mean episode return (SB3's bar needs ``rich``)."""
+
+    def __init__(self, total: int) -> None:
+        super().__init__()
+        self.total = total
+        self.bar = None
+
+    def _on_training_start(self) -> None:
+        from tqdm.auto import tqdm
+
+        self.bar = tqdm(total=self.total, initial=self.model.num_timesteps, unit="step",
+                        desc="training")
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        buf = self.model.ep_info_buffer
+        if buf:
+            self.bar.set_postfix(ep_return=f"{np.mean([e['r'] for e in buf]):.1f}")
+        return True
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
+def latest_checkpoint(out: str | Path, algo: str) -> Path | None:
+    """Newest ``<algo>_<steps>_steps.zip`` under ``out/checkpoints`` (None if there is none)."""
+    folder = Path(out) / "checkpoints"
+    best, best_steps = None, -1
+    for path in folder.glob(f"{algo}_*_steps.zip"):
+        m = re.fullmatch(rf"{algo}_(\d+)_steps\.zip", path.name)
+        if m and int(m.group(1)) > best_steps:
+            best, best_steps = path, int(m.group(1))
+    return best
+
+
+def tensorboard_available() -> bool:
+    """Whether the ``tensorboard`` package is installed (SB3 needs it for TB logs)."""
+    import importlib.util
+
+    return importlib.util.find_spec("tensorboard") is not None
+
+
+def _algo_class(algo: str):
+    from stable_baselines3 import PPO, SAC
+
+    return {"ppo": PPO, "sac": SAC}[algo]
+
+
+def _new_model(st: TrainSettings, venv: VecEnv):
+    cls = _algo_class(st.algo)
+    policy_kwargs = {"log_std_init": st.log_std_init, "net_arch": [64, 64]}
+    common = {"learning_rate": st.learning_rate, "gamma": st.gamma, "seed": st.seed,
+              "device": "cpu", "verbose": 0, "batch_size": st.batch_size}
+    if st.algo == "ppo":
+        return cls("MlpPolicy", venv, n_steps=st.n_steps, n_epochs=st.n_epochs,
+                   policy_kwargs=policy_kwargs, **common)
+    return cls("MlpPolicy", venv, buffer_size=200_000, learning_starts=1000,
+               policy_kwargs=policy_kwargs, **common)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a training run produced."""
+
+    policy_path: Path
+    """The final policy (SB3 zip)."""
+    timesteps: int
+    """Timesteps trained in total (over all resumed runs)."""
+    wall_s: float
+    """Wall time of this run [s]."""
+    timesteps_per_s: float
+    """Throughput of this run [steps/s]."""
+    resumed_from: Path | None
+    """The checkpoint this run continued from."""
+
+
+def train(st: TrainSettings, **env_config: Any) -> TrainResult:
+    """Train (or resume) one advisor policy; see the module docstring.
+
+    :param st: settings
+    :param env_config: further env configuration (e.g. ``max_time_s`` in tests)
+    """
+    import torch
+    from stable_baselines3.common.logger import configure
+
+    torch.set_num_threads(st.torch_threads)
+    out = Path(st.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "settings.json").write_text(json.dumps(
+        {"format_version": 1, "settings": dataclasses.asdict(st), "env_config": env_config},
+        indent=2, default=str))
+    ckpt = latest_checkpoint(out, st.algo) if st.resume else None
+    venv = make_vec_env(st.driver, st.n_envs, st.seed, **env_config)
+    if st.shaping:
+        venv = DPProgressShaping(venv, **{k: env_config[k] for k in ("route", "soc0", "gamma")
+                                    if k in env_config})
+    if ckpt is not None:
+        model = _algo_class(st.algo).load(ckpt, env=venv, device="cpu")
+        buffer = ckpt.with_name(ckpt.name.replace("_steps.zip", "_steps_replay_buffer.pkl")
+                                .replace(f"{st.algo}_", f"{st.algo}_replay_buffer_", 1))
+        if st.algo == "sac" and buffer.exists():
+            model.load_replay_buffer(buffer)
+        venv.seed(st.seed + model.num_timesteps)  # fresh episodes, not a replay of the first
+    else:
+        model = _new_model(st, venv)
+    formats = ["csv"] + (["tensorboard"] if tensorboard_available() else [])
+    logger = configure(str(out / "logs"), formats)
+    if "tensorboard" in formats:
+        logger = configure(str(out / "tb"), formats)
+    model.set_logger(logger)
+    every = max(st.checkpoint_every // venv.num_envs, 1)
+    callbacks: list[BaseCallback] = [CheckpointCallback(
+        every, str(out / "checkpoints"), name_prefix=st.algo,
+        save_replay_buffer=st.algo == "sac")]
+    if st.progress:
+        callbacks.append(TqdmCallback(st.timesteps))
+    remaining = max(st.timesteps - model.num_timesteps, 0)
+    t0 = time.perf_counter()
+    done0 = model.num_timesteps
+    if remaining > 0:
+        model.learn(remaining, callback=CallbackList(callbacks),
+                    reset_num_timesteps=ckpt is None)
+    wall = time.perf_counter() - t0
+    path = out / f"{st.algo}_final.zip"
+    model.save(path)
+    venv.close()
+    trained = model.num_timesteps - done0
+    return TrainResult(path, int(model.num_timesteps), wall,
+                       trained / wall if wall > 0 else float("nan"), ckpt)
+
+
+class PolicyAdvisor:
+    """A trained SB3 policy as an advisor (deterministic actions).
+
+    :param path: SB3 zip
+    :param name: label in results
+    """
+
+    action_mode = "offset"
+
+    def __init__(self, path: str | Path, name: str = "ppo") -> None:
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"policy {path} does not exist; train it with "
+                                    "scripts/train_advisor.py (see agents/policies/README.md)")
+        algo = "sac" if path.name.startswith("sac") else "ppo"
+        meta = _zip_algo(path)
+        self.model = _algo_class(meta or algo).load(path, device="cpu")
+        self.name = name
+        self.path = path
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        """SB3's ``predict``; deterministic by default."""
+        return self.model.predict(observation, state, episode_start, deterministic)
+
+
+def _zip_algo(path: Path) -> str | None:
+    """``"ppo"``/``"sac"`` from an SB3 zip's JSON ``data`` (its policy class), if readable."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            data = json.loads(z.read("data"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return None
+    text = json.dumps(data.get("policy_class", ""))
+    return "sac" if "sac" in text.lower() else "ppo"
+
+
+def shipped_policy(kind: str) -> PolicyAdvisor:
+    """A shipped PPO policy: ``"personalised_18"`` or ``"population"``."""
+    if kind not in SHIPPED_POLICIES:
+        raise ValueError(f"unknown shipped policy {kind!r}; valid: {sorted(SHIPPED_POLICIES)}")
+    return PolicyAdvisor(SHIPPED_POLICIES[kind], name=f"ppo_{kind}")
