@@ -335,7 +335,7 @@ def online_study(models, refs, study, split, s: Settings):
         timing.append({"model": f"{name}, speed-up"}
                       | {f"{h:g} s": f"{retrain_s / online[h].update_time_s:.0f}x"
                          for h in s.horizons_s})
-        timing.append({"model": f"{name}, refreshes (clipped)"}
+        timing.append({"model": f"{name}, refreshes (operators used that were clipped)"}
                       | {f"{h:g} s": f"{online[h].n_refreshes} ({online[h].n_rejected})"
                          for h in s.horizons_s})
         ablation += rls_ablation(name, m, x, u, start, stop, offline, s)

@@ -64,7 +64,10 @@ seen); only the operator that is *used* is guarded, in one of two ways:
   the data estimated it;
 * ``stability="reject"``: the last stable operator stays in use.
 
-``n_rejected`` counts the refreshes at which the guard acted. A driver model has a mode
+``n_rejected`` counts the refreshes at which the guard acted. With ``"clip"``, of the
+refreshes inside one :meth:`RLSKoopman.update_trajectory` call only the last one's operator is
+ever used, so only that one is guarded and counted (all of them with ``return_history``):
+the eigen-decomposition is most of an update's cost. A driver model has a mode
 within 1e-4 of the unit circle (speed integrates force, at 40 Hz): candidates estimated from
 10 s of data cross it often, and on the default study's driver 18 (515-630 s, lambda = 0.9)
 rejecting them kept the offline operator in use for 50-80 % of the refreshes, so that the
@@ -162,7 +165,8 @@ class RLSKoopman:
     :param stability: the adoption guard for a candidate whose ``A`` has spectral radius above
         the cap (the prior's radius, at most 1): ``"clip"`` (default) scales its unstable
         eigenvalues onto the cap and adopts the result; ``"reject"`` keeps the last adopted
-        operator. ``n_rejected`` counts the refreshes at which the guard acted.
+        operator. ``n_rejected`` counts the refreshes at which the guard acted (with
+        ``"clip"``: on the operators put to use, see the module docstring).
     """
 
     def __init__(self, model: KoopmanDriverModel | Sequence[KoopmanDriverModel],
@@ -542,6 +546,14 @@ class RLSKoopman:
         if n_ref == 0:
             empty = np.empty((0, *self.theta.shape)), np.empty((0, self.n_drivers), bool)
             return empty if history else None
+        if self.stability == "clip" and not history:
+            # only the last refresh's operator is ever put to use: guard that one alone
+            self.n_refreshes += n_ref
+            ok = self._stable(cands[-1:])
+            self.n_rejected += np.sum(~ok, axis=0)
+            last, ok = self._clip_unstable(cands[-1:], ok)
+            self.adopted_theta = np.where(ok[0][:, None, None], last[0], self.adopted_theta)
+            return None
         ok = self._stable(cands)  # (n_refresh, n_drivers)
         self.n_refreshes += n_ref
         self.n_rejected += np.sum(~ok, axis=0)
