@@ -13,6 +13,7 @@ env seeded ``seed + i``.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -22,7 +23,7 @@ from numpy.typing import NDArray
 from koopenv.advisory import DP_EQUIVALENCE_FACTOR
 from koopenv.envs import models
 from koopenv.envs.config import EnvConfig
-from koopenv.envs.physics import DT_S, period_energy, step_speed_scalar
+from koopenv.envs.physics import DT_S, SpeedStepper, period_energy
 from koopenv.envs.seats import (
     STOP_ZONE_M,
     STOPPED_MPS,
@@ -34,7 +35,8 @@ from koopenv.envs.seats import (
     make_seat,
     road_sensor,
 )
-from koopenv.vehicle import PACIFICA_HYBRID, grade_force_n, step_speed
+from koopenv.route.route import TURN_ZONE_HALF_M
+from koopenv.vehicle import PACIFICA_HYBRID, grade_force_n
 
 FloatArray = NDArray[np.float64]
 
@@ -78,6 +80,22 @@ class StepResult:
     terms: dict[str, FloatArray]
 
 
+def _light_phase(li: int, t_sig: float, n_lights: int, cycle: list[float], green: list[float],
+                 yellow: list[float], offset: list[float]) -> tuple[int, float]:
+    """:meth:`StopGuard.phase` of one car on Python floats: (phase, time to change [s])."""
+    if li >= n_lights:
+        return 0, math.inf
+    cyc = cycle[li]
+    tau = (t_sig - offset[li]) % cyc
+    if tau >= cyc:
+        tau -= cyc
+    g = green[li]
+    gy = g + yellow[li]
+    if tau < g:
+        return 0, g - tau
+    return (1, gy - tau) if tau < gy else (2, cyc - tau)
+
+
 class Fleet:
     """N speed-advisory episodes as arrays (see the module docstring).
 
@@ -109,6 +127,11 @@ class Fleet:
         self._grade_list = self._grade_tab.tolist()
         self._slope_list = self._grade_slope.tolist()
         self._limit_list = self._grid_limit.tolist()
+        self._mg = self.vehicle.mass_kg * self.vehicle.gravity_mps2
+        hill = np.flatnonzero((self._grade_tab != 0.0) | (self._grade_slope != 0.0))
+        self._hill_span = ((float(hill[0]) - 1.0, float(hill[-1]) + 2.0) if hill.size
+                           else (np.inf, -np.inf))
+        self._fg_min = min(0.0, float(np.min(grade_force_n(self._grade_tab, self.vehicle))))
         self.max_cycle = max([x.cycle_s for x in self.route.traffic_lights] + [1.0])
         self._build_seats()
         from koopenv.drivers.human import DRIVE_AXLE_WEIGHT_SHARE, TYRE_ROAD_FRICTION
@@ -125,7 +148,23 @@ class Fleet:
         if self.online:
             self.obs_low[len(OBS_NAMES) + 1] = -1.0
         self.obs_high = np.ones(self.obs_dim, dtype=np.float32)
+        self._obs_low_list = self.obs_low.astype(float).tolist()
+        self._obs_high_list = self.obs_high.astype(float).tolist()
+        self._preview_m = np.array(PREVIEW_DISTANCES_M)
         self.rngs: list[np.random.Generator | None] = [None] * n
+        self._stepper = SpeedStepper(n, self.vehicle)
+        self.guard_shortcut = True
+        """Skip the stop guard for cars it provably leaves alone in a period (off: the
+        reference per-sample guard everywhere; same results)."""
+        self._single_fast = (n == 1 and self.closed_form and not config.drift
+                             and not config.online_model)
+        self._mask_one = np.ones(1, dtype=bool)
+        self._limit_starts_list = [float(x.start_m) for x in self.route.speed_limits]
+        self._limit_values_list = [float(x.limit_mps) for x in self.route.speed_limits]
+        self._turns = [(float(x.position_m), float(x.max_speed_mps)) for x in self.route.turns]
+        self._zeros = np.zeros(n)
+        self._full_dt = np.full((n, self.k), self.dt)
+        self._full_dt.setflags(write=False)
         self._alloc()
 
     # ------------------------------------------------------------------------------ set-up
@@ -248,6 +287,8 @@ class Fleet:
         :param mask: (N,) envs to step
         """
         cfg = self.cfg
+        if self._single_fast and mask[0]:
+            return self._step_single(float(action[0]))
         v_adv = np.where(mask, self.advisory(action), self.v_adv)
         self.v_adv = v_adv
         u_seen = self._perceived(v_adv, mask)
@@ -283,6 +324,63 @@ class Fleet:
         return StepResult(reward=reward, terminated=terminated, truncated=truncated,
                           terms=terms)
 
+    def _step_single(self, action: float) -> StepResult:
+        """:meth:`step` of a fleet of one closed-form seat (no drift, no online model), with
+        the per-period bookkeeping on Python floats: the same operations in the same order,
+        so the same bits (a test checks it against the batched path)."""
+        cfg = self.cfg
+        s, v = float(self.s[0]), float(self.v[0])
+        a = -1.0 if action < -1.0 else (1.0 if action > 1.0 else action)
+        cap = self._cap_at(s)
+        if cfg.action_mode == "absolute":
+            v_adv = 0.5 * (a + 1.0) * cap
+        else:
+            look = s + (v if v > PREVIEW_MIN_SPEED_MPS else PREVIEW_MIN_SPEED_MPS) * cfg.preview_s
+            base = float(self.profile.speed_at(np.array([look]))[0])
+            v_adv = min(max(base + a * cfg.offset_range_mps, 0.0), cap)
+        self.v_adv[0] = v_adv
+        f_plan = self._plan(self.v_adv, self._mask_one)
+        trace_f, trace_v, trace_dt, vs, _ = self._integrate_scalar(f_plan, True)
+        energy = period_energy(trace_f, trace_v, trace_dt, self.soc, self.vehicle,
+                               DP_EQUIVALENCE_FACTOR)
+        dt_used = float(trace_dt.sum(axis=1)[0])
+        self._last_dt = trace_dt
+        soc = float(self.soc[0]) + float(energy.dsoc[0])
+        self.soc[0] = min(max(soc, 0.0), 1.0)
+        eqf = float(energy.eqf_g[0])
+        self.fuel_g[0] += float(energy.fuel_g[0])
+        self.batt_j[0] += float(energy.batt_j[0])
+        self.eqf_g[0] += eqf
+        self.ice_s[0] += float(energy.ice_s[0])
+        stage = cfg.gamma * eqf / self.mdot_norm + (1.0 - cfg.gamma) * dt_used
+        terms = (-stage, -cfg.red_light_penalty * float(self._red_step[0]),
+                 -cfg.stop_sign_penalty * float(self._stop_step[0]),
+                 -cfg.speeding_penalty * float(self._speed_step[0]))
+        reward = terms[0] + terms[1] + terms[2] + terms[3]
+        self.cost[0] += stage
+        gap = float(np.sum(np.abs(vs[:, 1:] - v_adv) * trace_dt, axis=1)[0])
+        self.compliance[0] = gap / (dt_used if dt_used > 1e-9 else 1e-9)
+        terminated = bool(self.arrived[0])
+        truncated = not terminated and float(self.t[0]) >= cfg.max_time_s - 1e-9
+        keys = ("stage_cost", "red_light", "stop_sign", "speeding")
+        return StepResult(reward=np.array([reward]), terminated=np.array([terminated]),
+                          truncated=np.array([truncated]),
+                          terms={k: np.array([x]) for k, x in zip(keys, terms, strict=True)})
+
+    def limit_at(self, s: float) -> float:
+        """``route.speed_limit_at(s)`` on a Python float [m/s]."""
+        values = self._limit_values_list
+        i = bisect.bisect_right(self._limit_starts_list, s) - 1
+        return values[0 if i < 0 else (i if i < len(values) else len(values) - 1)]
+
+    def _cap_at(self, s: float) -> float:
+        """``route.speed_cap_at(s)`` on a Python float (same comparisons)."""
+        cap = self.limit_at(s)
+        for pos, top in self._turns:
+            if abs(s - pos) <= TURN_ZONE_HALF_M and top < cap:
+                cap = top
+        return cap
+
     def _perceived(self, v_adv: FloatArray, mask: NDArray[np.bool_]) -> FloatArray:
         if not self.cfg.drift:
             return v_adv
@@ -301,65 +399,195 @@ class Fleet:
                 + (u_seen * kt.inv_sv)[:, None] * self.gains) * kt.sf
 
     def _integrate(self, f_plan, u_seen, mask):
-        """The sample loop: commands, guard, vehicle, lines crossed, speeding."""
+        """The sample loop: commands, guard, vehicle, lines crossed, speeding.
+
+        Arrays are (K, N) inside the loop (a sample is a contiguous row). The stop guard runs
+        only on the cars it can affect within the period (:meth:`_guard_idle`); the others'
+        guard state is advanced in closed form at the end. Speeding is integrated after the
+        loop from the recorded samples, in the same order.
+        """
         if self.n == 1 and f_plan is not None:
             return self._integrate_scalar(f_plan, bool(mask[0]))
         n, k, dt = self.n, self.k, self.dt
-        veh = self.vehicle
-        trace_f = np.zeros((n, k))
-        trace_v = np.zeros((n, k))
-        trace_dt = np.zeros((n, k))
-        vs = np.zeros((n, k + 1))
-        fs = np.zeros((n, k + 1))
-        vs[:, 0] = self.v
-        fs[:, 0] = self.f
-        self._red_step = np.zeros(n)
-        self._stop_step = np.zeros(n)
-        self._speed_step = np.zeros(n)
         active = mask & ~self.arrived
-        tol = self.cfg.speeding_tolerance_mps
-        guarded = self.guarded
+        all_active = bool(active.all())
+        plan = None if f_plan is None else np.ascontiguousarray(f_plan.T)
+        f_hi = (np.full(n, self._f_adh) if plan is None else
+                np.minimum(np.maximum(f_plan.max(axis=1), self._f_min), self._f_adh))
+        v_max, reach = self._period_bounds(f_hi)
+        idle = (self._guard_idle(v_max, reach, f_hi) if self.guard_shortcut
+                else np.zeros(n, dtype=bool))
+        rows = np.flatnonzero(~idle)
+        guard = self.guard.take(rows) if rows.size else None
+        guarded_rows = self.guarded[rows]
+        all_guarded = bool(guarded_rows.all())
+        clock_rows = self.clock[rows]
+        stop_rows = np.zeros(rows.size)
+        red_rows = np.zeros(rows.size)
+        ends = np.flatnonzero(active & (self.s + reach >= self.length - FINISH_ZONE_M - 1e-6))
+        hill = self._on_hill(reach)
+        zero = self._zeros
+        vs_t = np.empty((k + 1, n))
+        fs_t = np.empty((k + 1, n))
+        s_t = np.empty((k, n))
+        dt_t = None if all_active else np.empty((k, n))
+        vs_t[0] = self.v
+        fs_t[0] = self.f
+        stepper = self._stepper
+        half_dt = 0.5 * dt
+        s, v, f, t = self.s, self.v, self.f, self.t.copy()
         for j in range(k):
-            s, v = self.s, self.v
-            grade = np.zeros(n) if self._grade_flat else self._grade_of(s)
-            fg = grade_force_n(grade, veh)
-            t_sig = self.t + self.clock
-            if f_plan is not None:
-                f_cmd = f_plan[:, j]
+            fg = self._grade_force(s) if hill else zero
+            if plan is not None:
+                f_cmd = plan[j]
             else:
-                f_cmd = self._generic_commands(u_seen, active, t_sig)
+                self.s, self.v, self.f = s, v, f
+                f_cmd = self._generic_commands(u_seen, active, t + self.clock)
             # what the car can deliver (koopenv.drivers.human.vehicle_force_limits_n)
-            f_cmd = np.clip(f_cmd, self._f_min, np.minimum(self._f_adh,
-                                                             self._p_max / np.maximum(v, 1e-3)))
-            cap = self.guard.force_cap(s, v, fg, t_sig, np.where(active, dt, 0.0))
-            f_cmd = np.where(guarded, np.minimum(f_cmd, cap), f_cmd)
-            v_new = step_speed(v, f_cmd, grade, dt, veh)
-            s_new = s + 0.5 * dt * (v + v_new)
-            v_new = np.where(active, v_new, v)
-            s_new = np.where(active, s_new, s)
-            f_new = np.where(active, f_cmd, self.f)
-            ran_stop, ran_red = self.guard.passed(s, s_new, t_sig + dt)
-            self._stop_step += ran_stop & active
-            self._red_step += ran_red & active
-            limit = self._grid_limit[np.clip(s.astype(np.int64), 0, self._grid_limit.size - 1)]
-            dts = np.where(active, dt, 0.0)
-            self._speed_step += np.maximum(0.5 * (v + v_new) - limit - tol, 0.0) * dts
-            trace_f[:, j] = f_new
-            trace_v[:, j] = 0.5 * (v + v_new)
-            trace_dt[:, j] = dts
-            self.s, self.v, self.f = s_new, v_new, f_new
-            self.t = self.t + dts
-            vs[:, j + 1] = v_new
-            fs[:, j + 1] = f_new
-            arrived_now = active & ((s_new >= self.length)
-                                    | ((s_new >= self.length - FINISH_ZONE_M)
-                                       & (v_new < STOPPED_MPS)))
-            self.arrived |= arrived_now
-            active = active & ~arrived_now
+            f_top = np.maximum(v, 1e-3)
+            np.divide(self._p_max, f_top, out=f_top)
+            np.minimum(f_top, self._f_adh, out=f_top)
+            f_cmd = np.clip(f_cmd, self._f_min, f_top)
+            dts = dt if all_active else np.where(active, dt, 0.0)
+            if guard is not None:
+                s_r, v_r = s[rows], v[rows]
+                t_sig = t[rows] + clock_rows
+                cap = guard.force_cap(s_r, v_r, zero[:rows.size] if fg is zero else fg[rows],
+                                      t_sig, dts if all_active else dts[rows])
+                f_r = f_cmd[rows]
+                f_cmd[rows] = (np.minimum(f_r, cap) if all_guarded else
+                               np.where(guarded_rows, np.minimum(f_r, cap), f_r))
+            v_new = stepper.step(v, f_cmd - fg if fg is not zero else f_cmd, dt)
+            s_new = v + v_new
+            np.multiply(s_new, half_dt, out=s_new)
+            np.add(s_new, s, out=s_new)
+            if all_active:
+                f_new = f_cmd
+            else:
+                v_new = np.where(active, v_new, v)
+                s_new = np.where(active, s_new, s)
+                f_new = np.where(active, f_cmd, f)
+                dt_t[j] = dts
+            if guard is not None:
+                ran_stop, ran_red = guard.passed(s_r, s_new[rows], t_sig + dt)
+                act_r = True if all_active else active[rows]
+                stop_rows += ran_stop & act_r
+                red_rows += ran_red & act_r
+            s_t[j] = s
+            vs_t[j + 1] = v_new
+            fs_t[j + 1] = f_new
+            if j == k - 1:
+                self._settle_idle_guard(idle, t)
+            s, v, f = s_new, v_new, f_new
+            t += dts
+            if ends.size:
+                s_e, v_e = s_new[ends], v_new[ends]
+                now = active[ends] & ((s_e >= self.length)
+                                      | ((s_e >= self.length - FINISH_ZONE_M)
+                                         & (v_e < STOPPED_MPS)))
+                if now.any():
+                    self.arrived[ends[now]] = True
+                    active = active.copy()
+                    active[ends[now]] = False
+                    if all_active:  # every car drove the samples so far
+                        dt_t = np.empty((k, n))
+                        dt_t[:j + 1] = dt
+                    all_active = False
+        self.s, self.v, self.f, self.t = s, v, f, t
+        if guard is not None:
+            self.guard.put(rows, guard)
+        self._stop_step = np.zeros(n)
+        self._red_step = np.zeros(n)
+        self._stop_step[rows] = stop_rows
+        self._red_step[rows] = red_rows
+        vs = np.ascontiguousarray(vs_t.T)
+        fs = np.ascontiguousarray(fs_t.T)
+        trace_v = vs[:, :-1] + vs[:, 1:]
+        np.multiply(trace_v, 0.5, out=trace_v)
+        trace_dt = self._full_dt if dt_t is None else np.ascontiguousarray(dt_t.T)
+        self._speed_step = self._speeding(s_t, vs_t, dt if dt_t is None else dt_t)
         self.n_red += self._red_step.astype(np.int64)
         self.n_stop += self._stop_step.astype(np.int64)
         self.speeding_s += self._speed_step
-        return trace_f, trace_v, trace_dt, vs, fs
+        return fs[:, 1:], trace_v, trace_dt, vs, fs
+
+    def _period_bounds(self, f_hi: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Upper bounds on each car's speed [m/s] and distance driven [m] over the period.
+
+        Every RK4 stage slope is at most ``(F - m g sin(theta)) / m_eff`` (the road load is
+        positive), so ``v`` grows by at most ``dt max(F_hi - F_g,min, 0) / m_eff`` a sample;
+        small margins cover rounding.
+
+        :param f_hi: largest force command of each car in the period [N]
+        """
+        period = self.k * self.dt
+        a_max = np.maximum(f_hi - self._fg_min, 0.0) * (1.0 / self.vehicle.m_eff_kg)
+        v_max = self.v + period * a_max
+        v_max = v_max * (1.0 + 1e-12) + 1e-6
+        return v_max, period * v_max + 1e-6
+
+    def _guard_idle(self, v_max: FloatArray, reach: FloatArray,
+                    f_hi: FloatArray) -> NDArray[np.bool_]:
+        """Cars whose stop guard provably does nothing this period but flip the light
+        decision with the phase: no stop zone or line within reach, the next light far
+        enough that stopping at yellow is always possible, no go-decision pending, and (for
+        guarded seats) the braking envelope's force above any command.
+
+        The cap bound: with ``d >= d_min``, ``a >= k (sqrt(2 b d_min) - v_max) - b`` and
+        ``F_rl >= 0``, so ``cap >= m_eff a + F_g,min``.
+        """
+        g, p = self.guard, self.guard.p
+        base = self.s + reach + p.standoff_m
+        d_stop = g.stop_pos[g.stop_idx] - base
+        d_light = g.light_pos[g.light_idx] - base
+        idle = (d_stop > STOP_ZONE_M + 1e-6) & (d_light > 1e-6) & (g.decision != 2)
+        idle &= v_max * v_max < 2.0 * p.yellow_stop_decel_mps2 * d_light - 1e-6
+        with np.errstate(invalid="ignore"):
+            d_min = np.minimum(d_stop, d_light)
+            a_lo = (p.envelope_gain_per_s * (np.sqrt(2.0 * p.stop_decel_mps2 * d_min) - v_max)
+                    - p.stop_decel_mps2)
+            cap_lo = self.vehicle.m_eff_kg * a_lo + self._fg_min
+        idle &= ~self.guarded | (cap_lo > f_hi + 1.0)
+        return idle
+
+    def _settle_idle_guard(self, idle: NDArray[np.bool_], t_last: FloatArray) -> None:
+        """Guard state of the idle cars after the period: no dwell, and (stopping at yellow
+        being possible throughout) the decision 'stop' exactly while the light is not green,
+        i.e. as the phase of the last sample says."""
+        if not idle.any():
+            return
+        g = self.guard
+        phase = g.phase_only(t_last + self.clock)
+        g.dwell = np.where(idle, 0.0, g.dwell)
+        g.decision = np.where(idle, phase != 0, g.decision).astype(np.int8)
+
+    def _on_hill(self, reach: FloatArray) -> bool:
+        """Whether any car may be where the grade is not zero this period."""
+        if self._grade_flat:
+            return False
+        lo, hi = self._hill_span
+        return bool(np.any((self.s + reach >= lo) & (self.s <= hi)))
+
+    def _grade_force(self, s: FloatArray) -> FloatArray:
+        """``m g sin(theta)`` at ``s`` (grade from the 1 m table; as grade_force_n)."""
+        g = self._grade_of(s)
+        return self._mg * g / np.sqrt(1.0 + g * g)
+
+    def _speeding(self, s_t: FloatArray, vs_t: FloatArray, dts) -> FloatArray:
+        """Integral of the speed above limit + tolerance over the period, per car [m]."""
+        idx = s_t.astype(np.int64)
+        np.clip(idx, 0, self._grid_limit.size - 1, out=idx)
+        limit = self._grid_limit[idx]
+        excess = vs_t[:-1] + vs_t[1:]
+        np.multiply(excess, 0.5, out=excess)
+        np.subtract(excess, limit, out=excess)
+        np.subtract(excess, self.cfg.speeding_tolerance_mps, out=excess)
+        np.maximum(excess, 0.0, out=excess)
+        np.multiply(excess, dts, out=excess)
+        total = np.zeros(self.n)
+        for row in excess:  # sample by sample, as accumulated in the loop
+            total += row
+        return total
 
     def _integrate_scalar(self, f_plan, stepped: bool):
         """:meth:`_integrate` for one closed-form seat, on Python floats (same arithmetic)."""
@@ -369,10 +597,7 @@ class Fleet:
         inv_m = 1.0 / veh.m_eff_kg
         m_eff = veh.m_eff_kg
         plan = f_plan[0].tolist()
-        if not hasattr(self, "_guard_lists"):
-            self._guard_lists = tuple(x.tolist() for x in (g.stop_pos, g.light_pos, g.cycle,
-                                                            g.green, g.yellow, g.offset))
-        stop_pos, light_pos, cycle, green, yellow, offset = self._guard_lists
+        stop_pos, light_pos, cycle, green, yellow, offset = self._guard_tables()
         n_lights = g.n_lights
         si, li = int(g.stop_idx[0]), int(g.light_idx[0])
         dwell, dec = float(g.dwell[0]), int(g.decision[0])
@@ -411,6 +636,28 @@ class Fleet:
                 return 0
             return 1 if tau < green[li] + yellow[li] else 2
 
+        # the guard's closed form over the period when it provably does nothing
+        # (_guard_idle, here on floats)
+        top = max(plan)
+        f_hi = f_adh if not top < f_adh else (top if top > f_min else f_min)
+        a_max = f_hi - self._fg_min
+        a_max = (a_max if a_max > 0.0 else 0.0) * (1.0 / m_eff)
+        period = k * dt
+        v_max = (v + period * a_max) * (1.0 + 1e-12) + 1e-6
+        base = s + period * v_max + 1e-6 + standoff
+        d_stop_lo, d_light_lo = stop_pos[si] - base, light_pos[li] - base
+        idle = (self.guard_shortcut and d_stop_lo > STOP_ZONE_M + 1e-6 and d_light_lo > 1e-6
+                and dec != 2
+                and v_max * v_max < 2.0 * ythr * d_light_lo - 1e-6)
+        if idle and guarded:
+            d_lo = d_stop_lo if d_stop_lo < d_light_lo else d_light_lo
+            a_lo = k_env * (math.sqrt(2.0 * b_env * d_lo) - v_max) - b_env
+            idle = m_eff * a_lo + self._fg_min > f_hi + 1.0
+        t_last = None
+        half_dt, sixth_dt = 0.5 * dt, dt / 6.0
+        # off the hill all period (see _on_hill) the table gives grade 0.0 exactly
+        flat = flat or not (s + period * v_max + 1e-6 >= self._hill_span[0]
+                            and s <= self._hill_span[1])
         for j in range(k):
             if not active:
                 vs[j + 1], fs[j + 1] = v, f
@@ -422,52 +669,74 @@ class Fleet:
                 gi = 0 if gi < 0 else (gi if gi < n_grade else n_grade - 1)
                 grade = grades[gi] + (s - gi) * slopes[gi]
             fg = mg * grade / math.sqrt(1.0 + grade * grade)
-            t_sig = t + clock
             f_cmd = plan[j]
             f_hi = p_max / (v if v > 1e-3 else 1e-3)
             f_hi = f_adh if f_adh < f_hi else f_hi
             f_cmd = f_min if f_cmd < f_min else (f_hi if f_cmd > f_hi else f_cmd)
-            # stop guard (StopGuard.force_cap on floats)
-            d_stop = stop_pos[si] - s - standoff
-            at_line = v < STOPPED_MPS and d_stop < STOP_ZONE_M
-            dwell = dwell + dt if at_line else 0.0
-            if at_line and dwell >= dwell_s:
-                si += 1
-                dwell = 0.0
+            if idle:
+                t_last = t
+            else:
+                t_sig = t + clock
+                # stop guard (StopGuard.force_cap on floats)
                 d_stop = stop_pos[si] - s - standoff
-            phase = light_phase(li, t_sig)
-            d_light = light_pos[li] - s - standoff
-            if phase == 0 and dec == 1:
-                dec = 0
-            if phase == 1 and dec == 0:
-                dec = 1 if v * v <= 2.0 * ythr * max(d_light, 0.1) else 2
-            if phase == 2 and dec == 0:
-                dec = 1
-            if li >= n_lights:
-                dec = 0
-            d = min(d_stop, d_light if dec == 1 else inf)
-            if guarded and d < inf:
-                v_allow = math.sqrt(2.0 * b_env * max(d, 0.0))
-                acc = k_env * (v_allow - v) - (b_env if d > 0.0 else 0.0)
-                acc = max(acc, -emerg)
-                f_rl = a_rl + v * (b_rl + c_rl * v) if v > 0.0 else 0.0
-                cap = m_eff * acc + f_rl + fg
-                if not v > 0.0 and cap < 0.0:
-                    cap = 0.0
-                if cap < f_cmd:
-                    f_cmd = cap
-            v_new = step_speed_scalar(v, f_cmd - fg, a_rl, b_rl, c_rl, inv_m, dt)
-            s_new = s + 0.5 * dt * (v + v_new)
-            # lines crossed (StopGuard.passed)
-            if s_new > stop_pos[si]:
-                si += 1
-                dwell = 0.0
-                stop_runs += 1.0
-            if s_new > light_pos[li]:
-                if light_phase(li, t_sig + dt) == 2:
-                    red += 1.0
-                li += 1
-                dec = 0
+                at_line = v < STOPPED_MPS and d_stop < STOP_ZONE_M
+                dwell = dwell + dt if at_line else 0.0
+                if at_line and dwell >= dwell_s:
+                    si += 1
+                    dwell = 0.0
+                    d_stop = stop_pos[si] - s - standoff
+                phase = light_phase(li, t_sig)
+                d_light = light_pos[li] - s - standoff
+                if phase == 0 and dec == 1:
+                    dec = 0
+                if phase == 1 and dec == 0:
+                    dec = 1 if v * v <= 2.0 * ythr * max(d_light, 0.1) else 2
+                if phase == 2 and dec == 0:
+                    dec = 1
+                if li >= n_lights:
+                    dec = 0
+                d = min(d_stop, d_light if dec == 1 else inf)
+                if guarded and d < inf:
+                    v_allow = math.sqrt(2.0 * b_env * max(d, 0.0))
+                    acc = k_env * (v_allow - v) - (b_env if d > 0.0 else 0.0)
+                    acc = max(acc, -emerg)
+                    f_rl = a_rl + v * (b_rl + c_rl * v) if v > 0.0 else 0.0
+                    cap = m_eff * acc + f_rl + fg
+                    if not v > 0.0 and cap < 0.0:
+                        cap = 0.0
+                    if cap < f_cmd:
+                        f_cmd = cap
+            # koopenv.vehicle.step_speed (step_speed_scalar inlined)
+            net = f_cmd - fg
+            if v <= 0.0 and net <= a_rl:
+                v_new = 0.0
+            else:
+                na = net - a_rl
+                v0 = v if v > 0.0 else 0.0
+                k1 = (na - v0 * (b_rl + c_rl * v0)) * inv_m
+                v1 = v0 + half_dt * k1
+                v1 = v1 if v1 > 0.0 else 0.0
+                k2 = (na - v1 * (b_rl + c_rl * v1)) * inv_m
+                v2 = v0 + half_dt * k2
+                v2 = v2 if v2 > 0.0 else 0.0
+                k3 = (na - v2 * (b_rl + c_rl * v2)) * inv_m
+                v3 = v0 + dt * k3
+                v3 = v3 if v3 > 0.0 else 0.0
+                k4 = (na - v3 * (b_rl + c_rl * v3)) * inv_m
+                v_new = v0 + sixth_dt * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                v_new = v_new if v_new > 0.0 else 0.0
+            s_new = s + half_dt * (v + v_new)
+            if not idle:
+                # lines crossed (StopGuard.passed)
+                if s_new > stop_pos[si]:
+                    si += 1
+                    dwell = 0.0
+                    stop_runs += 1.0
+                if s_new > light_pos[li]:
+                    if light_phase(li, t_sig + dt) == 2:
+                        red += 1.0
+                    li += 1
+                    dec = 0
             idx = int(s)
             limit = limits[0 if idx < 0 else (idx if idx < n_lim else n_lim - 1)]
             vmid = 0.5 * (v + v_new)
@@ -481,6 +750,9 @@ class Fleet:
             if s_new >= length or (s_new >= finish and v_new < STOPPED_MPS):
                 arrived = True
                 active = False
+        if t_last is not None:  # idle guard: as the per-sample logic would have left it
+            dwell = 0.0
+            dec = 0 if light_phase(li, t_last + clock) == 0 else 1
         if li != g.light_idx[0]:
             g.light_idx[0] = li
             g.gather_light()
@@ -553,6 +825,8 @@ class Fleet:
     # ------------------------------------------------------------------------------ output
     def observe(self, rng_noise: bool = True) -> NDArray[np.float32]:
         """Observations of all envs, (N, obs_dim) float32 within the bounds."""
+        if self.n == 1 and not self.online:
+            return self._observe_single()[None, :]
         s, v = self.s, self.v
         lim = self._grid_limit[np.clip(s.astype(np.int64), 0, self._grid_limit.size - 1)]
         nxt_pos, nxt_lim = self.route.next_speed_limit(s)
@@ -576,6 +850,56 @@ class Fleet:
         obs = np.stack(cols, axis=1)
         obs = np.nan_to_num(obs, nan=0.0, posinf=1.0, neginf=-1.0)
         return np.clip(obs, self.obs_low, self.obs_high).astype(np.float32)
+
+    def _observe_single(self) -> NDArray[np.float32]:
+        """:meth:`observe` of a fleet of one on Python floats (same operations)."""
+        s, v, t = float(self.s[0]), float(self.v[0]), float(self.t[0])
+        idx = int(s)
+        limits = self._limit_list
+        lim = limits[0 if idx < 0 else (idx if idx < len(limits) else len(limits) - 1)]
+        nxt_pos, nxt_lim = self._next_limit(s)
+        g = self.guard
+        stop_pos, light_pos, cycle, green, yellow, offset = self._guard_tables()
+        si, li = int(g.stop_idx[0]), int(g.light_idx[0])
+        phase, ttc = _light_phase(li, t + float(self.clock[0]), g.n_lights, cycle, green,
+                                  yellow, offset)
+        dp = self.profile.speed_at(s + self._preview_m).tolist()
+        v_obs = v
+        if self.cfg.obs_noise_mps > 0:
+            rng = self.rngs[0]
+            v_obs = v + self.cfg.obs_noise_mps * (rng.standard_normal() if rng is not None
+                                                  else 0.0)
+        cols = [s / self.length, v_obs / V_SCALE_MPS, float(self.f[0]) / F_SCALE_N,
+                float(self.soc[0]), lim / V_SCALE_MPS, nxt_lim / V_SCALE_MPS,
+                (nxt_pos - s) / D_SCALE_M, (stop_pos[si] - s) / D_SCALE_M,
+                (light_pos[li] - s) / D_SCALE_M, 1.0 if phase == 0 else 0.0,
+                1.0 if phase == 1 else 0.0, 1.0 if phase == 2 else 0.0, ttc / T_SCALE_S]
+        cols += [x / V_SCALE_MPS for x in dp]
+        cols += [float(self.v_adv[0]) / V_SCALE_MPS, t / self.cfg.max_time_s]
+        low, high = self._obs_low_list, self._obs_high_list
+        for i, x in enumerate(cols):  # nan_to_num, then clip to the bounds
+            if x != x:
+                x = 0.0
+            x = low[i] if x < low[i] else (high[i] if x > high[i] else x)
+            cols[i] = x
+        return np.array(cols, dtype=np.float32)
+
+    def _next_limit(self, s: float) -> tuple[float, float]:
+        """``route.next_speed_limit(s)`` on a Python float."""
+        starts, values = self._limit_starts_list, self._limit_values_list
+        i = bisect.bisect_right(starts, s) - 1
+        i = (0 if i < 0 else (i if i < len(values) else len(values) - 1)) + 1
+        if s < 0.0:
+            i = 0
+        return ((starts[i], values[i]) if i < len(starts) else (math.inf, values[-1]))
+
+    def _guard_tables(self) -> tuple[list[float], ...]:
+        """The guard's line positions and light timings as lists (for the float paths)."""
+        if not hasattr(self, "_guard_lists"):
+            g = self.guard
+            self._guard_lists = tuple(x.tolist() for x in (g.stop_pos, g.light_pos, g.cycle,
+                                                            g.green, g.yellow, g.offset))
+        return self._guard_lists
 
     def observe_rows(self, obs: NDArray[np.float32], rows: NDArray[np.bool_]) -> NDArray:
         """``obs`` with the rows in ``rows`` replaced by fresh observations (after a reset).

@@ -152,6 +152,35 @@ class StopGuard:
         self.decision[mask] = 0
         self.gather_light()
 
+    def take(self, rows: NDArray[np.int64]) -> StopGuard:
+        """The guard of the cars ``rows`` alone (a copy of their state, :meth:`put` writes it
+        back): stepping it is stepping those rows of this guard.
+
+        :param rows: car indices
+        """
+        sub = copy.copy(self)
+        sub.n = len(rows)
+        sub.stop_idx = self.stop_idx[rows]
+        sub.light_idx = self.light_idx[rows]
+        sub.dwell = self.dwell[rows]
+        sub.decision = self.decision[rows]
+        sub.gather_light()
+        return sub
+
+    def put(self, rows: NDArray[np.int64], sub: StopGuard) -> None:
+        """Write the state of ``sub`` (from :meth:`take` with the same ``rows``) back.
+
+        :param rows: car indices
+        :param sub: the rows' guard
+        """
+        changed = not np.array_equal(self.light_idx[rows], sub.light_idx)
+        self.stop_idx[rows] = sub.stop_idx
+        self.light_idx[rows] = sub.light_idx
+        self.dwell[rows] = sub.dwell
+        self.decision[rows] = sub.decision
+        if changed:
+            self.gather_light()
+
     def gather_light(self) -> None:
         """Timing of each car's next light, gathered once per change of light (not per
         sample)."""
@@ -161,6 +190,14 @@ class StopGuard:
         self._g = self.green[i]
         self._gy = self._g + self.yellow[i]
         self._none = i >= self.n_lights
+
+    def phase_only(self, t_signal: FloatArray) -> NDArray[np.int64]:
+        """:meth:`phase` without the time to change."""
+        cyc = self._cyc
+        tau = np.mod(t_signal - self._off, cyc)
+        tau = np.where(tau >= cyc, tau - cyc, tau)
+        phase = np.where(tau < self._g, 0, np.where(tau < self._gy, 1, 2))
+        return np.where(self._none, 0, phase)
 
     def phase(self, t_signal: FloatArray) -> tuple[NDArray[np.int64], FloatArray]:
         """Phase (0 green, 1 yellow, 2 red) and time to change [s] of each car's next light.
@@ -192,10 +229,11 @@ class StopGuard:
         at_line = (v < STOPPED_MPS) & (d_stop < STOP_ZONE_M)
         self.dwell = np.where(at_line, self.dwell + dt, 0.0)
         served = at_line & (self.dwell >= p.dwell_s)
-        self.stop_idx = self.stop_idx + served
-        self.dwell = np.where(served, 0.0, self.dwell)
-        d_stop = np.where(served, self.stop_pos[self.stop_idx] - s - p.standoff_m, d_stop)
-        phase, _ = self.phase(t_signal)
+        if served.any():
+            self.stop_idx = self.stop_idx + served
+            self.dwell = np.where(served, 0.0, self.dwell)
+            d_stop = np.where(served, self.stop_pos[self.stop_idx] - s - p.standoff_m, d_stop)
+        phase = self.phase_only(t_signal)
         d_light = self.light_pos[self.light_idx] - s - p.standoff_m
         dec = self.decision
         dec = np.where((phase == 0) & (dec == 1), 0, dec)
@@ -234,8 +272,7 @@ class StopGuard:
         crossed = s_new > self.light_pos[self.light_idx]
         if not crossed.any():
             return ran_stop, crossed
-        phase, _ = self.phase(t_signal)
-        ran_red = crossed & (phase == 2)
+        ran_red = crossed & (self.phase_only(t_signal) == 2)
         self.light_idx = self.light_idx + crossed
         self.decision = np.where(crossed, 0, self.decision).astype(np.int8)
         self.gather_light()
@@ -341,7 +378,11 @@ class KoopmanSeat:
         """Scaled observables of measured states, (N, n_obs)."""
         vs = v * self.inv_sv
         fs = f * self.inv_sf
-        cols = [vs ** a * fs ** b for a, b in self.exponents]
+        # each power once; x ** 0 is exactly 1, so a pure power needs no product
+        pv = {a: vs ** a for a in {a for a, _ in self.exponents if a}}
+        pf = {b: fs ** b for b in {b for _, b in self.exponents if b}}
+        cols = [(pv[a] * pf[b] if b else pv[a]) if a else
+                (pf[b] if b else np.ones_like(vs)) for a, b in self.exponents]
         if self.include_constant:
             cols.append(np.ones_like(vs))
         return np.stack(cols, axis=-1)

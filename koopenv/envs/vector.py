@@ -146,7 +146,7 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
 
     def _record(self) -> None:
         f = self.fleet
-        lim = float(f.route.speed_limit_at(min(float(f.s[0]), f.length)))
+        lim = f.limit_at(min(float(f.s[0]), f.length))
         self._history.append((float(f.t[0]), float(f.v[0]), float(f.v_adv[0]), lim))
         if len(self._history) > 600:
             del self._history[:100]
