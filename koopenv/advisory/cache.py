@@ -50,11 +50,15 @@ def default_cache_dir() -> Path:
     return (Path(env) if env else Path.home() / ".cache" / "koopenv") / "dp"
 
 
-@functools.lru_cache(maxsize=1)
-def code_digest() -> str:
-    """SHA-256 of the source files of ``CODE_MODULES`` (empty digest part if unreadable)."""
+@functools.lru_cache(maxsize=8)
+def code_digest(modules: tuple[str, ...] = CODE_MODULES) -> str:
+    """SHA-256 of the source files of ``modules`` (default ``CODE_MODULES``): a cached result
+    computed by other code is not served.
+
+    :param modules: dotted module names
+    """
     h = hashlib.sha256()
-    for name in CODE_MODULES:
+    for name in modules:
         path = getattr(importlib.import_module(name), "__file__", None)
         try:
             h.update(Path(path).read_bytes() if path else name.encode())

@@ -9,7 +9,8 @@ takes seconds, once per machine (on disk), never per episode:
   synthetic study (:func:`koopenv.data.generate_study`) by
   :func:`koopenv.data.fitting.fit_study_model` (signal stops cut out) and stored as ``.npz`` + JSON
   metadata (:meth:`KoopmanDriverModel.save`) under :func:`cache_root` ``/envs``, keyed by the
-  route's fingerprint, the study seed and the fit's hyper-parameters. A file of another
+  route's fingerprint, the study seed, the fit's hyper-parameters and the source of the
+  modules behind the study and the fit (:data:`FIT_MODULES`). A file of another
   format version is refitted.
 
 ``KOOPENV_CACHE_DIR`` moves the whole cache (tests and ``SubprocVecEnv`` workers share it).
@@ -107,8 +108,18 @@ def _check_id(driver_id: int) -> None:
                          f"1..{N_STUDY_DRIVERS}")
 
 
+FIT_MODULES = ("koopenv.data.fitting", "koopenv.data.study", "koopenv.drivers.human",
+               "koopenv.drivers.road", "koopenv.drivers.koopman", "koopenv.drivers.lifting",
+               "koopenv.vehicle.longitudinal", "koopenv.vehicle.params", "koopenv.advisory.dp",
+               "koopenv.advisory.cost")
+"""Modules whose source enters the key of a cached fit (the study and the fit behind it)."""
+
+
 def _model_path(route: Route, seed: int, key: str) -> Path:
-    name = f"koopman-{route.fingerprint()[:16]}-s{seed}-{_FIT_TAG}-{key}.npz"
+    from koopenv.advisory.cache import code_digest
+
+    code = code_digest(FIT_MODULES)[:12]
+    name = f"koopman-{route.fingerprint()[:16]}-s{seed}-{_FIT_TAG}-{code}-{key}.npz"
     return cache_root() / "envs" / name
 
 
