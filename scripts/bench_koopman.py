@@ -88,14 +88,17 @@ def windup() -> None:
     run_u = preview_input(u[4], model.preview_steps_)[:19201]
     test_x, test_u = x[4][19200:], u[4][19200:]  # then 2 min to evaluate
     print("\nRLS wind-up, lambda = 0.9, 1 s refresh, 8 min online then 2 min test:")
-    print("| mode, guard | max eig P | final trace P | non-finite P | rejected / refreshes "
+    print("| mode, guard | max eig P | final trace P | non-finite P | guard acted / refreshes "
           "| RMSE v [m/s], F [N] at 5 s | at 50 s |")
     print("|---|---|---|---|---|---|---|")
-    cases = (("sample, no guard", "sample", np.inf), ("sample, trace cap 1e4", "sample", None),
-             ("block (default)", "block", None))
-    for name, mode, p_max in cases:
+    cases = (("sample, no bound on P, clip", "sample", np.inf, "clip"),
+             ("sample, trace cap 1e4, clip", "sample", None, "clip"),
+             ("sample, trace cap 1e4, reject", "sample", None, "reject"),
+             ("block, clip (default)", "block", None, "clip"),
+             ("block, reject", "block", None, "reject"))
+    for name, mode, p_max, stability in cases:
         with np.errstate(all="ignore"):
-            rls = RLSKoopman(model, forgetting=0.9, mode=mode, p_max=p_max)
+            rls = RLSKoopman(model, forgetting=0.9, mode=mode, p_max=p_max, stability=stability)
             max_eig, bad = 0.0, False
             for lo in range(0, len(run_x) - 1, 40):
                 rls.update_trajectory(run_x[lo: lo + 41], run_u[lo: lo + 41],

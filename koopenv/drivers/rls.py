@@ -74,25 +74,31 @@ rejecting them kept the offline operator in use for 50-80 % of the refreshes, so
 online model gained little (``scripts/reproduce_paper.py`` reports both guards).
 
 Wind-up, measured (``scripts/bench_koopman.py``; the synthetic delayed, previewing follower
-of ``tests/drivers``; offline fit on 4 drivers x 5 min with 0.9 s look-ahead, then RLS on 8 min
-of a fifth driver fed 1 s at a time, lambda = 0.9, 1 s refresh; RMSE on the next 2 min with
-re-initialisation every 5 s / 50 s):
+of ``tests/drivers``, a driver who does *not* change; offline fit on 4 drivers x 5 min with
+0.9 s look-ahead, then RLS on 8 min of a fifth driver fed 1 s at a time, lambda = 0.9, 1 s
+refresh; RMSE on the next 2 min with re-initialisation every 5 s / 50 s):
 
-=====================  ==========  ==========  =========  ===================  ==============
-mode, guard            max eig P   final tr P  rejected   RMSE v, F at 5 s     at 50 s
-=====================  ==========  ==========  =========  ===================  ==============
-sample, no guard       2.3e89      -2.1e64     448 / 480  2261 m/s, 9.5e6 N    1687, 4.6e6
-sample, trace cap 1e4  9.3e3       1.0e4       317 / 480  0.034 m/s, 66 N      0.022, 71
-block (default)        9.9e3       2.5e4       249 / 480  0.029 m/s, 67 N      0.020, 60
-offline, no update     -           -           -          0.015 m/s, 62 N      0.019, 65
-=====================  ==========  ==========  =========  ===================  ==============
+=============================  ==========  ==========  =========  ==============  ==========
+mode, bound on P, guard        max eig P   final tr P  guard      RMSE v, F 5 s   at 50 s
+=============================  ==========  ==========  =========  ==============  ==========
+sample, none, clip             2.3e89      -2.1e64     448 / 480  1.4e6 m/s       1.1e7
+sample, trace cap 1e4, clip    9.3e3       1.0e4       317 / 480  0.066, 116 N    0.500, 747
+sample, trace cap 1e4, reject  9.3e3       1.0e4       317 / 480  0.034, 66       0.022, 71
+block, 1e4, clip (default)     9.9e3       2.5e4       249 / 480  0.093, 171      0.766, 1266
+block, 1e4, reject             9.9e3       2.5e4       249 / 480  0.029, 67       0.020, 60
+offline, no update             -           -           -          0.015, 62       0.019, 65
+=============================  ==========  ==========  =========  ==============  ==========
 
 The paper's update taken per sample winds up (P grows to 1e89 and loses definiteness: its
-trace turns negative) and the adopted model is useless; with the guards both readings stay
-bounded, and the block reading rejects fewer candidates and predicts better, so it is the
-default. (This driver does not change, so no RLS beats the offline model here: with a 10 s
-memory RLS re-estimates 90 parameters from ~10 s of data. RLS earns its keep when the
-driver drifts, see ``tests/drivers/test_rls.py``.)
+trace turns negative) and the adopted model is useless; with a bound on P both readings stay
+bounded. This driver does not change, so no RLS beats the offline model here: with a 10 s
+memory RLS re-estimates 90 parameters from ~10 s of data, and clipping admits operators
+that rejection would have refused, so clipping is the worse guard for an unchanging driver.
+For a driver who does change (the default study's driver 18 in its inattention episode,
+``scripts/reproduce_paper.py``: ``results/paper/rls_ablation.md``) it is the other way round:
+rejection kept the offline operator most of the time and gained little, clipping with the
+covariance bounded by ``P0`` gained 20-56 % at every horizon. Block mode with clipping is the
+default because tracking a change is what the online update is for.
 
 Source: M. F. Ozkan et al. (``paper/koopman_driver_rls.tex``, Algorithm 1); R. Isermann and
 M. Muenchhof, "Identification of Dynamic Systems", Springer 2011, ch. 9 (RLS with forgetting);
