@@ -260,8 +260,10 @@ class Fleet:
         from koopenv.drivers.rls import RLSKoopman
 
         model = models.koopman_population(self.route, self.cfg.study_seed)
+        # P bounded by the paper's P0 = 1 / lambda: the setting under which the online update
+        # tracked driver 18's inattention at every horizon (results/paper/rls_ablation.md)
         self.rls[i] = RLSKoopman(model, forgetting=self.cfg.rls_forgetting, update_every_s=1.0,
-                                 dt=self.dt)
+                                 dt=self.dt, p_max=1.0 / self.cfg.rls_forgetting)
         self.err2[i] = 0.0
         self.pred_v[i], self.pred_f[i] = self._predict(i, self.v_adv[i])
 
