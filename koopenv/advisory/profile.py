@@ -18,7 +18,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from koopenv.atomic import write_atomic
 from koopenv.vehicle.params import (
     J_PER_KWH,
     KWH_PER_GALLON_EQUIVALENT,
@@ -127,17 +127,7 @@ class EcoProfile:
         buf = io.BytesIO()
         arrays = {name: getattr(self, name) for name in POINT_FIELDS + STEP_FIELDS}
         np.savez(buf, meta_json=np.array(json.dumps(meta)), **arrays)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(buf.getvalue())
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return write_atomic(path, buf.getvalue())
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> EcoProfile:

@@ -62,9 +62,9 @@ Koopman operator: extending dynamic mode decomposition", J. Nonlinear Sci. 25 (2
 
 from __future__ import annotations
 
+import io
 import json
 import os
-import tempfile
 import time
 import warnings
 from collections.abc import Sequence
@@ -72,6 +72,7 @@ from pathlib import Path
 
 import numpy as np
 
+from koopenv.atomic import write_atomic
 from koopenv.drivers.lifting import (
     DEFAULT_FORCE_SCALE_N,
     DEFAULT_SPEED_SCALE_MPS,
@@ -596,16 +597,9 @@ class KoopmanDriverModel:
                 "diagnostics": self._diagnostics()}
         arrays = {"theta_scaled": self._theta, "A": self.A_, "B": self.B_, "C": self.C_,
                   "metadata_json": np.array(json.dumps(meta))}
-        fd, tmp = tempfile.mkstemp(dir=path.parent or ".", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return path
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        return write_atomic(path, buf.getvalue())
 
     def _diagnostics(self) -> dict:
         keys = ("spectral_radius_", "rank_", "n_regressors_", "condition_number_", "n_samples_",

@@ -35,7 +35,6 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -44,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from koopenv.atomic import write_atomic
 from koopenv.route.elements import (
     GradePoint,
     SpeedLimit,
@@ -243,19 +243,8 @@ class Route:
         :param path: destination JSON file; its folder must exist
         :return: the path written
         """
-        path = Path(path)
         text = json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return write_atomic(path, text)
 
     @classmethod
     def default(cls) -> Route:
