@@ -45,6 +45,7 @@ from koopenv.drivers import (
     RLSKoopman,
 )
 from koopenv.drivers.evaluation import (
+    HorizonPrediction,
     koopman_predictor,
     predict_horizons,
     predict_horizons_online,
@@ -326,6 +327,11 @@ def online_study(models, refs, study, split, s: Settings):
         force.append({"model": f"{name}, online gain"}
                      | {f"{h:g} s": f"{1 - online[h].rmse[1] / offline[h].rmse[1]:+.0%}"
                         for h in s.horizons_s})
+        away = ~signal_stop_mask(df, study.route)[start:stop]
+        for table, j in ((speed, 0), (force, 1)):
+            table.append({"model": f"{name}, online gain away from the red light"}
+                         | {f"{h:g} s": f"{_gain(online[h], offline[h], away)[j]:+.0%}"
+                            for h in s.horizons_s})
         retrain_s, n_refits = time_retraining(m, *split.train, x, u, start=start, stop=stop,
                                               update_every_s=s.update_every_s)
         timing.append({"model": f"{name}, offline with retraining"}
@@ -353,6 +359,15 @@ def online_study(models, refs, study, split, s: Settings):
         timing.append({"model": f"paper, {kind}"} | dict(zip(
             [f"{h:g} s" for h in s.horizons_s], PAPER_TIME_S[kind], strict=False)))
     return speed, force, timing, ablation, fig7, n_refits
+
+
+def _gain(online: HorizonPrediction, offline: HorizonPrediction, keep: np.ndarray) -> np.ndarray:
+    """``1 - RMSE_online / RMSE_offline`` of ``[v, F]`` over the samples ``keep``."""
+
+    def rmse(p: HorizonPrediction) -> np.ndarray:
+        return np.sqrt(np.mean((p.predicted[keep] - p.measured[keep]) ** 2, axis=0))
+
+    return 1.0 - rmse(online) / rmse(offline)
 
 
 def rls_ablation(name, m, x, u, start, stop, offline, s: Settings) -> list[dict]:
@@ -408,7 +423,9 @@ def main(s: Settings) -> None:
                 "ped onto the offline radius. State re-initialised from the measurement at every "
                 f"horizon start. In this segment the driver is held by a red light for "
                 f"{stopped.sum() * s.dt_s:.0f} s (standing still while the advisory, which knows "
-                "no signal phases, shows the cruise speed); no model is told of the light.")
+                "no signal phases, shows the cruise speed); no model is told of the light. The "
+                "'away from the red light' rows leave out the 150 m either side of it "
+                f"({held.sum() * s.dt_s:.0f} s of the segment), so the gain is not the wait's.")
     write_table(speed, s.out / "table1_speed_rmse", f"Table I analog: speed RMSE [mph], {seg}",
                 rls_note)
     write_table(force, s.out / "table2_force_rmse",
