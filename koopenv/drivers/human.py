@@ -85,6 +85,22 @@ STOP_ENVELOPE_GAIN_PER_S = 1.5
 """Feedback gain on the braking envelope of a stop [1/s]. Assumption: a 0.7 s correction time,
 fast enough to settle on the line within a car length."""
 
+
+def _envelope_feedforward(b: float | FloatArray, v: FloatArray, v_allow: FloatArray,
+                          v_line: float | FloatArray) -> FloatArray:
+    """The braking envelope's own deceleration as seen by a car at ``v`` [m/s^2].
+
+    Along ``v_allow(d) = sqrt(v_line^2 + 2 b d)`` the envelope's speed changes at
+    ``d v_allow / dt = -b v / v_allow``: ``-b`` for a car riding it, less for a slower one.
+    For a line passed at speed (a rolling stop, a turn) that exact form is used, so a car at
+    rest short of the line always moves on (with a constant ``-b`` a rolling stopper who came
+    to rest within ``b / (2 k^2)`` of the line stayed there for ever). A full stop keeps the
+    constant ``-b`` and its crisp stop: standing short of the line there is the stop itself,
+    served after the dwell.
+    """
+    exact = -b * np.minimum(v / np.maximum(v_allow, 1e-9), 1.0)
+    return np.where(np.asarray(v_line) > 0.0, exact, -b)
+
 STOP_ZONE_M = 3.0
 """A car at rest within this distance of its stop line has stopped there [m] (its dwell
 runs). Assumption: about half a car length."""
@@ -456,7 +472,8 @@ class HumanDriver:
         b = p["stop_decel_mps2"]
         d_aim = d_eff - v * p["brake_tau_s"]
         v_allow = np.sqrt(v_line * v_line + 2.0 * b * np.maximum(d_aim, 0.0))
-        approach = STOP_ENVELOPE_GAIN_PER_S * (v_allow - v) - b
+        approach = (STOP_ENVELOPE_GAIN_PER_S * (v_allow - v)
+                    + _envelope_feedforward(b, v, v_allow, v_line))
         at_line = np.where(v_line > 0.0, STOP_ENVELOPE_GAIN_PER_S * (v_line - v),
                            -p["emergency_decel_mps2"])
         return np.where(d_aim > 0.0, approach, at_line)
@@ -468,7 +485,8 @@ class HumanDriver:
         v_line = p["preferred_speed_ratio"] * road.next_cap_mps
         b = p["stop_decel_mps2"]
         v_allow = np.sqrt(v_line * v_line + 2.0 * b * np.maximum(road.next_cap_dist_m, 0.0))
-        a = STOP_ENVELOPE_GAIN_PER_S * (v_allow - road.v_mps) - b
+        a = (STOP_ENVELOPE_GAIN_PER_S * (v_allow - road.v_mps)
+             + _envelope_feedforward(b, road.v_mps, v_allow, v_line))
         lower_ahead = (road.next_cap_mps < road.cap_mps) & (w < 0.5)
         return np.where(lower_ahead, a, np.inf)
 

@@ -198,6 +198,18 @@ def test_rolling_stop_stays_above_zero_below_line_speed():
     assert 0.5 < v[near].min() <= 1.5 + 0.3
 
 
+def test_everyone_of_many_sampled_populations_finishes_the_route():
+    """A person at rest short of a stop line always creeps up to it (a population of seed 1
+    once had a rolling stopper standing 1.2 m short of the first stop sign for ever)."""
+    from koopenv.advisory import solve_eco_driving
+    from koopenv.data.study import simulate_drivers
+
+    route = Route.default()
+    people = [p for seed in range(1, 9) for p in sample_population(12, seed)]
+    traces = simulate_drivers(people, route, solve_eco_driving(route), seed=3)
+    assert all(tr["s_m"][-1] >= route.length_m - 6.0 for tr in traces)
+
+
 def test_waits_at_red_and_goes_at_green():
     # red from t = 29 s to 60 s; the car reaches x = 400 m at ~13 m/s after ~35 s
     light = TrafficLight(400.0, 60.0, 25.0, 4.0, 0.0)
