@@ -19,7 +19,35 @@ policy are unchanged (a potential-based shaping, Ng, Harada and Russell, ICML 19
 discounted form ``gamma Phi(s') - Phi(s)`` was tried first and is wrong here: it contains
 ``(1 - gamma) C_dp(s')``, about 2.7 per step at ``gamma = 0.995``, which pays for staying far
 from the goal (the 80k-step trial with it slowed driver 18 from 724 s to 908 s).
-Evaluation always uses the env's own reward and ``J``.
+(That form keeps the *discounted* optimum exactly, but the discounted objective is itself the
+problem: with costs ~1 per step and no reward for arriving, it prefers a long trip.) The
+undiscounted form makes the shaped reward the period's cost *in excess of the DP's price for
+the progress made*, about zero-mean along a good trip. Not exactly zero: over a trip it sums
+to ``-(J - C_dp(0))``, the cost of red-light waits and imperfect following (~50 cost units),
+and a discount ``gamma < 1`` shrinks whatever of it comes late -- so a slower trip, which
+pushes that excess later, looks cheaper by about ``(1 - gamma) * delay * excess``. At
+``gamma = 0.995`` this was visible: the population run's trips lengthened from 675 s to 790 s
+over 1M steps of fine-tuning and its J on the held-out drivers rose above the DP's;
+``gamma = 0.999`` (a 1000 s horizon, longer than the trip) makes the bias five times
+smaller; the shipped population policy is trained with it (driver 18's, with the default
+0.995, finished before this was found and is within target). Evaluation always uses the
+env's own reward and ``J``.
+
+Why PPO from scratch failed, and the recipe that works (the defaults of
+:class:`TrainSettings`). A random Gaussian policy with ``std ~ 0.4`` of the action range
+jitters the advisory by ~2 m/s every second; the driver answers the jitter with wasted
+acceleration, every step looks expensive, and the easiest improvement PPO finds is slow
+advice (the 80k-step trial: trip 894 s against the DP's 724 s). The defaults therefore
+(1) warm-start the policy by behaviour cloning of the driver-aware MPC advisor with DAgger
+(:mod:`agents.warmstart`; the MPC with the offline population model is a function of the
+observation, so it labels every state the student visits), value head included, (2) explore
+little (``log_std_init = -2``: 0.7 m/s), and (3) fine-tune with a small step and a tight
+clip (``learning_rate = 1e-4``, ``clip_range = 0.1``, ``target_kl = 0.02``) over 4096-step
+rollouts of 16 envs. Observation normalisation is not needed (the env normalises and clips
+every entry to about [0, 1]) and the shaped rewards are O(1), so no ``VecNormalize``
+statistics have to travel with the policy: the shipped zip is the whole advisor. The warm
+start is saved as ``<out>/bc_init.zip`` (with ``warm_start.json``) so that its share of the
+gain can be reported beside PPO's.
 
 Runs are resumable: :class:`~stable_baselines3.common.callbacks.CheckpointCallback` writes
 ``<out>/checkpoints/<algo>_<steps>_steps.zip`` every ``checkpoint_every`` timesteps (with the
@@ -48,6 +76,8 @@ from koopenv.envs.sb3 import SB3SpeedAdvisoryVecEnv
 
 ALGOS = ("ppo", "sac")
 """Supported algorithms."""
+WARM_STARTS = ("mpc", "none")
+"""Initial policies (:attr:`TrainSettings.warm_start`)."""
 HELD_OUT_DRIVERS = (17, 18)
 """Study drivers the population policy never sees in training (its evaluation drivers)."""
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
@@ -66,8 +96,9 @@ class TrainSettings:
     (study drivers 1..18 except :data:`HELD_OUT_DRIVERS`) or a comma list of ids."""
     algo: str = "ppo"
     """``"ppo"`` (default) or ``"sac"``."""
-    timesteps: int = 300_000
-    """Total environment steps (decision periods) to train for [-]."""
+    timesteps: int = 600_000
+    """Total PPO environment steps (decision periods) to train for [-] (the warm start's
+    steps come on top: ``bc_rounds * bc_steps * n_envs``)."""
     seed: int = 0
     """Seed of the policy initialisation and of the episodes."""
     n_envs: int = 16
@@ -78,21 +109,52 @@ class TrainSettings:
     """Continue from the newest checkpoint in ``out`` (fresh run if there is none)."""
     out: str = "runs/ppo_driver18"
     """Output folder: checkpoints, logs, settings, the final policy."""
-    learning_rate: float = 3e-4
-    """Adam step size [-]."""
-    n_steps: int = 128
-    """PPO: steps per env between updates [-] (rollout = ``n_steps * n_envs``)."""
-    batch_size: int = 256
+    learning_rate: float = 1e-4
+    """Adam step size of PPO [-] (small: fine-tuning a warm-started policy, not learning from
+    scratch)."""
+    n_steps: int = 256
+    """PPO: steps per env between updates [-] (rollout = ``n_steps * n_envs`` = 4096 with 16
+    envs, about 6 trips' worth)."""
+    batch_size: int = 512
     """Minibatch size [-]."""
     n_epochs: int = 5
     """PPO: passes over each rollout [-]."""
     gamma: float = 0.995
-    """Discount factor per decision period [-] (a 200 s horizon on a ~700 s trip)."""
+    """Discount factor per decision period [-] (a 200 s horizon: several signal cycles).
+    Values below 1 reward delaying the trip's excess cost (see the module docstring); use
+    0.999 for long runs and for the population (the shipped population policy's)."""
+    gae_lambda: float = 0.95
+    """PPO: GAE bias-variance trade-off [-]."""
+    clip_range: float = 0.1
+    """PPO: clip of the probability ratio [-] (tight, so an update cannot throw the warm
+    start away)."""
+    target_kl: float = 0.02
+    """PPO: stop an update's epochs early once the approximate KL to the rollout policy exceeds
+    this [-]; 0 disables."""
+    ent_coef: float = 0.0
+    """PPO: entropy bonus [-] (none: exploration comes from ``log_std_init``)."""
     shaping: bool = True
     """Add the DP cost-to-go progress shaping (see the module docstring)."""
-    log_std_init: float = -1.0
-    """Initial log standard deviation of the Gaussian policy [-] (std 0.37 of the action
-    range: enough to explore offsets, not so much that the advice jitters)."""
+    log_std_init: float = -2.0
+    """Initial log standard deviation of the Gaussian policy [-] (std 0.14 of the action
+    range, 0.7 m/s of advisory at the env's 5 m/s offset range: a random jitter of metres per
+    second makes the driver waste energy answering it, and the first thing an explorative
+    policy learns is then to show slow advice)."""
+    warm_start: str = "mpc"
+    """Initial policy: ``"mpc"`` (behaviour cloning of the MPC advisor with DAgger,
+    :mod:`agents.warmstart`) or ``"none"`` (PPO from a random policy whose mean action is near
+    0, the DP profile)."""
+    bc_rounds: int = 4
+    """DAgger rounds of the warm start [-] (round 0 rolls out the teacher)."""
+    bc_steps: int = 900
+    """Periods per env per DAgger round [-] (longer than a trip, so every env finishes one
+    and yields value targets)."""
+    bc_epochs: int = 20
+    """Passes over the aggregated labels after each DAgger round [-]."""
+    bc_learning_rate: float = 1e-3
+    """Adam step size of the behaviour-cloning fit [-]."""
+    net_arch: int = 64
+    """Width of the two hidden layers of the policy and of the value network [-]."""
     torch_threads: int = 1
     """Torch CPU threads (the machine is shared) [-]."""
     progress: bool = True
@@ -101,8 +163,14 @@ class TrainSettings:
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ValueError(f"TrainSettings.algo: {self.algo!r} is not one of {ALGOS}")
+        if self.warm_start not in WARM_STARTS:
+            raise ValueError(f"TrainSettings.warm_start: {self.warm_start!r} is not one of "
+                             f"{WARM_STARTS}")
+        if self.warm_start == "mpc" and self.algo != "ppo":
+            raise ValueError("TrainSettings.warm_start='mpc' needs algo='ppo' (use 'none')")
         for name in ("timesteps", "n_envs", "checkpoint_every", "n_steps", "batch_size",
-                     "n_epochs", "torch_threads"):
+                     "n_epochs", "torch_threads", "bc_rounds", "bc_steps", "bc_epochs",
+                     "net_arch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainSettings.{name}: must be >= 1")
         seat_ids(self.driver)  # validates
@@ -303,12 +371,13 @@ def _algo_class(algo: str):
 
 def _new_model(st: TrainSettings, venv: VecEnv):
     cls = _algo_class(st.algo)
-    policy_kwargs = {"log_std_init": st.log_std_init, "net_arch": [64, 64]}
+    policy_kwargs = {"log_std_init": st.log_std_init, "net_arch": [st.net_arch] * 2}
     common = {"learning_rate": st.learning_rate, "gamma": st.gamma, "seed": st.seed,
               "device": "cpu", "verbose": 0, "batch_size": st.batch_size}
     if st.algo == "ppo":
         return cls("MlpPolicy", venv, n_steps=st.n_steps, n_epochs=st.n_epochs,
-                   policy_kwargs=policy_kwargs, **common)
+                   gae_lambda=st.gae_lambda, clip_range=st.clip_range, ent_coef=st.ent_coef,
+                   target_kl=st.target_kl or None, policy_kwargs=policy_kwargs, **common)
     return cls("MlpPolicy", venv, buffer_size=200_000, learning_starts=1000,
                policy_kwargs=policy_kwargs, **common)
 
@@ -327,6 +396,8 @@ class TrainResult:
     """Throughput of this run [steps/s]."""
     resumed_from: Path | None
     """The checkpoint this run continued from."""
+    warm_start: Any = None
+    """:class:`agents.warmstart.WarmStartResult` of this run (None without one)."""
 
 
 def train(st: TrainSettings, **env_config: Any) -> TrainResult:
@@ -356,8 +427,10 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
         if st.algo == "sac" and buffer.exists():
             model.load_replay_buffer(buffer)
         venv.seed(st.seed + model.num_timesteps)  # fresh episodes, not a replay of the first
+        warm = None
     else:
         model = _new_model(st, venv)
+        warm = _warm_start(st, model, venv, out, env_config)
     formats = ["csv"] + (["tensorboard"] if tensorboard_available() else [])
     logger = configure(str(out / "logs"), formats)
     if "tensorboard" in formats:
@@ -381,7 +454,25 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
     venv.close()
     trained = model.num_timesteps - done0
     return TrainResult(path, int(model.num_timesteps), wall,
-                       trained / wall if wall > 0 else float("nan"), ckpt)
+                       trained / wall if wall > 0 else float("nan"), ckpt, warm)
+
+
+def _warm_start(st: TrainSettings, model: Any, venv: VecEnv, out: Path,
+                env_config: dict[str, Any]) -> Any:
+    """Run the warm start of ``st`` on a fresh model; save it as ``<out>/bc_init.zip``."""
+    if st.warm_start == "none":
+        return None
+    from agents.warmstart import dagger_warm_start
+
+    res = dagger_warm_start(model, venv, env_config, rounds=st.bc_rounds,
+                            steps_per_round=st.bc_steps, epochs=st.bc_epochs,
+                            lr=st.bc_learning_rate, batch_size=st.batch_size, gamma=st.gamma,
+                            seed=st.seed, progress=st.progress)
+    model.save(out / "bc_init.zip")
+    (out / "warm_start.json").write_text(json.dumps(
+        {"format_version": 1, **dataclasses.asdict(res)}, indent=2))
+    venv.seed(st.seed + res.samples)  # PPO starts on fresh episodes
+    return res
 
 
 class PolicyAdvisor:

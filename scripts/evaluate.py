@@ -101,6 +101,11 @@ def write_markdown(table: pd.DataFrame, path: Path, args, dp_ref: dict) -> None:
               "lights of those seeds.",
               "* `compliance_rmse_mph`: RMS of speed at the end of each period minus the "
               "advisory shown during it (stops at red lights count).",
+              "* `ppo`: the seated study driver's personalised policy where one is shipped "
+              "(`agents/policies/ppo_driver<id>.zip`: driver 18), else the population policy "
+              "(trained on drivers 1..16); `ppo_pop`: always the population policy. `mpc`: "
+              "the driver-aware MPC advisor with the online Koopman-RLS model; `mpc_offline`: "
+              "with the offline population model.",
               "* `speeding_m`: integral of (v - limit - 0.5 m/s)+ dt [m]; `violations` = "
               "red_light + stop_sign."]
     path.write_text("\n".join(lines) + "\n")

@@ -2,13 +2,16 @@
 
 Every field of :class:`agents.training.TrainSettings` is an option (``--driver``, ``--algo``,
 ``--timesteps``, ``--seed``, ``--n-envs``, ``--checkpoint-every``, ``--resume``, ``--out``,
-...). The shipped policies are retrained by::
+...). The defaults are the recipe of the shipped policies (a DAgger warm start from the MPC
+advisor, then PPO fine-tuning; see :mod:`agents.training`), which are retrained by::
 
-    python scripts/train_advisor.py --driver 18 --timesteps 1000000 --out runs/ppo_driver18
+    python scripts/train_advisor.py --driver 18 --out runs/ppo_driver18
     cp runs/ppo_driver18/ppo_final.zip agents/policies/ppo_driver18.zip
-    python scripts/train_advisor.py --driver population --timesteps 2000000 \\
+    python scripts/train_advisor.py --driver population --timesteps 600000 --gamma 0.999 \\
         --out runs/ppo_population
     cp runs/ppo_population/ppo_final.zip agents/policies/ppo_population.zip
+
+``--warm-start none`` trains PPO from a random policy instead (and SAC needs it).
 
 An interrupted run continues with the same command plus ``--resume``.
 """
@@ -56,6 +59,10 @@ def parse_args(argv=None) -> TrainSettings:
 def main(argv=None) -> None:
     st = parse_args(argv)
     res = train(st)
+    if res.warm_start is not None:
+        w = res.warm_start
+        print(f"warm start (DAgger from the MPC advisor): {w.samples} labelled steps, "
+              f"{w.episodes} episodes, action MSE {w.action_mse:.4f}, wall {w.wall_s:.1f} s")
     print(f"policy: {res.policy_path}")
     print(f"timesteps: {res.timesteps}  wall: {res.wall_s:.1f} s  "
           f"throughput: {res.timesteps_per_s:.0f} steps/s"

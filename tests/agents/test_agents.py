@@ -136,6 +136,10 @@ def test_seat_ids_hold_out_the_evaluation_drivers():
         seat_ids("3,40")
     with pytest.raises(ValueError):
         TrainSettings(algo="dqn")
+    with pytest.raises(ValueError, match="warm_start"):
+        TrainSettings(warm_start="bc")
+    with pytest.raises(ValueError, match="algo='ppo'"):
+        TrainSettings(algo="sac", warm_start="mpc")
 
 
 def test_multi_driver_env_steps_all_seats():
@@ -149,7 +153,8 @@ def test_multi_driver_env_steps_all_seats():
 
 def test_training_checkpoints_and_resume(tmp_path):
     st = TrainSettings(driver="18", timesteps=256, n_envs=4, n_steps=32, batch_size=64,
-                       n_epochs=1, checkpoint_every=128, out=str(tmp_path), progress=False)
+                       n_epochs=1, checkpoint_every=128, out=str(tmp_path), progress=False,
+                       warm_start="none")
     first = train(st, **SHORT)
     assert first.timesteps == 256 and first.policy_path.exists()
     ckpt = latest_checkpoint(tmp_path, "ppo")
@@ -174,7 +179,50 @@ def test_shipped_policies_load_and_run(kind):
 
 def test_sac_trains_and_resumes(tmp_path):
     st = TrainSettings(driver="17", algo="sac", timesteps=64, n_envs=2, batch_size=32,
-                       checkpoint_every=32, out=str(tmp_path), progress=False)
+                       checkpoint_every=32, out=str(tmp_path), progress=False,
+                       warm_start="none")
     assert train(st, **SHORT).timesteps == 64
     again = train(TrainSettings(**{**st.__dict__, "timesteps": 96, "resume": True}), **SHORT)
     assert again.timesteps == 96 and again.resumed_from is not None
+
+
+def test_dagger_labels_are_the_mpc_teachers_actions():
+    from agents.warmstart import label, mpc_teacher
+
+    teacher = mpc_teacher(SHORT)
+    adv = MPCAdvisor()
+    env = make_env(adv, "koopman:18", online_model=False, **SHORT)
+    obs, _ = env.reset(seed=2)
+    rows = []
+    for _ in range(5):
+        rows.append(obs)
+        obs, *_ = env.step(adv.predict(obs)[0])
+    y = label(teacher, np.asarray(rows))
+    assert y.shape == (5, 1)
+    assert np.allclose(y[:, 0], [adv.decide(r) for r in rows])
+
+
+def test_warm_start_clones_the_teacher_and_saves_it(tmp_path):
+    import json
+
+    from agents.warmstart import label, mpc_teacher
+
+    st = TrainSettings(driver="18", timesteps=64, n_envs=2, n_steps=32, batch_size=64,
+                       n_epochs=1, checkpoint_every=64, out=str(tmp_path), progress=False,
+                       bc_rounds=2, bc_steps=40, bc_epochs=40, bc_learning_rate=3e-3)
+    res = train(st, **SHORT)
+    assert res.warm_start.samples == 2 * 40 * 2
+    assert (tmp_path / "bc_init.zip").exists()
+    assert json.loads((tmp_path / "warm_start.json").read_text())["samples"] == 160
+    # the cloned policy is closer to the teacher than the untrained mean (~0) is
+    adv = PolicyAdvisor(tmp_path / "bc_init.zip")
+    env = make_env(adv, "koopman:18", **SHORT)
+    obs, _ = env.reset(seed=0)
+    rows = [obs]
+    for _ in range(30):
+        obs, *_ = env.step(adv.predict(obs)[0])
+        rows.append(obs)
+    rows = np.asarray(rows)
+    y = label(mpc_teacher(SHORT), rows)[:, 0]
+    clone = adv.predict(rows)[0][:, 0]
+    assert np.mean((clone - y) ** 2) < np.mean(y ** 2)
