@@ -181,6 +181,7 @@ class Fleet:
         else:
             self.seats = [first] + [make_seat(cfg.driver, **kw) for _ in range(self.n - 1)]
         self.guarded = np.array([bool(getattr(s, "guarded", True)) for s in self.seats])
+        self.guard.dwell_required = np.where(self.guarded, self.guard.p.dwell_s, 0.0)
         if self.closed_form:
             kseat = first.seats[0] if isinstance(first, PopulationSeat) else first
             self.template = kseat

@@ -113,7 +113,8 @@ class StopGuard:
     """Batched stop-sign and traffic-light logic of N cars on one route (see module doc).
 
     It also counts violations for every car, guarded or not: passing a stop sign that was not
-    served, or passing a light while it is red.
+    served (an unguarded car serves it by coming to rest at the line, see
+    :attr:`dwell_required`), or passing a light while it is red.
 
     :param route: the route
     :param n: number of cars
@@ -134,6 +135,10 @@ class StopGuard:
         self.yellow = np.array([x.yellow_s for x in lights] + [0.0])
         self.offset = np.array([x.offset_s for x in lights] + [0.0])
         self.n_lights = len(lights)
+        self.dwell_required = np.full(n, params.dwell_s)
+        """Time at rest that serves a stop sign, per car [s]: the guard's dwell for the cars it
+        holds; 0 for the unguarded (people, who keep their own dwell), for whom a stop is
+        served by coming to rest at the line at all, as the law has it."""
         self.reset(np.ones(n, dtype=bool))
 
     def reset(self, mask: NDArray[np.bool_]) -> None:
@@ -163,6 +168,7 @@ class StopGuard:
         sub.stop_idx = self.stop_idx[rows]
         sub.light_idx = self.light_idx[rows]
         sub.dwell = self.dwell[rows]
+        sub.dwell_required = self.dwell_required[rows]
         sub.decision = self.decision[rows]
         sub.gather_light()
         return sub
@@ -228,7 +234,7 @@ class StopGuard:
         d_stop = self.stop_pos[self.stop_idx] - s - p.standoff_m
         at_line = (v < STOPPED_MPS) & (d_stop < STOP_ZONE_M)
         self.dwell = np.where(at_line, self.dwell + dt, 0.0)
-        served = at_line & (self.dwell >= p.dwell_s)
+        served = at_line & (self.dwell >= self.dwell_required)
         if served.any():
             self.stop_idx = self.stop_idx + served
             self.dwell = np.where(served, 0.0, self.dwell)

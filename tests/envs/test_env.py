@@ -188,3 +188,20 @@ def test_prefixed_id_works_in_a_fresh_spawned_process():
         pytest.skip("koopenv/__init__.py does not call register_envs() yet")
     assert result[0] == "ok", result
     assert result[1] == (20,) and result[2] == 1500
+
+
+@pytest.mark.parametrize(("driver", "expect_runs"), [("human:18", False), ("human:9", True)])
+def test_a_person_who_stops_at_the_line_runs_no_stop_sign(driver, expect_runs):
+    """Shown the speed limit everywhere, study driver 18 (full stops, 0.85 s dwell, shorter
+    than the guard's 1.2 s) still stops at every sign; driver 9 rolls through them."""
+    env = gym.make("koopenv/SpeedAdvisory-v0", driver=driver, action_mode="absolute",
+                   max_time_s=560.0)
+    env.reset(seed=1000)
+    info = {}
+    for _ in range(560):
+        _, _, terminated, truncated, info = env.step(np.ones(1, np.float32))
+        if terminated or truncated:
+            break
+    assert info["position_m"] > 6900.0  # past the third stop sign
+    runs = info["violations"]["stop_sign"]
+    assert (runs >= 3) if expect_runs else (runs == 0)
