@@ -416,7 +416,10 @@ class RLSKoopman:
         x, u = self._check_trajectory(x, u)
         if not input_is_previewed:
             u = preview_input(u, self._template.preview_steps_)
-        z, y = self._regressors(x[:, :-1], u[:, :-1], x[:, 1:])
+        psi = self.lifting.lift(x, scaled=True)  # once: x_next of one pair is x_k of the next
+        z = np.concatenate([psi[:, :-1], (u[:, :-1] / self._template.speed_scale)[..., None]],
+                           axis=-1)
+        y = psi[:, 1:, : self.n_out]
         z = np.concatenate([self._buf_z[:, : self._buf_n], z], axis=1)
         y = np.concatenate([self._buf_y[:, : self._buf_n], y], axis=1)
         offset = self._buf_n  # samples of z that precede x[0]
