@@ -72,7 +72,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
-from koopenv.envs.sb3 import SB3SpeedAdvisoryVecEnv
+from koopenv.envs.sb3 import ArrayVecEnv, SB3SpeedAdvisoryVecEnv
 
 ALGOS = ("ppo", "sac")
 """Supported algorithms."""
@@ -199,7 +199,7 @@ def seat_spec(driver: str) -> str:
     return f"koopman:{text}" if text.isdigit() else text
 
 
-class MultiDriverVecEnv(VecEnv):
+class MultiDriverVecEnv(ArrayVecEnv):
     """Several batched envs, each with its own seat, as one SB3 ``VecEnv``.
 
     :param parts: the envs; env indices run through them in order
@@ -235,17 +235,6 @@ class MultiDriverVecEnv(VecEnv):
         for p in self.parts:
             p.close()
 
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
-        return [getattr(self, method_name)(*args, **kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
 
 
 class DPProgressShaping(VecEnvWrapper):

@@ -45,6 +45,25 @@ _GREY = (110, 110, 120)
 _PHASE = (_GREEN, _AMBER, _RED)
 
 
+HISTORY_MAX = 600
+"""Decision periods of speed history kept for the HUD's trace (the oldest 100 are dropped
+when it is full)."""
+
+
+def record_history(history: list[tuple[float, float, float, float]], fleet: Any,
+                   i: int = 0) -> None:
+    """Append env ``i``'s ``(t, v, displayed advisory, limit)`` to the HUD's trace history.
+
+    :param history: the env's history list (bounded to :data:`HISTORY_MAX` entries)
+    :param fleet: the env's :class:`koopenv.envs.fleet.Fleet`
+    :param i: which env of the fleet
+    """
+    lim = fleet.limit_at(min(float(fleet.s[i]), fleet.length))
+    history.append((float(fleet.t[i]), float(fleet.v[i]), float(fleet.v_adv[i]), lim))
+    if len(history) > HISTORY_MAX:
+        del history[:100]
+
+
 def hud_text(v_mps: float, target_mps: float) -> str:
     """The HUD's action text for current speed and target [m/s]."""
     diff = (target_mps - v_mps) * MPH

@@ -26,7 +26,24 @@ from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import Fleet
 
 
-class SB3SpeedAdvisoryVecEnv(VecEnv):
+class ArrayVecEnv(VecEnv):
+    """An SB3 ``VecEnv`` whose N envs are one object (one array step for all): attributes and
+    methods are that object's, the same for every index, and nothing is wrapped."""
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        return [getattr(self, method_name)(*args, **kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
     """N speed-advisory episodes for SB3 (see the module docstring).
 
     :param num_envs: number of episodes
@@ -80,15 +97,3 @@ class SB3SpeedAdvisoryVecEnv(VecEnv):
 
     def close(self) -> None:
         return None
-
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
-        return [getattr(self, method_name)(*args, **kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]

@@ -10,6 +10,7 @@ from gymnasium import spaces
 
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import OBS_NAMES, ONLINE_OBS_NAMES, Fleet
+from koopenv.envs.render import record_history
 
 
 class SpeedAdvisoryEnv(gym.Env):
@@ -147,7 +148,7 @@ class SpeedAdvisoryEnv(gym.Env):
         self._started = True
         self.fleet.reset(0, self.np_random)
         self._history = []
-        self._record()
+        record_history(self._history, self.fleet)
         obs = self.fleet.observe()[0]
         if self.render_mode == "human":
             self.render()
@@ -160,19 +161,12 @@ class SpeedAdvisoryEnv(gym.Env):
         if a.shape != (1,):
             raise ValueError(f"action must have shape (1,), got {np.shape(action)}")
         res = self.fleet.step(a, self._mask)
-        self._record()
+        record_history(self._history, self.fleet)
         obs = self.fleet.observe()[0]
         info = self.fleet.info(0, res.terms)
         if self.render_mode == "human":
             self.render()
         return obs, float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]), info
-
-    def _record(self) -> None:
-        f = self.fleet
-        lim = f.limit_at(min(float(f.s[0]), f.length))
-        self._history.append((float(f.t[0]), float(f.v[0]), float(f.v_adv[0]), lim))
-        if len(self._history) > 600:
-            del self._history[:100]
 
     def render(self):
         if self.render_mode is None:

@@ -30,6 +30,7 @@ from gymnasium.vector.utils import batch_space
 
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import OBS_NAMES, ONLINE_OBS_NAMES, Fleet
+from koopenv.envs.render import record_history
 
 INFO_KEYS = ("fuel_g", "battery_kwh", "eqf_g", "elapsed_s", "position_m", "speed_mps", "soc",
              "advisory_mps", "compliance_mps", "cost")
@@ -120,7 +121,7 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
         res = self.fleet.step(a, stepped)
         self._autoreset = res.terminated | res.truncated
         obs = self.fleet.observe()
-        self._record()
+        record_history(self._history, self.fleet)
         return (obs, res.reward.copy(), res.terminated.copy(), res.truncated.copy(),
                 self._infos(res.terms, np.ones(self.num_envs, dtype=bool)))
 
@@ -143,13 +144,6 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
         for key in list(info):
             info[f"_{key}"] = mask.copy()
         return info
-
-    def _record(self) -> None:
-        f = self.fleet
-        lim = f.limit_at(min(float(f.s[0]), f.length))
-        self._history.append((float(f.t[0]), float(f.v[0]), float(f.v_adv[0]), lim))
-        if len(self._history) > 600:
-            del self._history[:100]
 
     def render(self):
         """The head-up display of env 0 (``rgb_array``)."""
