@@ -31,6 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from koopenv.drivers.kinematic import KinematicDriver
+
 __all__ = ["IDMParams", "idm_acceleration", "stop_line_gap_m", "IDMDriver", "STOP_MARGIN_M"]
 
 _NOT_ZERO_EPS = 1e-2
@@ -115,7 +117,7 @@ def stop_line_gap_m(distance_to_line_m, params: IDMParams = IDMParams(),
     return np.asarray(distance_to_line_m, dtype=float) + params.distance_wanted_m - margin_m
 
 
-class IDMDriver:
+class IDMDriver(KinematicDriver):
     """IDM as a batched driver in the loop: the advisory is the desired speed.
 
     Speed is integrated as ``v <- max(v + a dt, 0)``; the tractive force that produces ``a``
@@ -130,33 +132,13 @@ class IDMDriver:
 
     def __init__(self, params: IDMParams = IDMParams(), dt: float = 0.025, vehicle=None,
                  force_fn=None) -> None:
-        if not dt > 0:
-            raise ValueError(f"dt must be > 0, got {dt}")
-        self.params = params
-        self.dt = float(dt)
-        self.vehicle = vehicle
-        self.force_fn = force_fn
+        super().__init__(params, dt, vehicle, force_fn)
         self.stop_reached_m = 2.0
         """Distance to a stop line [m] within which a halted car has served the stop."""
-        self.v_mps = np.zeros(0)
-        self.f_tr_n = np.zeros(0)
-
-    def _force(self, v, a, grade):
-        if self.force_fn is not None:
-            return self.force_fn(v, a, grade)
-        from koopenv.vehicle import PACIFICA_HYBRID, tractive_force_n  # lower layer, lazily
-
-        return tractive_force_n(v, a, grade, vehicle=self.vehicle or PACIFICA_HYBRID)
 
     def reset(self, v0_mps, f0_n, *, rng=None) -> None:
-        """Set the state of every driver.
-
-        :param v0_mps: ``(N,)`` speeds [m/s].
-        :param f0_n: ``(N,)`` tractive forces [N].
-        :param rng: unused (IDM is deterministic); accepted for the common interface.
-        """
-        self.v_mps = np.array(v0_mps, dtype=float, ndmin=1)
-        self.f_tr_n = np.broadcast_to(np.asarray(f0_n, dtype=float), self.v_mps.shape).copy()
+        """Set the state of every driver (see :meth:`KinematicDriver.reset`)."""
+        super().reset(v0_mps, f0_n, rng=rng)
         self._served_stop_m = np.full(self.v_mps.shape, np.nan)
 
     def _leader(self, road) -> tuple[np.ndarray, np.ndarray]:

@@ -27,6 +27,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from koopenv.drivers.kinematic import KinematicDriver
+
 __all__ = ["LagParams", "FirstOrderLagDriver", "lag_speed_step"]
 
 
@@ -66,7 +68,7 @@ def lag_speed_step(v_mps, v_ref_mps, dt_s: float, params: LagParams = LagParams(
     return v + a * dt_s, a
 
 
-class FirstOrderLagDriver:
+class FirstOrderLagDriver(KinematicDriver):
     """Batched first-order-lag driver with the common ``reset``/``step`` interface.
 
     :param params: lag parameters.
@@ -78,29 +80,7 @@ class FirstOrderLagDriver:
 
     def __init__(self, params: LagParams = LagParams(), dt: float = 0.025, vehicle=None,
                  force_fn=None) -> None:
-        if not dt > 0:
-            raise ValueError(f"dt must be > 0, got {dt}")
-        self.params = params
-        self.dt = float(dt)
-        self.vehicle = vehicle
-        self.force_fn = force_fn
-        self.v_mps = np.zeros(0)
-        self.f_tr_n = np.zeros(0)
-
-    def _force(self, v, a, grade):
-        if self.force_fn is not None:
-            return self.force_fn(v, a, grade)
-        from koopenv.vehicle import PACIFICA_HYBRID, tractive_force_n  # lower layer, lazily
-
-        return tractive_force_n(v, a, grade, vehicle=self.vehicle or PACIFICA_HYBRID)
-
-    def reset(self, v0_mps, f0_n, *, rng=None) -> None:
-        """Set the state of every driver (``(N,)`` speeds [m/s] and forces [N]).
-
-        :param rng: unused (deterministic); accepted for the common interface.
-        """
-        self.v_mps = np.array(v0_mps, dtype=float, ndmin=1)
-        self.f_tr_n = np.broadcast_to(np.asarray(f0_n, dtype=float), self.v_mps.shape).copy()
+        super().__init__(params, dt, vehicle, force_fn)
 
     def step(self, v_adv_mps, road=None) -> np.ndarray:
         """Advance one sample; return the commanded tractive force ``(N,)`` [N].
