@@ -321,17 +321,14 @@ def online_study(models, refs, study, split, s: Settings):
                          | {f"{h:g} s": res[h].rmse[0] / MPH for h in s.horizons_s})
             force.append({"model": f"{name}, {kind}"}
                          | {f"{h:g} s": res[h].rmse[1] / 1e3 for h in s.horizons_s})
-        speed.append({"model": f"{name}, online gain"}
-                     | {f"{h:g} s": f"{1 - online[h].rmse[0] / offline[h].rmse[0]:+.0%}"
-                        for h in s.horizons_s})
-        force.append({"model": f"{name}, online gain"}
-                     | {f"{h:g} s": f"{1 - online[h].rmse[1] / offline[h].rmse[1]:+.0%}"
-                        for h in s.horizons_s})
+        everywhere = np.ones(stop - start, dtype=bool)
         away = ~signal_stop_mask(df, study.route)[start:stop]
-        for table, j in ((speed, 0), (force, 1)):
-            table.append({"model": f"{name}, online gain away from the red light"}
-                         | {f"{h:g} s": f"{_gain(online[h], offline[h], away)[j]:+.0%}"
-                            for h in s.horizons_s})
+        for label, keep in (("online gain", everywhere),
+                            ("online gain away from the red light", away)):
+            for table, j in ((speed, 0), (force, 1)):
+                table.append({"model": f"{name}, {label}"}
+                             | {f"{h:g} s": f"{_gain(online[h], offline[h], keep)[j]:+.0%}"
+                                for h in s.horizons_s})
         retrain_s, n_refits = time_retraining(m, *split.train, x, u, start=start, stop=stop,
                                               update_every_s=s.update_every_s)
         timing.append({"model": f"{name}, offline with retraining"}
