@@ -3,9 +3,11 @@
 Measured in one process: single-env steps/s (a step is 1 s of driving = 40 samples) with
 random actions next to CartPole-v1's and their ratio; the vector env's env-steps/s at
 N = 1024; the median ``reset`` time. Targets: >= 5,000 steps/s and >= 0.1x CartPole,
->= 300,000 env-steps/s, reset <= 5 ms.
+>= 300,000 env-steps/s, reset <= 5 ms. For Koopman seats the same two envs on the numpy
+reference path (``fleet.use_kernel = False``) show what the compiled kernel
+(:mod:`koopenv.envs.kernel`) buys.
 
-    python scripts/bench_env.py [--driver koopman:17] [--seconds 3]
+    python scripts/bench_env.py [--driver koopman:17] [--seconds 3] [--num-envs 1024]
 """
 
 from __future__ import annotations
@@ -34,8 +36,10 @@ def steps_per_s(env, seconds: float) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def vector_steps_per_s(n_envs: int, driver: str, seconds: float) -> float:
+def vector_steps_per_s(n_envs: int, driver: str, seconds: float,
+                       use_kernel: bool = True) -> float:
     venv = SpeedAdvisoryVectorEnv(n_envs, driver=driver)
+    venv.fleet.use_kernel = venv.fleet.use_kernel and use_kernel
     venv.reset(seed=0)
     rng = np.random.default_rng(0)
     act = rng.uniform(-1, 1, (n_envs, 1)).astype(np.float32)
@@ -73,6 +77,14 @@ def main() -> None:
     print(f"ratio           : {ours / cart:10.3f}        (target >= 0.1)")
     print(f"vector N={args.num_envs:<5d}: {vec:10.0f} env-steps/s  (target >= 300000)")
     print(f"reset median    : {reset_ms(env):10.3f} ms  (target <= 5)")
+    if env.unwrapped.fleet.use_kernel:
+        env.unwrapped.fleet.use_kernel = False
+        ref = steps_per_s(env, args.seconds)
+        ref_vec = vector_steps_per_s(args.num_envs, args.driver, args.seconds, use_kernel=False)
+        print(f"numpy reference : {ref:10.0f} steps/s single ({ours / ref:.1f}x slower), "
+              f"{ref_vec:.0f} env-steps/s vector ({vec / ref_vec:.1f}x slower)")
+    else:
+        print("(this seat is stepped sample by sample in Python: no compiled kernel)")
 
 
 if __name__ == "__main__":

@@ -4,11 +4,15 @@
 mask by one decision period (``K`` samples of 0.025 s): advisory from the action, the seated
 driver's force commands (closed form for Koopman seats, sample by sample otherwise), the stop
 guard, the vehicle model (:mod:`koopenv.envs.physics`), violations, energy, reward and
-observation. :class:`~koopenv.envs.speed_advisory.SpeedAdvisoryEnv` is a fleet of one (with a
-scalar fast path for Koopman seats) and
+observation. :class:`~koopenv.envs.speed_advisory.SpeedAdvisoryEnv` is a fleet of one and
 :class:`~koopenv.envs.vector.SpeedAdvisoryVectorEnv` a fleet of N; every episode draws its
 randomness from its own Generator, so env ``i`` of a fleet seeded ``seed + i`` is the single
 env seeded ``seed + i``.
+
+The numpy code here (:meth:`Fleet._plan`, :meth:`Fleet._integrate`) is the reference. For
+Koopman seats the period runs in the compiled kernel (:mod:`koopenv.envs.kernel`), which does
+the same operations in the same order; a fleet of one also keeps its per-period bookkeeping
+on Python floats. Tests check all paths give the same bits.
 """
 
 from __future__ import annotations
@@ -21,9 +25,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from koopenv.advisory import DP_EQUIVALENCE_FACTOR
-from koopenv.envs import models
+from koopenv.envs import kernel, models
 from koopenv.envs.config import EnvConfig
-from koopenv.envs.physics import DT_S, SpeedStepper, period_energy
+from koopenv.envs.physics import DT_S, PeriodEnergy, SpeedStepper, period_energy
 from koopenv.envs.seats import (
     STOP_ZONE_M,
     STOPPED_MPS,
@@ -156,8 +160,16 @@ class Fleet:
         self.guard_shortcut = True
         """Skip the stop guard for cars it provably leaves alone in a period (off: the
         reference per-sample guard everywhere; same results)."""
-        self._single_fast = (n == 1 and self.closed_form and not config.drift
-                             and not config.online_model)
+        self._road = None
+        if self.closed_form:
+            if kernel.available():
+                self._road = kernel.make_road(self)
+            else:
+                kernel.warn_unavailable()
+        self.use_kernel = self._road is not None
+        """Run the periods of Koopman seats in the compiled kernel (:mod:`koopenv.envs.kernel`;
+        off: the numpy reference path; same results)."""
+        self._plain = not config.drift and not config.online_model
         self._mask_one = np.ones(1, dtype=bool)
         self._limit_starts_list = [float(x.start_m) for x in self.route.speed_limits]
         self._limit_values_list = [float(x.limit_mps) for x in self.route.speed_limits]
@@ -166,6 +178,17 @@ class Fleet:
         self._full_dt = np.full((n, self.k), self.dt)
         self._full_dt.setflags(write=False)
         self._alloc()
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_road"] = None  # compiled tables: rebuilt on unpickling
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.closed_form and kernel.available():
+            self._road = kernel.make_road(self)
+        self.use_kernel = self.use_kernel and self._road is not None
 
     # ------------------------------------------------------------------------------ set-up
     def _build_seats(self) -> None:
@@ -290,18 +313,29 @@ class Fleet:
         :param mask: (N,) envs to step
         """
         cfg = self.cfg
-        if self._single_fast and mask[0]:
+        if self.n == 1 and self.use_kernel and self._plain and mask[0]:
             return self._step_single(float(action[0]))
         v_adv = np.where(mask, self.advisory(action), self.v_adv)
         self.v_adv = v_adv
         u_seen = self._perceived(v_adv, mask)
         x_start = np.stack([self.v, self.f], axis=1)
         s0 = self.s.copy()
-        f_plan = self._plan(u_seen, mask)
-        trace_f, trace_v, trace_dt, vs, fs = self._integrate(f_plan, u_seen, mask)
-        energy = period_energy(trace_f, trace_v, trace_dt, self.soc, self.vehicle,
-                               DP_EQUIVALENCE_FACTOR)
-        dt_used = trace_dt.sum(axis=1)
+        if self.use_kernel:
+            vs, fs, trace_dt, sums = self._period_kernel(u_seen, v_adv, mask)
+            energy = PeriodEnergy(fuel_g=sums[:, 0], batt_j=sums[:, 1], eqf_g=sums[:, 2],
+                                  dsoc=sums[:, 3], ice_s=sums[:, 4])
+            self._red_step, self._stop_step, self._speed_step = sums[:, 5], sums[:, 6], sums[:, 7]
+            self.n_red += self._red_step.astype(np.int64)
+            self.n_stop += self._stop_step.astype(np.int64)
+            self.speeding_s += self._speed_step
+            dt_used, gap = sums[:, 8], sums[:, 9]
+        else:
+            f_plan = self._plan(u_seen, mask)
+            trace_f, trace_v, trace_dt, vs, fs = self._integrate(f_plan, u_seen, mask)
+            energy = period_energy(trace_f, trace_v, trace_dt, self.soc, self.vehicle,
+                                   DP_EQUIVALENCE_FACTOR)
+            dt_used = trace_dt.sum(axis=1)
+            gap = np.sum(np.abs(vs[:, 1:] - v_adv[:, None]) * trace_dt, axis=1)
         self._last_dt = trace_dt
         self.soc = np.clip(self.soc + energy.dsoc, 0.0, 1.0)
         self.fuel_g += energy.fuel_g
@@ -318,7 +352,6 @@ class Fleet:
         reward = terms["stage_cost"] + terms["red_light"] + terms["stop_sign"] + terms["speeding"]
         reward = np.where(mask, reward, 0.0)
         self.cost += np.where(mask, stage, 0.0)
-        gap = np.sum(np.abs(vs[:, 1:] - v_adv[:, None]) * trace_dt, axis=1)
         self.compliance = np.where(mask, gap / np.maximum(dt_used, 1e-9), self.compliance)
         if self.online:
             self._update_online(x_start, vs, fs, v_adv, mask, s0)
@@ -328,9 +361,9 @@ class Fleet:
                           terms=terms)
 
     def _step_single(self, action: float) -> StepResult:
-        """:meth:`step` of a fleet of one closed-form seat (no drift, no online model), with
-        the per-period bookkeeping on Python floats: the same operations in the same order,
-        so the same bits (a test checks it against the batched path)."""
+        """:meth:`step` of a fleet of one Koopman seat (no drift, no online model): the period
+        in the kernel, the bookkeeping on Python floats, in the batched path's order (so the
+        same bits; a test checks it)."""
         cfg = self.cfg
         s, v = float(self.s[0]), float(self.v[0])
         a = -1.0 if action < -1.0 else (1.0 if action > 1.0 else action)
@@ -342,26 +375,22 @@ class Fleet:
             base = float(self.profile.speed_at(np.array([look]))[0])
             v_adv = min(max(base + a * cfg.offset_range_mps, 0.0), cap)
         self.v_adv[0] = v_adv
-        f_plan = self._plan(self.v_adv, self._mask_one)
-        trace_f, trace_v, trace_dt, vs, _ = self._integrate_scalar(f_plan, True)
-        energy = period_energy(trace_f, trace_v, trace_dt, self.soc, self.vehicle,
-                               DP_EQUIVALENCE_FACTOR)
-        dt_used = float(trace_dt.sum(axis=1)[0])
-        self._last_dt = trace_dt
-        soc = float(self.soc[0]) + float(energy.dsoc[0])
+        _, _, self._last_dt, sums = self._period_kernel(self.v_adv, self.v_adv, self._mask_one)
+        fuel, batt, eqf, dsoc, ice, red, stop, speeding, dt_used, gap = sums[0].tolist()
+        soc = float(self.soc[0]) + dsoc
         self.soc[0] = min(max(soc, 0.0), 1.0)
-        eqf = float(energy.eqf_g[0])
-        self.fuel_g[0] += float(energy.fuel_g[0])
-        self.batt_j[0] += float(energy.batt_j[0])
+        self.fuel_g[0] += fuel
+        self.batt_j[0] += batt
         self.eqf_g[0] += eqf
-        self.ice_s[0] += float(energy.ice_s[0])
+        self.ice_s[0] += ice
+        self.n_red[0] += int(red)
+        self.n_stop[0] += int(stop)
+        self.speeding_s[0] += speeding
         stage = cfg.gamma * eqf / self.mdot_norm + (1.0 - cfg.gamma) * dt_used
-        terms = (-stage, -cfg.red_light_penalty * float(self._red_step[0]),
-                 -cfg.stop_sign_penalty * float(self._stop_step[0]),
-                 -cfg.speeding_penalty * float(self._speed_step[0]))
+        terms = (-stage, -cfg.red_light_penalty * red, -cfg.stop_sign_penalty * stop,
+                 -cfg.speeding_penalty * speeding)
         reward = terms[0] + terms[1] + terms[2] + terms[3]
         self.cost[0] += stage
-        gap = float(np.sum(np.abs(vs[:, 1:] - v_adv) * trace_dt, axis=1)[0])
         self.compliance[0] = gap / (dt_used if dt_used > 1e-9 else 1e-9)
         terminated = bool(self.arrived[0])
         truncated = not terminated and float(self.t[0]) >= cfg.max_time_s - 1e-9
@@ -398,8 +427,29 @@ class Fleet:
             return None
         psi = self.template.lift_scaled(self.v, self.f)
         kt = self.template
-        return (np.einsum("nkj,nj->nk", self.rows, psi)
-                + (u_seen * kt.inv_sv)[:, None] * self.gains) * kt.sf
+        # rows @ psi_0, summed over the observables in order (as the compiled kernel does)
+        acc = self.rows[:, :, 0] * psi[:, 0:1]
+        for j in range(1, psi.shape[1]):
+            acc = acc + self.rows[:, :, j] * psi[:, j:j + 1]
+        return (acc + (u_seen * kt.inv_sv)[:, None] * self.gains) * kt.sf
+
+    def _period_kernel(self, u_seen: FloatArray, v_adv: FloatArray, mask: NDArray[np.bool_]):
+        """One period of the closed-form seats in the compiled kernel, state updated in place.
+
+        :return: ``(vs, fs, trace_dt, sums)``: speeds and forces at the K + 1 sample
+            instants, sample durations, and the per-car sums of
+            :data:`koopenv.envs.kernel.SUM_FIELDS`
+        """
+        n, k, g = self.n, self.k, self.guard
+        vs, fs = np.empty((n, k + 1)), np.empty((n, k + 1))
+        dts, sums = np.empty((n, k)), np.empty((n, len(kernel.SUM_FIELDS)))
+        crossed = self._road.step(mask, u_seen, v_adv, self.rows, self.gains, self.s, self.v,
+                                  self.f, self.t, self.clock, self.soc, self.arrived,
+                                  g.stop_idx, g.light_idx, g.dwell, g.dwell_required,
+                                  g.decision, self.guarded, vs, fs, dts, sums)
+        if crossed:
+            g.gather_light()
+        return vs, fs, dts, sums
 
     def _integrate(self, f_plan, u_seen, mask):
         """The sample loop: commands, guard, vehicle, lines crossed, speeding.
@@ -409,8 +459,6 @@ class Fleet:
         guard state is advanced in closed form at the end. Speeding is integrated after the
         loop from the recorded samples, in the same order.
         """
-        if self.n == 1 and f_plan is not None:
-            return self._integrate_scalar(f_plan, bool(mask[0]))
         n, k, dt = self.n, self.k, self.dt
         active = mask & ~self.arrived
         all_active = bool(active.all())
@@ -591,185 +639,6 @@ class Fleet:
         for row in excess:  # sample by sample, as accumulated in the loop
             total += row
         return total
-
-    def _integrate_scalar(self, f_plan, stepped: bool):
-        """:meth:`_integrate` for one closed-form seat, on Python floats (same arithmetic)."""
-        k, dt = self.k, self.dt
-        veh, g, gp = self.vehicle, self.guard, self.guard.p
-        a_rl, b_rl, c_rl = veh.road_load_a_n, veh.road_load_b_n_per_mps, veh.road_load_c_n_per_mps2
-        inv_m = 1.0 / veh.m_eff_kg
-        m_eff = veh.m_eff_kg
-        plan = f_plan[0].tolist()
-        stop_pos, light_pos, cycle, green, yellow, offset = self._guard_tables()
-        n_lights = g.n_lights
-        si, li = int(g.stop_idx[0]), int(g.light_idx[0])
-        dwell, dec = float(g.dwell[0]), int(g.decision[0])
-        s, v, f, t = float(self.s[0]), float(self.v[0]), float(self.f[0]), float(self.t[0])
-        clock = float(self.clock[0])
-        limits = self._limit_list
-        n_lim = len(limits)
-        grades, slopes = self._grade_list, self._slope_list
-        n_grade = len(grades)
-        mg = veh.mass_kg * veh.gravity_mps2
-        f_min, f_adh, p_max = self._f_min, self._f_adh, self._p_max
-        tol = self.cfg.speeding_tolerance_mps
-        flat = self._grade_flat
-        guarded = bool(self.guarded[0])
-        inf = float("inf")
-        standoff, b_env, k_env = gp.standoff_m, gp.stop_decel_mps2, gp.envelope_gain_per_s
-        emerg, dwell_s, ythr = gp.emergency_decel_mps2, gp.dwell_s, gp.yellow_stop_decel_mps2
-        length, finish = self.length, self.length - FINISH_ZONE_M
-        trace_f = [0.0] * k
-        trace_v = [0.0] * k
-        trace_dt = [0.0] * k
-        vs = [v] + [0.0] * k
-        fs = [f] + [0.0] * k
-        red = stop_runs = speed_exc = 0.0
-        active = stepped and not bool(self.arrived[0])
-        arrived = bool(self.arrived[0])
-
-        def light_phase(li: int, t_sig: float) -> int:
-            if li >= n_lights:
-                return 0
-            cyc = cycle[li]
-            tau = (t_sig - offset[li]) % cyc
-            if tau >= cyc:
-                tau -= cyc
-            if tau < green[li]:
-                return 0
-            return 1 if tau < green[li] + yellow[li] else 2
-
-        # the guard's closed form over the period when it provably does nothing
-        # (_guard_idle, here on floats)
-        top = max(plan)
-        f_hi = f_adh if not top < f_adh else (top if top > f_min else f_min)
-        a_max = f_hi - self._fg_min
-        a_max = (a_max if a_max > 0.0 else 0.0) * (1.0 / m_eff)
-        period = k * dt
-        v_max = (v + period * a_max) * (1.0 + 1e-12) + 1e-6
-        base = s + period * v_max + 1e-6 + standoff
-        d_stop_lo, d_light_lo = stop_pos[si] - base, light_pos[li] - base
-        idle = (self.guard_shortcut and d_stop_lo > STOP_ZONE_M + 1e-6 and d_light_lo > 1e-6
-                and dec != 2
-                and v_max * v_max < 2.0 * ythr * d_light_lo - 1e-6)
-        if idle and guarded:
-            d_lo = d_stop_lo if d_stop_lo < d_light_lo else d_light_lo
-            a_lo = k_env * (math.sqrt(2.0 * b_env * d_lo) - v_max) - b_env
-            idle = m_eff * a_lo + self._fg_min > f_hi + 1.0
-        t_last = None
-        half_dt, sixth_dt = 0.5 * dt, dt / 6.0
-        # off the hill all period (see _on_hill) the table gives grade 0.0 exactly
-        flat = flat or not (s + period * v_max + 1e-6 >= self._hill_span[0]
-                            and s <= self._hill_span[1])
-        for j in range(k):
-            if not active:
-                vs[j + 1], fs[j + 1] = v, f
-                continue
-            if flat:
-                grade = 0.0
-            else:
-                gi = int(s)
-                gi = 0 if gi < 0 else (gi if gi < n_grade else n_grade - 1)
-                grade = grades[gi] + (s - gi) * slopes[gi]
-            fg = mg * grade / math.sqrt(1.0 + grade * grade)
-            f_cmd = plan[j]
-            f_hi = p_max / (v if v > 1e-3 else 1e-3)
-            f_hi = f_adh if f_adh < f_hi else f_hi
-            f_cmd = f_min if f_cmd < f_min else (f_hi if f_cmd > f_hi else f_cmd)
-            if idle:
-                t_last = t
-            else:
-                t_sig = t + clock
-                # stop guard (StopGuard.force_cap on floats)
-                d_stop = stop_pos[si] - s - standoff
-                at_line = v < STOPPED_MPS and d_stop < STOP_ZONE_M
-                dwell = dwell + dt if at_line else 0.0
-                if at_line and dwell >= dwell_s:
-                    si += 1
-                    dwell = 0.0
-                    d_stop = stop_pos[si] - s - standoff
-                phase = light_phase(li, t_sig)
-                d_light = light_pos[li] - s - standoff
-                if phase == 0 and dec == 1:
-                    dec = 0
-                if phase == 1 and dec == 0:
-                    dec = 1 if v * v <= 2.0 * ythr * max(d_light, 0.1) else 2
-                if phase == 2 and dec == 0:
-                    dec = 1
-                if li >= n_lights:
-                    dec = 0
-                d = min(d_stop, d_light if dec == 1 else inf)
-                if guarded and d < inf:
-                    v_allow = math.sqrt(2.0 * b_env * max(d, 0.0))
-                    acc = k_env * (v_allow - v) - (b_env if d > 0.0 else 0.0)
-                    acc = max(acc, -emerg)
-                    f_rl = a_rl + v * (b_rl + c_rl * v) if v > 0.0 else 0.0
-                    cap = m_eff * acc + f_rl + fg
-                    if not v > 0.0 and cap < 0.0:
-                        cap = 0.0
-                    if cap < f_cmd:
-                        f_cmd = cap
-            # koopenv.vehicle.step_speed (step_speed_scalar inlined)
-            net = f_cmd - fg
-            if v <= 0.0 and net <= a_rl:
-                v_new = 0.0
-            else:
-                na = net - a_rl
-                v0 = v if v > 0.0 else 0.0
-                k1 = (na - v0 * (b_rl + c_rl * v0)) * inv_m
-                v1 = v0 + half_dt * k1
-                v1 = v1 if v1 > 0.0 else 0.0
-                k2 = (na - v1 * (b_rl + c_rl * v1)) * inv_m
-                v2 = v0 + half_dt * k2
-                v2 = v2 if v2 > 0.0 else 0.0
-                k3 = (na - v2 * (b_rl + c_rl * v2)) * inv_m
-                v3 = v0 + dt * k3
-                v3 = v3 if v3 > 0.0 else 0.0
-                k4 = (na - v3 * (b_rl + c_rl * v3)) * inv_m
-                v_new = v0 + sixth_dt * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-                v_new = v_new if v_new > 0.0 else 0.0
-            s_new = s + half_dt * (v + v_new)
-            if not idle:
-                # lines crossed (StopGuard.passed)
-                if s_new > stop_pos[si]:
-                    si += 1
-                    dwell = 0.0
-                    stop_runs += 1.0
-                if s_new > light_pos[li]:
-                    if light_phase(li, t_sig + dt) == 2:
-                        red += 1.0
-                    li += 1
-                    dec = 0
-            idx = int(s)
-            limit = limits[0 if idx < 0 else (idx if idx < n_lim else n_lim - 1)]
-            vmid = 0.5 * (v + v_new)
-            excess = vmid - limit - tol
-            if excess > 0.0:
-                speed_exc += excess * dt
-            trace_f[j], trace_v[j], trace_dt[j] = f_cmd, vmid, dt
-            s, v, f = s_new, v_new, f_cmd
-            t = t + dt
-            vs[j + 1], fs[j + 1] = v, f
-            if s_new >= length or (s_new >= finish and v_new < STOPPED_MPS):
-                arrived = True
-                active = False
-        if t_last is not None:  # idle guard: as the per-sample logic would have left it
-            dwell = 0.0
-            dec = 0 if light_phase(li, t_last + clock) == 0 else 1
-        if li != g.light_idx[0]:
-            g.light_idx[0] = li
-            g.gather_light()
-        g.stop_idx[0], g.dwell[0], g.decision[0] = si, dwell, dec
-        self.s[0], self.v[0], self.f[0], self.t[0] = s, v, f, t
-        self.arrived[0] = arrived
-        self._red_step = np.array([red])
-        self._stop_step = np.array([stop_runs])
-        self._speed_step = np.array([speed_exc])
-        self.n_red += int(red)
-        self.n_stop += int(stop_runs)
-        self.speeding_s += speed_exc
-        return (np.array([trace_f]), np.array([trace_v]), np.array([trace_dt]), np.array([vs]),
-                np.array([fs]))
 
     def _grade_of(self, s: FloatArray) -> FloatArray:
         """Grade at ``s`` from the 1 m table (same arithmetic as the scalar path)."""

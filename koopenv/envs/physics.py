@@ -8,9 +8,9 @@ consistent whoever sits in the seat.
 ``m_eff dv/dt = F_tr - (A + B v + C v^2) - m g sin(theta)``, never negative, held at rest
 below the breakaway force) with ``dt = 0.025 s``; position by the trapezoid
 ``s += (v_k + v_{k+1}) dt / 2``, as in the study's simulator (:mod:`koopenv.data.study`).
-:func:`step_speed_scalar` is the same arithmetic on Python floats (inlined in the single-env
-fast path) and :class:`SpeedStepper` the same on preallocated arrays for the batched path;
-tests check both equal ``step_speed`` bit for bit.
+:class:`SpeedStepper` is the same on preallocated arrays for the batched path (a test checks
+it equals ``step_speed`` bit for bit), and ``_kernel.c`` the same in C
+(:mod:`koopenv.envs.kernel`).
 
 **Energy management (ECMS).** Each 40 Hz sample the engine runs in the mode, off or on, with
 the smaller equivalent fuel rate ``mdot_f + s P_batt / Q_lhv`` among the feasible ones (the
@@ -36,36 +36,6 @@ FloatArray = NDArray[np.float64]
 
 DT_S = 0.025
 """Driver/vehicle sample time [s] (40 Hz, the study's rate; DESIGN.md)."""
-
-
-def step_speed_scalar(v: float, net: float, a: float, b: float, c: float, inv_m: float,
-                      dt: float) -> float:
-    """:func:`koopenv.vehicle.step_speed` on Python floats (same operations, same order).
-
-    :param v: speed [m/s] (>= 0)
-    :param net: ``F_tr - m g sin(theta)`` [N]
-    :param a: road-load A [N]
-    :param b: road-load B [N/(m/s)]
-    :param c: road-load C [N/(m/s)^2]
-    :param inv_m: ``1 / m_eff`` [1/kg]
-    :param dt: step [s]
-    :return: speed after ``dt`` [m/s]
-    """
-    if v <= 0.0 and net <= a:
-        return 0.0
-    v0 = v if v > 0.0 else 0.0
-    k1 = (net - a - v0 * (b + c * v0)) * inv_m
-    v1 = v0 + 0.5 * dt * k1
-    v1 = v1 if v1 > 0.0 else 0.0
-    k2 = (net - a - v1 * (b + c * v1)) * inv_m
-    v2 = v0 + 0.5 * dt * k2
-    v2 = v2 if v2 > 0.0 else 0.0
-    k3 = (net - a - v2 * (b + c * v2)) * inv_m
-    v3 = v0 + dt * k3
-    v3 = v3 if v3 > 0.0 else 0.0
-    k4 = (net - a - v3 * (b + c * v3)) * inv_m
-    out = v0 + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return out if out > 0.0 else 0.0
 
 
 class SpeedStepper:

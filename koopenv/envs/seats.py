@@ -384,9 +384,10 @@ class KoopmanSeat:
         """Scaled observables of measured states, (N, n_obs)."""
         vs = v * self.inv_sv
         fs = f * self.inv_sf
-        # each power once; x ** 0 is exactly 1, so a pure power needs no product
-        pv = {a: vs ** a for a in {a for a, _ in self.exponents if a}}
-        pf = {b: fs ** b for b in {b for _, b in self.exponents if b}}
+        # powers as repeated products x, x x, (x x) x, ... (the compiled kernel's; numpy's
+        # x ** 3 may round differently); x ** 0 is exactly 1, so a pure power needs no product
+        pv = {a: _power(vs, a) for a in {a for a, _ in self.exponents if a}}
+        pf = {b: _power(fs, b) for b in {b for _, b in self.exponents if b}}
         cols = [(pv[a] * pf[b] if b else pv[a]) if a else
                 (pf[b] if b else np.ones_like(vs)) for a, b in self.exponents]
         if self.include_constant:
@@ -402,6 +403,14 @@ class KoopmanSeat:
         """
         psi = self.lift_scaled(v, f)
         return (psi @ self.force_rows.T + (u * self.inv_sv)[:, None] * self.force_gain) * self.sf
+
+
+def _power(x: FloatArray, n: int) -> FloatArray:
+    """``x ** n`` for ``n >= 1`` as ``((x x) x) ...``."""
+    out = x
+    for _ in range(n - 1):
+        out = out * x
+    return out
 
 
 def closed_form_force(model: Any, k_steps: int) -> tuple[FloatArray, FloatArray]:

@@ -103,7 +103,8 @@ def test_koopman_lift_equals_the_monomials():
     cols = [vs ** a * fs ** b for a, b in seat.exponents]
     if seat.include_constant:
         cols.append(np.ones_like(vs))
-    np.testing.assert_array_equal(seat.lift_scaled(v, f), np.stack(cols, axis=-1))
+    # repeated products against pow(): within rounding
+    np.testing.assert_array_max_ulp(seat.lift_scaled(v, f), np.stack(cols, axis=-1), maxulp=4)
 
 
 def _guard_state(fleet):
@@ -125,21 +126,28 @@ def _run_single(env, seed, actions):
     return np.array(out), np.array(rewards, dtype=float)
 
 
+def _reference(fleet):
+    """Switch a fleet to its numpy reference path without the guard shortcut."""
+    fleet.use_kernel = False
+    fleet.guard_shortcut = False
+
+
 @pytest.mark.parametrize("kw", [dict(driver="koopman:17"),
                                 dict(driver="koopman:population", action_mode="absolute"),
-                                dict(driver="koopman:17", obs_noise_mps=0.2)])
-def test_single_env_fast_path_equals_batched_and_reference_paths(kw):
-    """A single Koopman env (float fast path, guard shortcut) equals the same env on the
-    array path without the shortcut, and a vector env (array guard shortcut) equals the
-    vector env without it, over a drive with stops and lights."""
+                                dict(driver="koopman:17", obs_noise_mps=0.2),
+                                dict(driver="koopman:18", drift=True, online_model=True)])
+def test_compiled_kernel_equals_numpy_reference_single_and_vector(kw):
+    """A single Koopman env (compiled kernel, float bookkeeping) equals the same env on the
+    numpy reference path without the guard shortcut, and a vector env (kernel) equals the
+    reference vector env and N single envs, over a drive with stops and lights."""
     rng = np.random.default_rng(1)
     actions = rng.uniform(-1, 1, (400, 1)).astype(np.float32)
     if kw.get("action_mode") == "absolute":
         actions[:] = 1.0  # always the cap: the guard alone stops the car
     fast = SpeedAdvisoryEnv(max_time_s=400.0, **kw)
     ref = SpeedAdvisoryEnv(max_time_s=400.0, **kw)
-    ref.fleet._single_fast = False
-    ref.fleet.guard_shortcut = False
+    _reference(ref.fleet)
+    assert fast.fleet.use_kernel
     for seed in (2, 9):
         a = _run_single(fast, seed, actions)
         b = _run_single(ref, seed, actions)
@@ -148,7 +156,8 @@ def test_single_env_fast_path_equals_batched_and_reference_paths(kw):
     n = 3
     venv = SpeedAdvisoryVectorEnv(n, max_time_s=400.0, **kw)
     vref = SpeedAdvisoryVectorEnv(n, max_time_s=400.0, **kw)
-    vref.fleet.guard_shortcut = False
+    _reference(vref.fleet)
+    assert venv.fleet.use_kernel
     o1, _ = venv.reset(seed=4)
     o2, _ = vref.reset(seed=4)
     singles = [SpeedAdvisoryEnv(max_time_s=400.0, **kw) for _ in range(n)]

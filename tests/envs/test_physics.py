@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from koopenv.envs.physics import period_energy, step_speed_scalar
+from koopenv.envs.physics import period_energy
 from koopenv.vehicle import (
     PACIFICA_HYBRID as V,
 )
@@ -10,18 +10,7 @@ from koopenv.vehicle import (
     equivalent_fuel_rate_gps,
     power_flow,
     soc_rate_per_s,
-    step_speed,
 )
-
-
-def test_scalar_speed_step_equals_vehicle_step_speed():
-    rng = np.random.default_rng(1)
-    for _ in range(500):
-        v = float(rng.choice([0.0, rng.uniform(0, 30)]))
-        f = float(rng.uniform(-8000, 8000))
-        got = step_speed_scalar(v, f, V.road_load_a_n, V.road_load_b_n_per_mps,
-                                V.road_load_c_n_per_mps2, 1.0 / V.m_eff_kg, 0.025)
-        assert got == float(step_speed(v, f, 0.0, 0.025))
 
 
 def test_period_energy_equals_power_flow_with_ecms_choice():
