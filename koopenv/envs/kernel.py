@@ -49,8 +49,8 @@ def warn_unavailable() -> None:
     if not _warned:
         _warned = True
         warnings.warn(f"koopenv.envs._kernel is not built ({_IMPORT_ERROR}); Koopman seats run "
-                      "on the numpy reference path, several times slower. Reinstall with a C "
-                      "compiler (pip install -e .) to build it.", RuntimeWarning, stacklevel=3)
+                      "on the numpy reference path: same results, but a single env is about 60x "
+                      "slower. Reinstall with a C compiler (pip install -e .) to build it.", RuntimeWarning, stacklevel=3)
 
 
 def constants(fleet: Fleet) -> np.ndarray:
