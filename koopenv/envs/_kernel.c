@@ -361,9 +361,9 @@ static int Road_init(RoadObject *self, PyObject *args, PyObject *kwds)
     }
     for (Py_ssize_t i = 0; i < 2 * self->n_obs; i++) {
         self->expo[i] = (long)((int64_t *)b.view.buf)[i];
-        if (self->expo[i] < 0 || self->expo[i] > 8) {
+        if (self->expo[i] < 0 || self->expo[i] > 64) {
             release(&b, 1);
-            PyErr_SetString(PyExc_ValueError, "kernel: exponents must be in 0..8");
+            PyErr_SetString(PyExc_ValueError, "kernel: exponents must be in 0..64");
             return -1;
         }
     }

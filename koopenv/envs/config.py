@@ -28,9 +28,10 @@ class EnvConfig:
     path to a route JSON file."""
     driver: Any = "koopman:17"
     """Who sits in the seat: ``"koopman:<id>"``, ``"koopman:population"``, ``"human:<id>"``,
-    ``"idm"`` or an object implementing the batched driver interface
-    (:mod:`koopenv.envs.seats`). Default: the Koopman model of study driver 17, the study's
-    attentive, low-noise driver who follows the advisory well (the paper's test driver)."""
+    ``"idm"``, a fitted :class:`koopenv.drivers.KoopmanDriverModel`, or an object implementing
+    the batched driver interface (:mod:`koopenv.envs.seats`). Default: the Koopman model of
+    study driver 17, the study's attentive, low-noise driver who follows the advisory well (the
+    paper's test driver)."""
     profile: Any = None
     """The advisory profile the action is relative to: None (the eco-driving DP,
     :func:`koopenv.advisory.solve_eco_driving`, cached) or any object with ``speed_at(s)``."""
@@ -178,10 +179,12 @@ def _type_problem(key: str, value: Any) -> str | None:
         ok = value is None or isinstance(value, Route | str | os.PathLike)
         return None if ok else f"expected None, a Route or a path, got {type(value).__name__}"
     if key == "driver":
-        ok = isinstance(value, str) or (callable(getattr(value, "reset", None))
-                                        and callable(getattr(value, "step", None)))
-        return None if ok else ("expected a seat string or an object with reset()/step(), got "
-                                f"{type(value).__name__}")
+        from koopenv.drivers.koopman import KoopmanDriverModel
+
+        ok = isinstance(value, str | KoopmanDriverModel) or (
+            callable(getattr(value, "reset", None)) and callable(getattr(value, "step", None)))
+        return None if ok else ("expected a seat string, a KoopmanDriverModel or an object with "
+                                f"reset()/step(), got {type(value).__name__}")
     if key == "profile":
         ok = value is None or callable(getattr(value, "speed_at", None))
         return None if ok else f"expected None or an object with speed_at(s), got " \

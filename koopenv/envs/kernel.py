@@ -50,7 +50,8 @@ def warn_unavailable() -> None:
         _warned = True
         warnings.warn(f"koopenv.envs._kernel is not built ({_IMPORT_ERROR}); Koopman seats run "
                       "on the numpy reference path: same results, but a single env is about 60x "
-                      "slower. Reinstall with a C compiler (pip install -e .) to build it.", RuntimeWarning, stacklevel=3)
+                      "slower. Reinstall with a C compiler (pip install -e .) to build it.",
+                      RuntimeWarning, stacklevel=3)
 
 
 def constants(fleet: Fleet) -> np.ndarray:

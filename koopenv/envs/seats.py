@@ -22,6 +22,8 @@ Seat specifications (``driver=`` of the env)
 ``"koopman:population"`` one study driver's Koopman model per episode, drawn uniformly
 ``"human:<id>"``         the synthetic person ``<id>`` of the study (its ``HumanParams``)
 ``"idm"``                the Intelligent Driver Model with the advisory as desired speed
+KoopmanDriverModel       a fitted :class:`koopenv.drivers.KoopmanDriverModel` of your own
+                         (stepped in closed form, like the study's models)
 object                   any object implementing the interface above
 =======================  ===============================================================
 
@@ -450,6 +452,12 @@ def make_seat(spec: Any, *, k_steps: int, dt: float, route: Route,
     :param study_seed: seed of the study the models come from
     :raises ValueError: on an unknown specification
     """
+    from koopenv.drivers.koopman import KoopmanDriverModel
+
+    if isinstance(spec, KoopmanDriverModel):  # a lab's own fit: the closed-form seat
+        if not spec.is_fitted:
+            raise ValueError("driver: the KoopmanDriverModel is not fitted; call fit() first")
+        return KoopmanSeat(copy.deepcopy(spec), k_steps, name="koopman:custom")
     if not isinstance(spec, str):
         return Seat(copy.deepcopy(spec), guarded=True, name=type(spec).__name__)
     kind, _, arg = spec.partition(":")

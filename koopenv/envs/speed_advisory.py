@@ -100,9 +100,9 @@ class SpeedAdvisoryEnv(gym.Env):
     ``gym.make("koopenv/SpeedAdvisory-v0", render_mode=None, **config)`` where ``config``
     are the fields of :class:`koopenv.envs.config.EnvConfig` (unknown or ill-typed keys are
     errors listing the valid ones): ``route``, ``driver`` (``"koopman:<id>"``,
-    ``"koopman:population"``, ``"human:<id>"``, ``"idm"`` or an object implementing the
-    batched driver interface, see ``docs/driver_interface.md``), ``profile``,
-    ``study_seed``, ``decision_period_s``, ``action_mode``, ``offset_range_mps``,
+    ``"koopman:population"``, ``"human:<id>"``, ``"idm"``, a fitted ``KoopmanDriverModel`` or
+    an object implementing the batched driver interface, see ``docs/driver_interface.md``),
+    ``profile``, ``study_seed``, ``decision_period_s``, ``action_mode``, ``offset_range_mps``,
     ``preview_s``, ``gamma``, ``mdot_norm_gps``, the penalty weights, ``max_time_s``,
     ``soc0``, ``random_signal_phase``, ``online_model``, ``rls_forgetting``, ``drift``,
     ``drift_start_s``, ``drift_duration_s``, ``obs_noise_mps``, ``seed``. ``render_mode``:

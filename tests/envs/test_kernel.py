@@ -44,6 +44,17 @@ def test_whole_drive_to_the_finish_equals_the_reference(driver, action):
     assert info_a["position_m"] >= fast.fleet.length - 5.0
 
 
+@pytest.mark.parametrize("period_s", [0.5, 2.0])
+def test_other_decision_periods_equal_the_reference(period_s):
+    kw = dict(driver="koopman:18", decision_period_s=period_s, max_time_s=300.0)
+    fast, ref = SpeedAdvisoryEnv(**kw), SpeedAdvisoryEnv(**kw)
+    ref.fleet.use_kernel = False
+    assert fast.fleet.k == round(period_s / 0.025)
+    a, _ = _drive(fast, 1, -0.3)
+    b, _ = _drive(ref, 1, -0.3)
+    np.testing.assert_array_equal(a, b)
+
+
 def test_vector_env_with_staggered_arrivals_equals_the_reference():
     n = 4
     kw = dict(driver="koopman:population")
@@ -63,6 +74,20 @@ def test_vector_env_with_staggered_arrivals_equals_the_reference():
         if (ended >= 1).all():
             break
     assert (ended >= 1).all(), "every car should have reached the finish once"
+
+
+def test_own_fitted_koopman_model_sits_in_the_compiled_seat():
+    from koopenv.drivers import KoopmanDriverModel
+    from koopenv.envs import models
+
+    own = SpeedAdvisoryEnv(driver=models.koopman_driver(17))
+    study = SpeedAdvisoryEnv(driver="koopman:17")
+    assert own.fleet.use_kernel and own.fleet.seats[0].name == "koopman:custom"
+    a, _ = _drive(own, 2, 0.1)
+    b, _ = _drive(study, 2, 0.1)
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="not fitted"):
+        SpeedAdvisoryEnv(driver=KoopmanDriverModel())
 
 
 def test_pickled_env_keeps_the_kernel_and_continues_identically():
