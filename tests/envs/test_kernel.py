@@ -140,3 +140,14 @@ def test_bad_arrays_are_clear_errors():
         road.step(*args)
     with pytest.raises(TypeError, match="takes 22 arrays"):
         road.step(*args[:-1])
+
+
+def test_without_the_kernel_the_env_warns_and_runs_the_reference(monkeypatch):
+    monkeypatch.setattr(kernel, "_kernel", None)
+    monkeypatch.setattr(kernel, "_warned", False)
+    with pytest.warns(RuntimeWarning, match="numpy reference path"):
+        env = SpeedAdvisoryEnv(driver="koopman:17")
+    assert not env.fleet.use_kernel
+    env.reset(seed=0)
+    obs, reward, *_ = env.step(np.zeros(1, np.float32))
+    assert np.isfinite(reward) and env.observation_space.contains(obs)
