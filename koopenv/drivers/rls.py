@@ -309,6 +309,14 @@ class RLSKoopman:
         _, b_s = self._scaled_ab(self.adopted_theta)
         return self._batch((self.lifting.scale * b_s / self._template.speed_scale)[..., None])
 
+    def scaled_operator(self) -> tuple[np.ndarray, np.ndarray]:
+        """Adopted ``A`` (N, N) and ``B`` (N,) in scaled coordinates (unbatched use): those of
+        :attr:`model` without building the model."""
+        if self.n_drivers != 1:
+            raise ValueError("batched RLS: use model_of(i) or models")
+        a, b = self._scaled_ab(self.adopted_theta)
+        return a[0], b[0]
+
     def _scaled_ab(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full scaled ``A`` (.., N, N) and ``B`` (.., N) from ``theta`` (.., p, n)."""
         n_obs = self.n_reg - 1

@@ -240,6 +240,7 @@ class Fleet:
         self.pred_f = z(n)
         self.err2 = z(n)
         self.rls: list = [None] * n
+        self._powers: list = [None] * n
 
     # ------------------------------------------------------------------------------ reset
     def reset(self, index: int, rng: np.random.Generator) -> None:
@@ -288,6 +289,7 @@ class Fleet:
         # tracked driver 18's inattention at every horizon (results/paper/rls_ablation.md)
         self.rls[i] = RLSKoopman(model, forgetting=self.cfg.rls_forgetting, update_every_s=1.0,
                                  dt=self.dt, p_max=1.0 / self.cfg.rls_forgetting)
+        self._powers[i] = self._online_power(i)
         self.err2[i] = 0.0
         self.pred_v[i], self.pred_f[i] = self._predict(i, self.v_adv[i])
 
@@ -653,18 +655,21 @@ class Fleet:
         return f_cmd
 
     # ------------------------------------------------------------------------------ online
-    def _predict(self, i: int, u: float) -> tuple[float, float]:
-        """The online model's (v, F) after one period with the display held at ``u``."""
-        model = self.rls[i].model
-        a = model.A_scaled_
-        b = model.B_scaled_[:, 0]
+    def _online_power(self, i: int) -> FloatArray:
+        """``[[A, B], [0, 1]]^K`` of env ``i``'s online model (scaled): the period map of
+        the lifted state and the held display, computed once per model update."""
+        a, b = self.rls[i].scaled_operator()
         n_obs = a.shape[0]
         aug = np.zeros((n_obs + 1, n_obs + 1))
         aug[:n_obs, :n_obs] = a
         aug[:n_obs, n_obs] = b
         aug[n_obs, n_obs] = 1.0
-        power = np.linalg.matrix_power(aug, self.k)
-        lift = model.lifting
+        return np.linalg.matrix_power(aug, self.k)
+
+    def _predict(self, i: int, u: float) -> tuple[float, float]:
+        """The online model's (v, F) after one period with the display held at ``u``."""
+        power = self._powers[i]
+        lift = self.rls[i].lifting
         psi = lift.lift(np.array([self.v[i], self.f[i]]), scaled=True)
         z = np.append(psi, u / lift.speed_scale)
         out = power[:2] @ z
@@ -689,6 +694,7 @@ class Fleet:
             if len(x) >= 2:
                 u = np.full(len(x), v_adv[i])
                 self.rls[i].update_trajectory(x, u, input_is_previewed=True)
+                self._powers[i] = self._online_power(i)
             self.pred_v[i], self.pred_f[i] = self._predict(i, v_adv[i])
 
     def _last_dt_row(self, i: int) -> FloatArray:
