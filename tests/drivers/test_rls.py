@@ -235,3 +235,15 @@ def test_a_piece_shorter_than_one_block_is_buffered(offline, data):
     assert rls.n_refreshes == 0 and rls.n_samples == 10
     rls.update_trajectory(x[2][10:51], u[2][10:51])  # 40 more: one block complete
     assert rls.n_refreshes == 1
+
+
+def test_scaled_operator_is_the_adopted_models(offline, data):
+    x, u = data
+    rls = RLSKoopman(offline, forgetting=0.9)
+    rls.update_trajectory(x[3][:400], u[3][:400])
+    a, b = rls.scaled_operator()
+    np.testing.assert_array_equal(a, rls.model.A_scaled_)
+    np.testing.assert_array_equal(b, rls.model.B_scaled_[:, 0])
+    assert not np.array_equal(a, offline.A_scaled_)  # the update moved it
+    with pytest.raises(ValueError, match="batched"):
+        RLSKoopman([offline, offline]).scaled_operator()
