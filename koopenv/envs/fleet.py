@@ -29,7 +29,7 @@ from koopenv.envs import kernel, models
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.physics import DT_S, PeriodEnergy, SpeedStepper, period_energy
 from koopenv.envs.seats import (
-    STOP_ZONE_M,
+    CREEP_RANGE_M,
     STOPPED_MPS,
     GuardParams,
     KoopmanSeat,
@@ -505,11 +505,12 @@ class Fleet:
             if guard is not None:
                 s_r, v_r = s[rows], v[rows]
                 t_sig = t[rows] + clock_rows
-                cap = guard.force_cap(s_r, v_r, zero[:rows.size] if fg is zero else fg[rows],
-                                      t_sig, dts if all_active else dts[rows])
+                floor, cap = guard.force_limits(
+                    s_r, v_r, zero[:rows.size] if fg is zero else fg[rows], t_sig,
+                    dts if all_active else dts[rows])
                 f_r = f_cmd[rows]
-                f_cmd[rows] = (np.minimum(f_r, cap) if all_guarded else
-                               np.where(guarded_rows, np.minimum(f_r, cap), f_r))
+                held = np.minimum(np.maximum(f_r, floor), cap)
+                f_cmd[rows] = held if all_guarded else np.where(guarded_rows, held, f_r)
             v_new = stepper.step(v, f_cmd - fg if fg is not zero else f_cmd, dt)
             s_new = v + v_new
             np.multiply(s_new, half_dt, out=s_new)
@@ -582,7 +583,7 @@ class Fleet:
     def _guard_idle(self, v_max: FloatArray, reach: FloatArray,
                     f_hi: FloatArray) -> NDArray[np.bool_]:
         """Cars whose stop guard provably does nothing this period but flip the light
-        decision with the phase: no stop zone or line within reach, the next light far
+        decision with the phase: no stop line within creep range of the reach, the next light far
         enough that stopping at yellow is always possible, no go-decision pending, and (for
         guarded seats) the braking envelope's force above any command.
 
@@ -593,7 +594,7 @@ class Fleet:
         base = self.s + reach + p.standoff_m
         d_stop = g.stop_pos[g.stop_idx] - base
         d_light = g.light_pos[g.light_idx] - base
-        idle = (d_stop > STOP_ZONE_M + 1e-6) & (d_light > 1e-6) & (g.decision != 2)
+        idle = (d_stop > CREEP_RANGE_M + 1e-6) & (d_light > 1e-6) & (g.decision != 2)
         idle &= v_max * v_max < 2.0 * p.yellow_stop_decel_mps2 * d_light - 1e-6
         with np.errstate(invalid="ignore"):
             d_min = np.minimum(d_stop, d_light)

@@ -46,7 +46,10 @@ behaves at stops like the synthetic people of :mod:`koopenv.drivers.human`:
   force is ``min(F_cmd, m_eff a_stop + F_rl(v) + m g sin(theta))`` (at rest the cap is not
   below 0: the brakes hold the car);
 * at a stop sign the car dwells ``dwell_s`` at rest within ``STOP_ZONE_M`` of the line, then
-  the sign is served and released;
+  the sign is served and released; a car slower than ``CREEP_SPEED_MPS`` short of that zone
+  (within ``CREEP_RANGE_M`` of the line) creeps up to it: its force is at least
+  ``m_eff k (v_creep - v) + F_rl(v) + m g sin(theta)``, as people roll up to a line they
+  stopped short of (the route ends at one);
 * at the first sample a light shows yellow the driver decides (Gazis-Herman-Maradudin
   dilemma zone): stop if ``v^2 / (2 d) <= yellow_stop_decel``, else go (kept until the light
   is passed); red without a decision means stop; a stop is released at green.
@@ -77,6 +80,15 @@ figure as :data:`koopenv.drivers.human.STOP_ZONE_M`)."""
 
 STOPPED_MPS = 0.1
 """Speed below which a car counts as standing [m/s]."""
+
+CREEP_SPEED_MPS = 1.5
+"""Speed at which a guarded car creeps up to a stop line it slowed down short of [m/s] (the
+people's lowest wanted speed, :data:`koopenv.drivers.human.MIN_TARGET_SPEED_MPS`)."""
+
+CREEP_RANGE_M = 20.0
+"""Distance before a stop line within which a guarded car creeps up to it [m]. Assumption:
+a driver who stopped a few car lengths short rolls up to the line (a seated model that read
+0 on the display before the line would otherwise wait there for ever)."""
 
 
 @runtime_checkable
@@ -220,11 +232,12 @@ class StopGuard:
         ttc = np.where(phase == 0, g, np.where(phase == 1, gy, cyc)) - tau
         return phase, np.where(none, np.inf, ttc)
 
-    def force_cap(self, s: FloatArray, v: FloatArray, grade_force: FloatArray,
-                  t_signal: FloatArray, dt: float) -> FloatArray:
-        """Advance the stop logic one sample and return the highest allowed force [N].
+    def force_limits(self, s: FloatArray, v: FloatArray, grade_force: FloatArray,
+                     t_signal: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+        """Advance the stop logic one sample; return the lowest and highest allowed force [N].
 
-        ``inf`` where nothing constrains the car.
+        The lowest is the creep force short of a stop line (``-inf`` elsewhere), the highest
+        the braking envelope's (``inf`` where nothing constrains the car); the cap wins.
 
         :param s: positions [m]
         :param v: speeds [m/s]
@@ -263,7 +276,11 @@ class StopGuard:
         # a car at rest is held by its brakes: no backward force (as the people of
         # koopenv.drivers.human), so a seated model re-lifts from a standing, not braking, car
         cap = np.where(v > 0.0, cap, np.maximum(cap, 0.0))
-        return np.where(np.isfinite(d), cap, np.inf)
+        creep = ((d_stop >= STOP_ZONE_M) & (d_stop < CREEP_RANGE_M) & (d == d_stop)
+                 & (v < CREEP_SPEED_MPS))
+        floor = veh.m_eff_kg * (p.envelope_gain_per_s * (CREEP_SPEED_MPS - v)) + f_rl + grade_force
+        finite = np.isfinite(d)
+        return np.where(creep & finite, floor, -np.inf), np.where(finite, cap, np.inf)
 
     def passed(self, s_old: FloatArray, s_new: FloatArray,
                t_signal: FloatArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:

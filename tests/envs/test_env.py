@@ -205,3 +205,36 @@ def test_a_person_who_stops_at_the_line_runs_no_stop_sign(driver, expect_runs):
     assert info["position_m"] > 6900.0  # past the third stop sign
     runs = info["violations"]["stop_sign"]
     assert (runs >= 3) if expect_runs else (runs == 0)
+
+
+def test_guard_creeps_a_car_up_to_a_stop_line_it_stopped_short_of():
+    from koopenv.envs.seats import CREEP_RANGE_M, STOP_ZONE_M, StopGuard
+    from koopenv.route import Route
+
+    route = Route.default()
+    guard = StopGuard(route, 5)
+    line = float(route.stop_positions_m[0])
+    standoff = guard.p.standoff_m
+    # at rest 10 m short, 2 m short (in the stop zone), 30 m short (beyond the creep range),
+    # rolling at 3 m/s 10 m short, and at rest 10 m short with creeping speed reached
+    d = np.array([10.0, 2.0, 30.0, 10.0, 10.0])
+    v = np.array([0.0, 0.0, 0.0, 3.0, 1.5])
+    s = line - standoff - d
+    floor, cap = guard.force_limits(s, v, np.zeros(5), np.zeros(5), 0.025)
+    assert STOP_ZONE_M < 10.0 < CREEP_RANGE_M < 30.0
+    assert floor[0] > 0.0 and floor[0] <= cap[0]
+    assert np.all(np.isneginf(floor[1:]))
+
+
+def test_a_koopman_seat_that_stops_short_of_the_last_line_still_finishes():
+    # with a 2.5 s look-ahead the display reads 0 some 7 m before the route's final stop line;
+    # koopman:17 used to stop 6.3 m short of it and wait until the time limit
+    env = SpeedAdvisoryEnv(driver="koopman:17", preview_s=2.5)
+    env.reset(seed=0)
+    while True:
+        _, _, terminated, truncated, info = env.step(np.zeros(1, np.float32))
+        if terminated or truncated:
+            break
+    assert terminated and info["elapsed_s"] < 800.0
+    assert info["position_m"] >= env.fleet.length - 5.0
+    assert info["violations"]["stop_sign"] == 0
