@@ -89,8 +89,8 @@ class MPCAdvisor:
 
     Bind it to the env it advises (:meth:`bind`): it reads the env's configuration, DP
     profile and, with ``online_model=True``, the env's RLS model of each seated driver
-    (``env.unwrapped.fleet.rls[i]``); without the online model it predicts with the offline
-    population model.
+    (driver ``i`` of ``env.unwrapped.fleet.rls``); without the online model it predicts with
+    the offline population model.
 
     :param settings: horizon, candidates, stop envelope
     """
@@ -143,14 +143,15 @@ class MPCAdvisor:
     # ------------------------------------------------------------------ model
     def _operator(self, i: int) -> tuple[FloatArray, FloatArray, Any]:
         """Scaled ``A``, ``B`` and lifting of the model of env ``i``'s driver."""
-        rls = self.fleet.rls[i] if self.fleet.online else None
+        rls = self.fleet.rls if self.fleet.online else None
         if rls is None:
             m = self._offline
             return m.A_scaled_, m.B_scaled_[:, 0], m.lifting
         lift = rls.lifting
         d = lift.scale
-        a_s = rls.A_ * d[None, :] / d[:, None]
-        b_s = rls.B_[:, 0] * lift.speed_scale / d
+        a_si, b_si = rls.driver_operator(i)
+        a_s = a_si * d[None, :] / d[:, None]
+        b_s = b_si[:, 0] * lift.speed_scale / d
         return a_s, b_s, lift
 
     def _closed_form(self, a_s: FloatArray, b_s: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -111,6 +111,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -259,10 +260,12 @@ class RLSKoopman:
         self.p_max = float(p_max)
         if self.mode == "sample":
             self._p = p0
+            self._p0 = p0.copy()
         else:
             self._r = np.linalg.inv(p0)
             self._r = 0.5 * (self._r + np.swapaxes(self._r, 1, 2))
             self._s = self._r @ self.theta0
+            self._r0, self._s0 = self._r.copy(), self._s.copy()
             self._c = (1.0 - self.forgetting) / self.p_max if np.isfinite(self.p_max) else 0.0
 
     # ------------------------------------------------------------------ state access
@@ -309,13 +312,21 @@ class RLSKoopman:
         _, b_s = self._scaled_ab(self.adopted_theta)
         return self._batch((self.lifting.scale * b_s / self._template.speed_scale)[..., None])
 
-    def scaled_operator(self) -> tuple[np.ndarray, np.ndarray]:
-        """Adopted ``A`` (N, N) and ``B`` (N,) in scaled coordinates (unbatched use): those of
-        :attr:`model` without building the model."""
-        if self.n_drivers != 1:
-            raise ValueError("batched RLS: use model_of(i) or models")
-        a, b = self._scaled_ab(self.adopted_theta)
-        return a[0], b[0]
+    def scaled_operator(self, drivers: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """Adopted ``A`` and ``B`` in scaled coordinates, those of :meth:`model_of` without
+        building the models: ``(N, N)``, ``(N,)`` unbatched; ``(n_drivers, N, N)``,
+        ``(n_drivers, N)`` batched, or of the drivers ``drivers`` (indices) alone."""
+        if drivers is None:
+            a, b = self._scaled_ab(self.adopted_theta)
+            return self._batch(a), self._batch(b)
+        return self._scaled_ab(self.adopted_theta[np.asarray(drivers, dtype=np.int64)])
+
+    def driver_operator(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Adopted ``A`` (N, N) and ``B`` (N, 1) of driver ``i`` in SI lifted coordinates
+        (row ``i`` of :attr:`A_` and :attr:`B_`, computed for that driver alone)."""
+        a_s, b_s = self._scaled_ab(self.adopted_theta[i])
+        d = self.lifting.scale
+        return d[:, None] * a_s / d[None, :], (d * b_s / self._template.speed_scale)[:, None]
 
     def _scaled_ab(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full scaled ``A`` (.., N, N) and ``B`` (.., N) from ``theta`` (.., p, n)."""
@@ -333,7 +344,8 @@ class RLSKoopman:
         a_poly = np.swapaxes(theta[..., : self.n_out, :], -1, -2)
         return spectral_radius(a_poly) <= 1.0 + STABILITY_TOL
 
-    def _clip_unstable(self, cands: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _clip_unstable(self, cands: np.ndarray, ok: np.ndarray,
+                       sel: Any = slice(None)) -> tuple[np.ndarray, np.ndarray]:
         """Scale the unstable candidates' eigenvalues onto the cap radius
         (:func:`koopenv.drivers.koopman.clip_spectrum`); a candidate that cannot be clipped
         stays rejected.
@@ -344,7 +356,7 @@ class RLSKoopman:
         if not bad.any():
             return cands, ok
         n = self.n_out
-        cap = np.broadcast_to(self.rho_cap, ok.shape)[bad]
+        cap = np.broadcast_to(self.rho_cap[sel], ok.shape)[bad]
         a_new, usable = clip_spectrum(np.swapaxes(cands[bad][..., :n, :], -1, -2), cap)
         fixed = cands[bad].copy()
         fixed[..., :n, :] = np.swapaxes(a_new, -1, -2)
@@ -408,19 +420,29 @@ class RLSKoopman:
         return refreshed
 
     def update_trajectory(self, x, u, *, input_is_previewed: bool = False,
-                          return_history: bool = False) -> RLSHistory | None:
+                          return_history: bool = False,
+                          drivers: Any = None) -> RLSHistory | None:
         """Feed a whole measured trajectory (all its consecutive pairs), vectorised.
 
         Equivalent to calling :meth:`update` on every pair ``(x[k], u_model[k], x[k+1])``.
 
-        :param x: ``(T, 2)`` or, batched, ``(n_drivers, T, 2)`` states (SI).
+        :param x: ``(T, 2)`` or, batched, ``(n_drivers, T, 2)`` states (SI); with
+            ``drivers``, ``(len(drivers), T, 2)``.
         :param u: ``(T,)`` or ``(n_drivers, T)`` advisory aligned with ``x`` [m/s]; the
             model's look-ahead is applied here (advisory held at its last value), unless
             ``input_is_previewed``.
         :param input_is_previewed: ``u`` already is the model input.
         :param return_history: also return the operators adopted at every refresh.
+        :param drivers: update only these drivers (indices, batched use); the others keep
+            their state. Their trajectories must fill whole refresh periods
+            (``T - 1`` a multiple of the block size) and no samples may be buffered.
+        :raises ValueError: on bad shapes, non-finite data, or a ``drivers`` update that
+            does not fill whole refresh periods
         """
         t0 = time.perf_counter()
+        if drivers is not None:
+            return self._update_drivers(x, u, np.asarray(drivers, dtype=np.int64),
+                                        input_is_previewed, return_history, t0)
         x, u = self._check_trajectory(x, u)
         if not input_is_previewed:
             u = preview_input(u, self._template.preview_steps_)
@@ -449,6 +471,63 @@ class RLSKoopman:
             return None
         idx = (np.arange(1, n_blocks + 1) * self.block_size - offset).astype(np.int64)
         return RLSHistory(sample_index=idx, theta_scaled=hist[0], adopted=hist[1])
+
+    def _update_drivers(self, x, u, rows: np.ndarray, input_is_previewed: bool,
+                        return_history: bool, t0: float) -> RLSHistory | None:
+        """:meth:`update_trajectory` of the drivers ``rows`` alone (whole refresh periods)."""
+        if rows.ndim != 1 or rows.size == 0 or rows.min() < 0 or rows.max() >= self.n_drivers:
+            raise ValueError(f"drivers must be indices in 0..{self.n_drivers - 1}, got {rows}")
+        x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+        if x.ndim != 3 or x.shape[0] != rows.size or x.shape[2] != 2 or x.shape[1] < 2:
+            raise ValueError(f"x must have shape ({rows.size}, T, 2) with T >= 2, got {x.shape}")
+        if u.shape != x.shape[:2]:
+            raise ValueError(f"u must match x's leading shape {x.shape[:2]}, got {u.shape}")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
+            raise ValueError("x and u must be finite")
+        n_blocks, rest = divmod(x.shape[1] - 1, self.block_size)
+        if rest or self._buf_n:
+            raise ValueError(f"an update of some drivers must fill whole refresh periods of "
+                             f"{self.block_size} samples with none buffered; got "
+                             f"{x.shape[1] - 1} samples and {self._buf_n} buffered")
+        if not input_is_previewed:
+            u = preview_input(u, self._template.preview_steps_)
+        psi = self.lifting.lift(x, scaled=True)
+        z = np.concatenate([psi[:, :-1], (u[:, :-1] / self._template.speed_scale)[..., None]],
+                           axis=-1)
+        y = psi[:, 1:, : self.n_out]
+        if self.mode == "block":
+            zb = z.reshape(rows.size, n_blocks, self.block_size, self.n_reg)
+            yb = y.reshape(rows.size, n_blocks, self.block_size, self.n_out)
+            cands = self._block_steps(zb, yb, rows)
+        else:
+            cands = self._sample_trajectory(z, y, 0, n_blocks, rows)
+        hist = self._refresh(cands, history=return_history, sel=rows)
+        self.n_samples += z.shape[1]
+        self.update_time_s += time.perf_counter() - t0
+        if not return_history:
+            return None
+        idx = np.arange(1, n_blocks + 1, dtype=np.int64) * self.block_size
+        return RLSHistory(sample_index=idx, theta_scaled=hist[0], adopted=hist[1])
+
+    def reset_drivers(self, drivers: Any) -> None:
+        """Start the drivers ``drivers`` afresh from the prior (operator, covariance,
+        counters), e.g. when a new episode starts for them; the others keep their state.
+
+        :param drivers: driver indices or a boolean mask over drivers
+        :raises ValueError: when samples are buffered (call :meth:`flush` first)
+        """
+        if self._buf_n:
+            raise ValueError("reset_drivers: samples are buffered; call flush() first")
+        sel = np.asarray(drivers)
+        self.theta[sel] = self.theta0[sel]
+        self.adopted_theta[sel] = self.theta0[sel]
+        if self.mode == "sample":
+            self._p[sel] = self._p0[sel]
+        else:
+            self._r[sel] = self._r0[sel]
+            self._s[sel] = self._s0[sel]
+        self.n_rejected[sel] = 0
+        self.n_capped[sel] = 0
 
     def flush(self) -> bool:
         """Close the current, partial refresh period now (e.g. at the end of a log).
@@ -483,22 +562,23 @@ class RLSKoopman:
             raise ValueError("x and u must be finite")
         return x, u
 
-    def _block_steps(self, zb: np.ndarray, yb: np.ndarray) -> np.ndarray:
-        """Apply blocks ``zb`` (n_drivers, n_blocks, b, p); return every block's estimate."""
+    def _block_steps(self, zb: np.ndarray, yb: np.ndarray, sel: Any = slice(None)) -> np.ndarray:
+        """Apply blocks ``zb`` (drivers, n_blocks, b, p) to the drivers ``sel``; return every
+        block's estimate."""
         n_blocks = zb.shape[1]
         if n_blocks == 0:
-            return np.empty((0, *self.theta.shape))
+            return np.empty((0, zb.shape[0], *self.theta.shape[1:]))
         zt = np.swapaxes(zb, -1, -2)
         g = zt @ zb  # (n_drivers, n_blocks, p, p): the block's sum of outer products
         h = zt @ yb
         if self._c:
             g = g + self._c * np.eye(self.n_reg)
-            h = h + self._c * self.theta0[:, None]
+            h = h + self._c * self.theta0[sel][:, None]
         lam = self.forgetting
         r_all = np.empty_like(g)
         s_all = np.empty_like(h)
         chunk = n_blocks if lam == 1 else max(1, int(np.log(_MAX_CHUNK_GROWTH) / -np.log(lam)))
-        r, s = self._r, self._s
+        r, s = self._r[sel], self._s[sel]
         for lo in range(0, n_blocks, chunk):
             hi = min(n_blocks, lo + chunk)
             # R_j = lam^j (R_0 + sum_{i<=j} lam^-i G_i): the linear recursion in closed form
@@ -512,14 +592,15 @@ class RLSKoopman:
             r, s = r_all[:, hi - 1], s_all[:, hi - 1]
         r_all = 0.5 * (r_all + np.swapaxes(r_all, -1, -2))
         theta_all = np.linalg.solve(r_all, s_all)  # (n_drivers, n_blocks, p, n)
-        self._r, self._s = r_all[:, -1].copy(), s_all[:, -1].copy()
-        self.theta = theta_all[:, -1].copy()
+        self._r[sel], self._s[sel] = r_all[:, -1], s_all[:, -1]
+        self.theta[sel] = theta_all[:, -1]
         return np.swapaxes(theta_all, 0, 1)
 
-    def _sample_steps(self, z: np.ndarray, y: np.ndarray) -> None:
-        """The paper's per-sample update for samples ``z`` (n_drivers, m, p), in order."""
+    def _sample_steps(self, z: np.ndarray, y: np.ndarray, sel: Any = slice(None)) -> None:
+        """The paper's per-sample update for samples ``z`` (drivers, m, p) of the drivers
+        ``sel``, in order."""
         lam = self.forgetting
-        p, theta = self._p, self.theta
+        p, theta = self._p[sel], self.theta[sel]
         for k in range(z.shape[1]):
             zk, yk = z[:, k], y[:, k]
             pz = np.einsum("nij,nj->ni", p, zk)
@@ -528,16 +609,16 @@ class RLSKoopman:
             theta = theta + gain[:, :, None] * err[:, None, :]
             p = (p - gain[:, :, None] * pz[:, None, :]) / lam
             p = 0.5 * (p + np.swapaxes(p, 1, 2))
-            p = self._cap_trace(p)
-        self._p, self.theta = p, theta
+            p = self._cap_trace(p, sel)
+        self._p[sel], self.theta[sel] = p, theta
 
-    def _cap_trace(self, p: np.ndarray) -> np.ndarray:
+    def _cap_trace(self, p: np.ndarray, sel: Any = slice(None)) -> np.ndarray:
         if not np.isfinite(self.p_max):  # no guard: the paper's update as written
             return p
         tr = np.trace(p, axis1=1, axis2=2)
         over = ~(tr <= self.p_max)  # also catches inf/nan
         if np.any(over):
-            self.n_capped += over
+            self.n_capped[sel] += over
             broken = ~np.all(np.isfinite(p), axis=(1, 2))
             fac = np.where(over & ~broken, self.p_max / np.where(broken, 1.0, tr), 1.0)
             p = p * fac[:, None, None]
@@ -545,49 +626,52 @@ class RLSKoopman:
             p[broken] = np.eye(self.n_reg) * (self.p_max / self.n_reg)
         return p
 
-    def _sample_trajectory(self, z, y, offset: int, n_blocks: int) -> np.ndarray:
-        """Per-sample updates over a trajectory; return the estimate at every refresh."""
-        cands = np.empty((n_blocks, *self.theta.shape))
+    def _sample_trajectory(self, z, y, offset: int, n_blocks: int,
+                           sel: Any = slice(None)) -> np.ndarray:
+        """Per-sample updates over a trajectory of the drivers ``sel``; return the estimate
+        at every refresh."""
+        cands = np.empty((n_blocks, z.shape[0], *self.theta.shape[1:]))
         start = 0
         for j in range(n_blocks):
             stop = (j + 1) * self.block_size - offset
-            self._sample_steps(z[:, start:stop], y[:, start:stop])
-            cands[j] = self.theta
+            self._sample_steps(z[:, start:stop], y[:, start:stop], sel)
+            cands[j] = self.theta[sel]
             start = stop
-        self._sample_steps(z[:, start:], y[:, start:])
+        self._sample_steps(z[:, start:], y[:, start:], sel)
         return cands
 
-    def _refresh(self, cands: np.ndarray, history: bool = False):
-        """Adopt each refresh's candidate (n_refresh, n_drivers, p, n) where it is stable."""
+    def _refresh(self, cands: np.ndarray, history: bool = False, sel: Any = slice(None)):
+        """Adopt each refresh's candidate (n_refresh, drivers, p, n) of the drivers ``sel``
+        where it is stable."""
         n_ref = len(cands)
+        adopted_now = self.adopted_theta[sel]
+        n_drv = adopted_now.shape[0]
         if n_ref == 0:
-            empty = np.empty((0, *self.theta.shape)), np.empty((0, self.n_drivers), bool)
+            empty = np.empty((0, n_drv, *self.theta.shape[1:])), np.empty((0, n_drv), bool)
             return empty if history else None
         if self.stability == "clip" and not history:
             # only the last refresh's operator is ever put to use: guard that one alone
             self.n_refreshes += n_ref
             ok = self._stable(cands[-1:])
-            self.n_rejected += np.sum(~ok, axis=0)
-            last, ok = self._clip_unstable(cands[-1:], ok)
-            self.adopted_theta = np.where(ok[0][:, None, None], last[0], self.adopted_theta)
+            self.n_rejected[sel] += np.sum(~ok, axis=0)
+            last, ok = self._clip_unstable(cands[-1:], ok, sel)
+            self.adopted_theta[sel] = np.where(ok[0][:, None, None], last[0], adopted_now)
             return None
-        ok = self._stable(cands)  # (n_refresh, n_drivers)
+        ok = self._stable(cands)  # (n_refresh, drivers)
         self.n_refreshes += n_ref
-        self.n_rejected += np.sum(~ok, axis=0)
+        self.n_rejected[sel] += np.sum(~ok, axis=0)
         if self.stability == "clip":
-            cands, ok = self._clip_unstable(cands, ok)
+            cands, ok = self._clip_unstable(cands, ok, sel)
         # index of the latest stable candidate at or before each refresh (-1: none yet)
         idx = np.where(ok, np.arange(n_ref)[:, None], -1)
         last = np.maximum.accumulate(idx, axis=0)
+        drv = np.arange(n_drv)
         if history:
-            drv = np.arange(self.n_drivers)
             adopted = np.where((last >= 0)[..., None, None],
-                               cands[np.maximum(last, 0), drv[None, :]],
-                               self.adopted_theta[None])
+                               cands[np.maximum(last, 0), drv[None, :]], adopted_now[None])
         final = last[-1]
-        self.adopted_theta = np.where((final >= 0)[:, None, None],
-                                      cands[np.maximum(final, 0), np.arange(self.n_drivers)],
-                                      self.adopted_theta)
+        self.adopted_theta[sel] = np.where((final >= 0)[:, None, None],
+                                           cands[np.maximum(final, 0), drv], adopted_now)
         return (adopted, ok) if history else None
 
     # ------------------------------------------------------------------ prediction

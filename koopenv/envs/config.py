@@ -69,7 +69,8 @@ class EnvConfig:
     """Run the advisory's own driver model (population Koopman + RLS) and put its prediction
     and recent error into the observation."""
     rls_forgetting: float = 0.9
-    """RLS forgetting factor per 1 s block [-] (the paper's lambda)."""
+    """RLS forgetting factor per block [-] (the paper's lambda; the online model takes one
+    block per decision period, 1 s by default)."""
     drift: bool = False
     """The seated driver has an inattentive spell during the episode (attention to the display
     fades out and back; the driver drifts to an own speed)."""

@@ -239,8 +239,10 @@ class Fleet:
         self.pred_v = z(n)
         self.pred_f = z(n)
         self.err2 = z(n)
-        self.rls: list = [None] * n
-        self._powers: list = [None] * n
+        self.rls = None
+        """The online model of every env: one batched :class:`koopenv.drivers.rls.RLSKoopman`
+        (driver ``i`` is env ``i``), built at the first reset."""
+        self._powers = None
 
     # ------------------------------------------------------------------------------ reset
     def reset(self, index: int, rng: np.random.Generator) -> None:
@@ -282,16 +284,24 @@ class Fleet:
             self._reset_online(i)
 
     def _reset_online(self, i: int) -> None:
-        from koopenv.drivers.rls import RLSKoopman
+        if self.rls is None:
+            from koopenv.drivers.rls import RLSKoopman
 
-        model = models.koopman_population(self.route, self.cfg.study_seed)
-        # P bounded by the paper's P0 = 1 / lambda: the setting under which the online update
-        # tracked driver 18's inattention at every horizon (results/paper/rls_ablation.md)
-        self.rls[i] = RLSKoopman(model, forgetting=self.cfg.rls_forgetting, update_every_s=1.0,
-                                 dt=self.dt, p_max=1.0 / self.cfg.rls_forgetting)
-        self._powers[i] = self._online_power(i)
+            model = models.koopman_population(self.route, self.cfg.study_seed)
+            # one batched RLS for the fleet, refreshed once per decision period; P bounded by
+            # the paper's P0 = 1 / lambda: the setting under which the online update tracked
+            # driver 18's inattention at every horizon (results/paper/rls_ablation.md)
+            self.rls = RLSKoopman(model, forgetting=self.cfg.rls_forgetting,
+                                  update_every_s=self.cfg.decision_period_s, dt=self.dt,
+                                  p_max=1.0 / self.cfg.rls_forgetting, n_drivers=self.n)
+            size = model.A_scaled_.shape[0] + 1
+            self._powers = np.zeros((self.n, size, size))
+        row = np.array([i])
+        self.rls.reset_drivers(row)
+        self._powers[row] = self._online_powers(row)
         self.err2[i] = 0.0
-        self.pred_v[i], self.pred_f[i] = self._predict(i, self.v_adv[i])
+        pv, pf = self._predict(row, self.v[row], self.f[row], self.v_adv[row])
+        self.pred_v[i], self.pred_f[i] = pv[0], pf[0]
 
     # ------------------------------------------------------------------------------ action
     def _base_advisory(self, s: FloatArray, v: FloatArray) -> FloatArray:
@@ -656,50 +666,50 @@ class Fleet:
         return f_cmd
 
     # ------------------------------------------------------------------------------ online
-    def _online_power(self, i: int) -> FloatArray:
-        """``[[A, B], [0, 1]]^K`` of env ``i``'s online model (scaled): the period map of
-        the lifted state and the held display, computed once per model update."""
-        a, b = self.rls[i].scaled_operator()
-        n_obs = a.shape[0]
-        aug = np.zeros((n_obs + 1, n_obs + 1))
-        aug[:n_obs, :n_obs] = a
-        aug[:n_obs, n_obs] = b
-        aug[n_obs, n_obs] = 1.0
+    def _online_powers(self, rows: NDArray[np.int64]) -> FloatArray:
+        """``[[A, B], [0, 1]]^K`` of the online model of envs ``rows`` (scaled): the period map
+        of the lifted state and the held display, computed once per model update."""
+        a, b = self.rls.scaled_operator(rows)
+        n_obs = a.shape[1]
+        aug = np.zeros((len(rows), n_obs + 1, n_obs + 1))
+        aug[:, :n_obs, :n_obs] = a
+        aug[:, :n_obs, n_obs] = b
+        aug[:, n_obs, n_obs] = 1.0
         return np.linalg.matrix_power(aug, self.k)
 
-    def _predict(self, i: int, u: float) -> tuple[float, float]:
-        """The online model's (v, F) after one period with the display held at ``u``."""
-        power = self._powers[i]
-        lift = self.rls[i].lifting
-        psi = lift.lift(np.array([self.v[i], self.f[i]]), scaled=True)
-        z = np.append(psi, u / lift.speed_scale)
-        out = power[:2] @ z
+    def _predict(self, rows: NDArray[np.int64], v: FloatArray, f: FloatArray,
+                 u: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The online model's (v, F) after one period from ``(v, f)`` with the display held
+        at ``u``, for envs ``rows`` (0 where the prediction is not finite)."""
+        lift = self.rls.lifting
+        psi = lift.lift(np.stack([v, f], axis=1), scaled=True)
+        z = np.concatenate([psi, (u / lift.speed_scale)[:, None]], axis=1)
+        out = (self._powers[rows][:, :2] @ z[:, :, None])[:, :, 0]
         with np.errstate(all="ignore"):
-            pv = float(out[0] * lift.speed_scale)
-            pf = float(out[1] * lift.force_scale)
-        return (pv if np.isfinite(pv) else 0.0), (pf if np.isfinite(pf) else 0.0)
+            pv = out[:, 0] * lift.speed_scale
+            pf = out[:, 1] * lift.force_scale
+        return np.where(np.isfinite(pv), pv, 0.0), np.where(np.isfinite(pf), pf, 0.0)
 
     def _update_online(self, x_start, vs, fs, v_adv, mask, s0) -> None:
+        rows = np.flatnonzero(mask)
+        if not rows.size:
+            return
         decay = np.exp(-1.0 / ERROR_MEMORY_STEPS)
-        for i in np.flatnonzero(mask):
-            # prediction of this period's response to what was displayed, from its start
-            v_keep, f_keep = self.v[i], self.f[i]
-            self.v[i], self.f[i] = x_start[i]
-            pv, _ = self._predict(i, v_adv[i])
-            self.v[i], self.f[i] = v_keep, f_keep
-            err = pv - self.v[i]
-            self.err2[i] = decay * self.err2[i] + (1.0 - decay) * err * err
-            x = np.stack([vs[i], fs[i]], axis=1)
-            moved = int(round(float(np.sum(self._last_dt_row(i))) / self.dt))
-            x = x[: max(moved, 1) + 1]
-            if len(x) >= 2:
-                u = np.full(len(x), v_adv[i])
-                self.rls[i].update_trajectory(x, u, input_is_previewed=True)
-                self._powers[i] = self._online_power(i)
-            self.pred_v[i], self.pred_f[i] = self._predict(i, v_adv[i])
-
-    def _last_dt_row(self, i: int) -> FloatArray:
-        return self._last_dt[i]
+        # prediction of this period's response to what was displayed, from its start
+        pv, _ = self._predict(rows, x_start[rows, 0], x_start[rows, 1], v_adv[rows])
+        err = pv - self.v[rows]
+        self.err2[rows] = decay * self.err2[rows] + (1.0 - decay) * err * err
+        # a whole period is one RLS block; a car's last, shorter one (it arrived) would only
+        # be buffered, and its episode ends
+        moved = np.rint(self._last_dt[rows].sum(axis=1) / self.dt).astype(np.int64)
+        full = rows[moved == self.k]
+        if full.size:
+            x = np.stack([vs[full], fs[full]], axis=2)
+            u = np.repeat(v_adv[full][:, None], self.k + 1, axis=1)
+            self.rls.update_trajectory(x, u, input_is_previewed=True, drivers=full)
+            self._powers[full] = self._online_powers(full)
+        self.pred_v[rows], self.pred_f[rows] = self._predict(rows, self.v[rows], self.f[rows],
+                                                            v_adv[rows])
 
     # ------------------------------------------------------------------------------ output
     def observe(self, rng_noise: bool = True) -> NDArray[np.float32]:

@@ -67,8 +67,8 @@ class SpeedAdvisoryEnv(gym.Env):
 
     The online model (``online_model=True``) is the advisory system's own model of its
     driver: the study's population Koopman model updated by RLS (:class:`koopenv.drivers.rls.
-    RLSKoopman`, one update per 1 s block, forgetting ``rls_forgetting``, covariance bounded
-    by the paper's ``P0``) from the seated
+    RLSKoopman`, one block update per decision period, forgetting ``rls_forgetting``,
+    covariance bounded by the paper's ``P0``) from the seated
     driver's measured ``(v, F)``; its error is that of its one-period speed prediction for
     what was displayed, averaged over about 10 periods.
 

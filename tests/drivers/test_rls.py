@@ -245,5 +245,33 @@ def test_scaled_operator_is_the_adopted_models(offline, data):
     np.testing.assert_array_equal(a, rls.model.A_scaled_)
     np.testing.assert_array_equal(b, rls.model.B_scaled_[:, 0])
     assert not np.array_equal(a, offline.A_scaled_)  # the update moved it
-    with pytest.raises(ValueError, match="batched"):
-        RLSKoopman([offline, offline]).scaled_operator()
+    both = RLSKoopman([offline, offline])
+    both.update_trajectory(np.stack([x[3][:401], x[2][:401]]),
+                           np.stack([u[3][:401], u[2][:401]]))
+    a2, b2 = both.scaled_operator()
+    assert a2.shape == (2, *a.shape) and b2.shape == (2, *b.shape)
+    a1, _ = both.scaled_operator([1])
+    np.testing.assert_array_equal(a1[0], a2[1])
+    a_si, b_si = both.driver_operator(1)
+    np.testing.assert_array_equal(a_si, both.A_[1])
+    np.testing.assert_array_equal(b_si, both.B_[1])
+
+
+def test_updating_some_drivers_equals_updating_them_alone(offline, data):
+    x, u = data
+    many = RLSKoopman([offline] * 3, forgetting=0.9)
+    alone = RLSKoopman(offline, forgetting=0.9)
+    for k in range(3):  # driver 1 gets three 1 s blocks, the others none
+        seg = slice(40 * k, 40 * k + 41)
+        many.update_trajectory(x[1][None, seg], u[1][None, seg], drivers=[1])
+        alone.update_trajectory(x[1][seg], u[1][seg])
+    np.testing.assert_array_equal(many.theta[1], alone.theta[0])
+    np.testing.assert_array_equal(many.adopted_theta[1], alone.adopted_theta[0])
+    np.testing.assert_array_equal(many.theta[[0, 2]], many.theta0[[0, 2]])
+    many.reset_drivers([1])
+    np.testing.assert_array_equal(many.theta[1], many.theta0[1])
+    np.testing.assert_array_equal(many.P[1], RLSKoopman(offline, forgetting=0.9).P)
+    with pytest.raises(ValueError, match="whole refresh periods"):
+        many.update_trajectory(x[1][None, :30], u[1][None, :30], drivers=[1])
+    with pytest.raises(ValueError, match="indices"):
+        many.update_trajectory(x[1][None, :41], u[1][None, :41], drivers=[3])

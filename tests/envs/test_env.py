@@ -132,8 +132,30 @@ def test_online_model_features_are_finite_and_learn():
     for _ in range(60):
         obs, *_ = env.step(np.zeros(1, np.float32))
     assert np.all(np.isfinite(obs))
-    assert env.fleet.rls[0].n_refreshes >= 50
+    assert env.fleet.rls.n_refreshes >= 50
     assert obs[22] > 0.0  # it has been wrong by something
+
+
+def test_vector_online_model_resets_only_the_reset_env():
+    from koopenv.envs import SpeedAdvisoryVectorEnv
+
+    kw = dict(driver="koopman:18", online_model=True)
+    venv = SpeedAdvisoryVectorEnv(2, **kw)
+    venv.reset(seed=7)
+    single = SpeedAdvisoryEnv(**kw)
+    single.reset(seed=8)  # env 1 of the vector env
+    act = np.full((2, 1), 0.4, np.float32)
+    for _ in range(30):
+        venv.step(act)
+        single.step(act[1])
+    rls = venv.fleet.rls
+    assert not np.array_equal(rls.adopted_theta[1], rls.theta0[1])
+    venv.reset(seed=7, options={"reset_mask": np.array([True, False])})
+    np.testing.assert_array_equal(rls.adopted_theta[0], rls.theta0[0])
+    for _ in range(10):  # env 1 goes on as if nothing happened
+        obs, *_ = venv.step(act)
+        obs1, *_ = single.step(act[1])
+        np.testing.assert_array_equal(obs[1], obs1)
 
 
 def test_render_frames_are_not_black():
