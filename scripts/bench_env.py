@@ -5,7 +5,7 @@ random actions next to CartPole-v1's and their ratio; the vector env's env-steps
 N = 1024; the median ``reset`` time. Targets: >= 5,000 steps/s and >= 0.1x CartPole,
 >= 300,000 env-steps/s, reset <= 5 ms. For Koopman seats the same two envs on the numpy
 reference path (``fleet.use_kernel = False``) show what the compiled kernel
-(:mod:`koopenv.envs.kernel`) buys.
+(:mod:`koopenv.envs.kernel`) buys; last, the vector env with the online RLS model on.
 
     python scripts/bench_env.py [--driver koopman:17] [--seconds 3] [--num-envs 1024]
 """
@@ -37,8 +37,8 @@ def steps_per_s(env, seconds: float) -> float:
 
 
 def vector_steps_per_s(n_envs: int, driver: str, seconds: float,
-                       use_kernel: bool = True) -> float:
-    venv = SpeedAdvisoryVectorEnv(n_envs, driver=driver)
+                       use_kernel: bool = True, **config) -> float:
+    venv = SpeedAdvisoryVectorEnv(n_envs, driver=driver, **config)
     venv.fleet.use_kernel = venv.fleet.use_kernel and use_kernel
     venv.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -85,6 +85,8 @@ def main() -> None:
               f"{ref_vec:.0f} env-steps/s vector ({vec / ref_vec:.1f}x slower)")
     else:
         print("(this seat is stepped sample by sample in Python: no compiled kernel)")
+    online = vector_steps_per_s(args.num_envs, args.driver, args.seconds, online_model=True)
+    print(f"vector, online model (online_model=True): {online:.0f} env-steps/s")
 
 
 if __name__ == "__main__":
