@@ -151,3 +151,22 @@ def test_without_the_kernel_the_env_warns_and_runs_the_reference(monkeypatch):
     env.reset(seed=0)
     obs, reward, *_ = env.step(np.zeros(1, np.float32))
     assert np.isfinite(reward) and env.observation_space.contains(obs)
+
+
+@pytest.mark.parametrize("soc0", [0.152, 0.9499])
+def test_battery_window_edges_equal_the_reference(soc0):
+    """Near soc_min the engine must run (motoring is infeasible), at soc_max regeneration is:
+    the kernel's feasibility branches against the numpy reference (the advisory is the
+    default one; the DP itself plans from 40 %)."""
+    from koopenv.envs import models
+    from koopenv.route import Route
+
+    profile = models.dp_profile(Route.default(), 0.40, 0.5)
+    kw = dict(driver="koopman:17", soc0=soc0, profile=profile, max_time_s=400.0)
+    fast, ref = SpeedAdvisoryEnv(**kw), SpeedAdvisoryEnv(**kw)
+    ref.fleet.use_kernel = False
+    a, info = _drive(fast, 4, 0.5)
+    b, _ = _drive(ref, 4, 0.5)
+    np.testing.assert_array_equal(a, b)
+    if soc0 < 0.2:
+        assert info["fuel_g"] > 0.0  # the engine ran
