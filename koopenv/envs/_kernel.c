@@ -478,8 +478,15 @@ static PyObject *Road_step(RoadObject *self, PyObject *const *args, Py_ssize_t n
                 sums[m] = 0.0;
             continue;
         }
-        car_plan(self, v, f, u[i], rows + i * k * n_obs, gains + i * k, psi, plan);
         Py_ssize_t si = SI[i], li = LI[i], li0 = li;
+        if (si < 0 || si > self->n_stops || li < 0 || li > self->n_lights) {
+            release(bufs, N_BUFS);
+            PyErr_Format(PyExc_ValueError, "kernel: car %zd has stop_idx %zd / light_idx %zd "
+                         "outside the route's %zd stops / %zd lights", i, si, li,
+                         self->n_stops, self->n_lights);
+            return NULL;
+        }
+        car_plan(self, v, f, u[i], rows + i * k * n_obs, gains + i * k, psi, plan);
         double dwell = DW[i], clk = clock[i], req = dwell_req[i];
         int dec = DEC[i], guard = guarded[i] != 0, is_arrived = 0;
         double red = 0.0, stop_runs = 0.0, speed_exc = 0.0;

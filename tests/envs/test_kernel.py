@@ -140,6 +140,10 @@ def test_bad_arrays_are_clear_errors():
         road.step(*args)
     with pytest.raises(TypeError, match="takes 22 arrays"):
         road.step(*args[:-1])
+    args = _step_args(fleet)
+    args[12] = np.array([99], dtype=np.int64)
+    with pytest.raises(ValueError, match="stop_idx 99 .* outside the route"):
+        road.step(*args)
 
 
 def test_without_the_kernel_the_env_warns_and_runs_the_reference(monkeypatch):
