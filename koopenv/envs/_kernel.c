@@ -26,7 +26,7 @@
 #define CONSTANT_LIST(X) \
     X(DT) X(A_RL) X(B_RL) X(C_RL) X(INV_M) X(M_EFF) X(MG) X(F_MIN) X(F_ADH) X(P_MAX) \
     X(STANDOFF) X(B_ENV) X(K_ENV) X(EMERG) X(YTHR) X(STOP_ZONE) X(STOPPED) X(CREEP_SPEED) \
-    X(CREEP_RANGE) X(LENGTH) \
+    X(LENGTH) \
     X(FINISH) X(TOL) X(INV_SV) X(INV_SF) X(SF) \
     X(REGEN_FRACTION) X(INV_REGEN_FADE) X(REGEN_MAX_FORCE) X(REGEN_MAX_POWER) X(ETA_M) \
     X(ETA_EVT) X(AUX) X(CHARGE_P) X(ENG_MIN) X(ENG_MAX) X(GEN_EFF) X(BEST_P) X(WILLANS) \
@@ -523,21 +523,22 @@ static PyObject *Road_step(RoadObject *self, PyObject *const *args, Py_ssize_t n
             if (li >= self->n_lights)
                 dec = 0;
             double d = np_min(d_stop, dec == 1 ? d_light : inf);
-            if (guard && d < inf) {   /* StopGuard.force_limits: creep floor, envelope cap */
-                double v_allow = sqrt(2.0 * c[K_B_ENV] * np_max(d, 0.0));
-                double acc = c[K_K_ENV] * (v_allow - v) - (d > 0.0 ? c[K_B_ENV] : 0.0);
-                acc = np_max(acc, -c[K_EMERG]);
+            if (guard) {   /* StopGuard.force_limits: creep floor, then the envelope cap */
                 double f_rl = v > 0.0 ? c[K_A_RL] + v * (c[K_B_RL] + c[K_C_RL] * v) : 0.0;
-                double cap = c[K_M_EFF] * acc + f_rl + fg;
-                if (!(v > 0.0) && cap < 0.0)
-                    cap = 0.0;
-                if (d_stop >= c[K_STOP_ZONE] && d_stop < c[K_CREEP_RANGE] && d == d_stop
-                    && v < c[K_CREEP_SPEED]) {
+                if (v < c[K_CREEP_SPEED]) {
                     double floor = c[K_M_EFF] * (c[K_K_ENV] * (c[K_CREEP_SPEED] - v)) + f_rl + fg;
                     f_cmd = np_max(f_cmd, floor);
                 }
-                if (cap < f_cmd)
-                    f_cmd = cap;
+                if (d < inf) {
+                    double v_allow = sqrt(2.0 * c[K_B_ENV] * np_max(d, 0.0));
+                    double acc = c[K_K_ENV] * (v_allow - v) - (d > 0.0 ? c[K_B_ENV] : 0.0);
+                    acc = np_max(acc, -c[K_EMERG]);
+                    double cap = c[K_M_EFF] * acc + f_rl + fg;
+                    if (!(v > 0.0) && cap < 0.0)
+                        cap = 0.0;
+                    if (cap < f_cmd)
+                        f_cmd = cap;
+                }
             }
             double v_new = rk4_speed(c, v, f_cmd - fg);
             double s_new = s + half_dt * (v + v_new);

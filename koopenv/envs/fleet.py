@@ -29,7 +29,8 @@ from koopenv.envs import kernel, models
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.physics import DT_S, PeriodEnergy, SpeedStepper, period_energy
 from koopenv.envs.seats import (
-    CREEP_RANGE_M,
+    CREEP_SPEED_MPS,
+    STOP_ZONE_M,
     STOPPED_MPS,
     GuardParams,
     KoopmanSeat,
@@ -136,6 +137,7 @@ class Fleet:
         self._hill_span = ((float(hill[0]) - 1.0, float(hill[-1]) + 2.0) if hill.size
                            else (np.inf, -np.inf))
         self._fg_min = min(0.0, float(np.min(grade_force_n(self._grade_tab, self.vehicle))))
+        self._fg_max = max(0.0, float(np.max(grade_force_n(self._grade_tab, self.vehicle))))
         self.max_cycle = max([x.cycle_s for x in self.route.traffic_lights] + [1.0])
         self._build_seats()
         from koopenv.drivers.human import DRIVE_AXLE_WEIGHT_SHARE, TYRE_ROAD_FRICTION
@@ -590,10 +592,21 @@ class Fleet:
         v_max = v_max * (1.0 + 1e-12) + 1e-6
         return v_max, period * v_max + 1e-6
 
+    def _period_min_speed(self, v_max: FloatArray) -> FloatArray:
+        """Lower bound on each car's speed over the period [m/s]: no RK4 stage slope is below
+        ``(F_min - F_rl(v_max) - F_g,max) / m_eff`` (the command is clipped at ``F_min``, the
+        stage speeds stay below ``v_max``)."""
+        veh = self.vehicle
+        f_rl = veh.road_load_a_n + v_max * (veh.road_load_b_n_per_mps
+                                            + veh.road_load_c_n_per_mps2 * v_max)
+        a_lo = (self._f_min - f_rl - self._fg_max) / veh.m_eff_kg
+        return self.v + self.k * self.dt * a_lo - 1e-6
+
     def _guard_idle(self, v_max: FloatArray, reach: FloatArray,
                     f_hi: FloatArray) -> NDArray[np.bool_]:
         """Cars whose stop guard provably does nothing this period but flip the light
-        decision with the phase: no stop line within creep range of the reach, the next light far
+        decision with the phase: no stop zone or line within reach, the car too fast for the creep
+        floor throughout, the next light far
         enough that stopping at yellow is always possible, no go-decision pending, and (for
         guarded seats) the braking envelope's force above any command.
 
@@ -604,7 +617,8 @@ class Fleet:
         base = self.s + reach + p.standoff_m
         d_stop = g.stop_pos[g.stop_idx] - base
         d_light = g.light_pos[g.light_idx] - base
-        idle = (d_stop > CREEP_RANGE_M + 1e-6) & (d_light > 1e-6) & (g.decision != 2)
+        idle = (d_stop > STOP_ZONE_M + 1e-6) & (d_light > 1e-6) & (g.decision != 2)
+        idle &= self._period_min_speed(v_max) > CREEP_SPEED_MPS + 1e-6  # no creep floor
         idle &= v_max * v_max < 2.0 * p.yellow_stop_decel_mps2 * d_light - 1e-6
         with np.errstate(invalid="ignore"):
             d_min = np.minimum(d_stop, d_light)

@@ -58,7 +58,7 @@ def constants(fleet: Fleet) -> np.ndarray:
     """The kernel's constants of ``fleet`` in the order of ``_kernel.CONSTANTS``."""
     from koopenv.advisory import DP_EQUIVALENCE_FACTOR
     from koopenv.envs.fleet import FINISH_ZONE_M
-    from koopenv.envs.seats import CREEP_RANGE_M, CREEP_SPEED_MPS, STOP_ZONE_M, STOPPED_MPS
+    from koopenv.envs.seats import CREEP_SPEED_MPS, STOP_ZONE_M, STOPPED_MPS
 
     veh, gp, kt = fleet.vehicle, fleet.guard.p, fleet.template
     values: dict[str, float] = {
@@ -68,7 +68,7 @@ def constants(fleet: Fleet) -> np.ndarray:
         "P_MAX": fleet._p_max, "STANDOFF": gp.standoff_m, "B_ENV": gp.stop_decel_mps2,
         "K_ENV": gp.envelope_gain_per_s, "EMERG": gp.emergency_decel_mps2,
         "YTHR": gp.yellow_stop_decel_mps2, "STOP_ZONE": STOP_ZONE_M, "STOPPED": STOPPED_MPS,
-        "CREEP_SPEED": CREEP_SPEED_MPS, "CREEP_RANGE": CREEP_RANGE_M,
+        "CREEP_SPEED": CREEP_SPEED_MPS,
         "LENGTH": fleet.length, "FINISH": fleet.length - FINISH_ZONE_M,
         "TOL": fleet.cfg.speeding_tolerance_mps, "INV_SV": kt.inv_sv, "INV_SF": kt.inv_sf,
         "SF": kt.sf,

@@ -46,10 +46,13 @@ behaves at stops like the synthetic people of :mod:`koopenv.drivers.human`:
   force is ``min(F_cmd, m_eff a_stop + F_rl(v) + m g sin(theta))`` (at rest the cap is not
   below 0: the brakes hold the car);
 * at a stop sign the car dwells ``dwell_s`` at rest within ``STOP_ZONE_M`` of the line, then
-  the sign is served and released; a car slower than ``CREEP_SPEED_MPS`` short of that zone
-  (within ``CREEP_RANGE_M`` of the line) creeps up to it: its force is at least
-  ``m_eff k (v_creep - v) + F_rl(v) + m g sin(theta)``, as people roll up to a line they
-  stopped short of (the route ends at one);
+  the sign is served and released;
+* nothing else makes a car stand: slower than ``CREEP_SPEED_MPS`` its force is at least
+  ``m_eff k (v_creep - v) + F_rl(v) + m g sin(theta)`` (the braking envelope's cap still
+  wins), as the people's wanted speed never drops below
+  :data:`koopenv.drivers.human.MIN_TARGET_SPEED_MPS` when no stop holds them. A seated model
+  that reads 0 on the display (a low advisory around a stop line, the end of the route)
+  would otherwise stand there for ever;
 * at the first sample a light shows yellow the driver decides (Gazis-Herman-Maradudin
   dilemma zone): stop if ``v^2 / (2 d) <= yellow_stop_decel``, else go (kept until the light
   is passed); red without a decision means stop; a stop is released at green.
@@ -82,13 +85,8 @@ STOPPED_MPS = 0.1
 """Speed below which a car counts as standing [m/s]."""
 
 CREEP_SPEED_MPS = 1.5
-"""Speed at which a guarded car creeps up to a stop line it slowed down short of [m/s] (the
-people's lowest wanted speed, :data:`koopenv.drivers.human.MIN_TARGET_SPEED_MPS`)."""
-
-CREEP_RANGE_M = 20.0
-"""Distance before a stop line within which a guarded car creeps up to it [m]. Assumption:
-a driver who stopped a few car lengths short rolls up to the line (a seated model that read
-0 on the display before the line would otherwise wait there for ever)."""
+"""Speed below which a guarded car that no stop holds creeps on [m/s] (the people's lowest
+wanted speed, :data:`koopenv.drivers.human.MIN_TARGET_SPEED_MPS`)."""
 
 
 @runtime_checkable
@@ -236,7 +234,7 @@ class StopGuard:
                      t_signal: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
         """Advance the stop logic one sample; return the lowest and highest allowed force [N].
 
-        The lowest is the creep force short of a stop line (``-inf`` elsewhere), the highest
+        The lowest is the creep force below ``CREEP_SPEED_MPS`` (``-inf`` above), the highest
         the braking envelope's (``inf`` where nothing constrains the car); the cap wins.
 
         :param s: positions [m]
@@ -276,11 +274,9 @@ class StopGuard:
         # a car at rest is held by its brakes: no backward force (as the people of
         # koopenv.drivers.human), so a seated model re-lifts from a standing, not braking, car
         cap = np.where(v > 0.0, cap, np.maximum(cap, 0.0))
-        creep = ((d_stop >= STOP_ZONE_M) & (d_stop < CREEP_RANGE_M) & (d == d_stop)
-                 & (v < CREEP_SPEED_MPS))
         floor = veh.m_eff_kg * (p.envelope_gain_per_s * (CREEP_SPEED_MPS - v)) + f_rl + grade_force
-        finite = np.isfinite(d)
-        return np.where(creep & finite, floor, -np.inf), np.where(finite, cap, np.inf)
+        return (np.where(v < CREEP_SPEED_MPS, floor, -np.inf),
+                np.where(np.isfinite(d), cap, np.inf))
 
     def passed(self, s_old: FloatArray, s_new: FloatArray,
                t_signal: FloatArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:

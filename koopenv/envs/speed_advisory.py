@@ -26,7 +26,8 @@ class SpeedAdvisoryEnv(gym.Env):
     synthetic people, IDM or a lab's own model can take the seat (``driver=``). The driver
     only commands a tractive force; the vehicle model makes speed, position, fuel and battery
     energy, and a stop guard makes every model driver obey stop signs and red lights as people
-    do (:mod:`koopenv.envs.seats`). The task: show advice that makes *this* driver's trip
+    do, and keeps it from standing still where nothing holds it (:mod:`koopenv.envs.seats`).
+    The task: show advice that makes *this* driver's trip
     cheap in the eco-driving DP's own currency (energy and time).
 
     ## Action Space
