@@ -25,13 +25,16 @@ RESULTS = Path(__file__).resolve().parents[2] / "results"
     ("agents", "ppo", "koopman:18"),
     ("agents", "ppo_pop", "koopman:17"),
     ("agents_human", "dp", "human:18"),
+    ("agents_human", "perfect", "human:18"),
 ])
 def test_committed_episode_regenerates(table, advisor, driver):
     committed = pd.read_csv(RESULTS / table / "episodes.csv")
     row = committed[(committed.advisor == advisor) & (committed.driver == driver)
                     & (committed.episode == 0)].iloc[0]
-    factory = {advisor: lambda spec: make_advisor(advisor, spec)}
-    got, _ = evaluate(factory, [driver], 1, seed=int(row.seed), perfect=False, progress=False)
+    perfect = advisor == "perfect"  # the perfect follower, run by evaluate itself
+    factory = {} if perfect else {advisor: lambda spec: make_advisor(advisor, spec)}
+    got, _ = evaluate(factory, [driver], 1, seed=int(row.seed), perfect=perfect,
+                      progress=False)
     for key in ("J", "penalties", "eq_fuel_g", "trip_time_s", "violations"):
         assert got[key].iloc[0] == pytest.approx(row[key], rel=1e-6, abs=1e-6), (
             f"results/{table}: {advisor} @ {driver} {key} is {got[key].iloc[0]!r} now, "
