@@ -18,6 +18,7 @@ import time
 import gymnasium as gym
 import numpy as np
 
+from koopenv.envs import kernel
 from koopenv.envs.registration import ENV_ID, register_envs
 from koopenv.envs.vector import SpeedAdvisoryVectorEnv
 
@@ -75,7 +76,8 @@ def main() -> None:
     print(f"single env      : {ours:10.0f} steps/s  (target >= 5000)")
     print(f"CartPole-v1     : {cart:10.0f} steps/s")
     print(f"ratio           : {ours / cart:10.3f}        (target >= 0.1)")
-    print(f"vector N={args.num_envs:<5d}: {vec:10.0f} env-steps/s  (target >= 300000)")
+    print(f"vector N={args.num_envs:<5d}: {vec:10.0f} env-steps/s  (target >= 300000; "
+          f"{kernel.threads()} kernel thread(s), OMP_NUM_THREADS)")
     print(f"reset median    : {reset_ms(env):10.3f} ms  (target <= 5)")
     if env.unwrapped.fleet.use_kernel:
         env.unwrapped.fleet.use_kernel = False

@@ -22,6 +22,9 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
 
 #define CONSTANT_LIST(X) \
     X(DT) X(A_RL) X(B_RL) X(C_RL) X(INV_M) X(M_EFF) X(MG) X(F_MIN) X(F_ADH) X(P_MAX) \
@@ -38,6 +41,11 @@ enum { CONSTANT_LIST(AS_ENUM) N_CONSTANTS };
 #define AS_NAME(name) #name,
 static const char *constant_names[] = { CONSTANT_LIST(AS_NAME) };
 
+/* Batches at least this large are split over OpenMP threads (when built with OpenMP; the
+   results do not depend on it: every car is computed alone). Below it, waking threads costs
+   more than it saves. */
+#define PARALLEL_MIN_CARS 64
+
 enum { SUM_FUEL, SUM_BATT, SUM_EQF, SUM_DSOC, SUM_ICE, SUM_RED, SUM_STOP, SUM_SPEEDING,
        SUM_DT, SUM_GAP, N_SUMS };
 
@@ -48,7 +56,6 @@ typedef struct {
     double *ocv_soc, *ocv_v;
     long *expo;                   /* (n_obs, 2) exponents of (v, F) */
     Py_ssize_t n_grade, n_limits, n_stops, n_lights, n_ocv, n_obs, k;
-    double *scratch;              /* per-sample work: 4 k doubles + n_obs */
 } RoadObject;
 
 /* ------------------------------------------------------------------------ numpy's rules */
@@ -296,7 +303,7 @@ static void Road_dealloc(RoadObject *self)
 {
     double **tables[] = {&self->grade, &self->slope, &self->limits, &self->stop_pos,
                          &self->light_pos, &self->cycle, &self->green, &self->yellow,
-                         &self->offset, &self->ocv_soc, &self->ocv_v, &self->scratch};
+                         &self->offset, &self->ocv_soc, &self->ocv_v};
     for (size_t i = 0; i < sizeof(tables) / sizeof(tables[0]); i++)
         PyMem_Free(*tables[i]);
     PyMem_Free(self->expo);
@@ -370,11 +377,6 @@ static int Road_init(RoadObject *self, PyObject *args, PyObject *kwds)
     }
     release(&b, 1);
     self->k = k;
-    self->scratch = PyMem_Malloc((4 * k + self->n_obs + 2 * 3 * k) * sizeof(double));
-    if (self->scratch == NULL) {
-        PyErr_NoMemory();
-        return -1;
-    }
     return 0;
 }
 
@@ -412,6 +414,160 @@ enum { B_MASK, B_U, B_VADV, B_ROWS, B_GAINS, B_S, B_V, B_F, B_T, B_CLOCK, B_SOC,
        B_LIGHT, B_DWELL, B_DWELL_REQ, B_DECISION, B_GUARDED, B_VS, B_FS, B_DTS, B_SUMS,
        N_BUFS };
 
+/* The state and output arrays of one Road.step call. */
+typedef struct {
+    const char *mask, *guarded;
+    char *arrived;
+    const double *u, *v_adv, *rows, *gains, *clock, *soc, *dwell_req;
+    double *S, *V, *F, *T, *DW, *VS, *FS, *DTS, *SUMS;
+    int64_t *SI, *LI;
+    int8_t *DEC;
+} Arrays;
+
+/* One car's period (Fleet._plan, Fleet._integrate, period_energy); returns whether it passed
+   a light. work: 8 k + n_obs doubles of scratch. */
+static int step_car(const RoadObject *self, const Arrays *A, Py_ssize_t i, double *work)
+{
+    const Py_ssize_t k = self->k, n_obs = self->n_obs;
+    const double *c = self->c;
+    const double dt = c[K_DT], half_dt = 0.5 * dt, inf = INFINITY;
+    double *psi = work + 4 * k, *plan = psi + n_obs;
+    double *tf = plan + k, *tv = tf + k, *gap = tv + k;
+    const char *mask = A->mask, *guarded = A->guarded;
+    char *arrived = A->arrived;
+    const double *u = A->u, *v_adv = A->v_adv, *rows = A->rows, *gains = A->gains;
+    const double *clock = A->clock, *soc = A->soc, *dwell_req = A->dwell_req;
+    double *S = A->S, *V = A->V, *F = A->F, *T = A->T, *DW = A->DW;
+    double *VS = A->VS, *FS = A->FS, *DTS = A->DTS, *SUMS = A->SUMS;
+    int64_t *SI = A->SI, *LI = A->LI;
+    int8_t *DEC = A->DEC;
+    double *vs = VS + i * (k + 1), *fs = FS + i * (k + 1), *tdt = DTS + i * k;
+    double *sums = SUMS + i * N_SUMS;
+    double s = S[i], v = V[i], f = F[i], t = T[i];
+    vs[0] = v;
+    fs[0] = f;
+    int active = mask[i] && !arrived[i];
+    if (!active) {
+        for (Py_ssize_t j = 0; j < k; j++) {
+            vs[j + 1] = v;
+            fs[j + 1] = f;
+            tdt[j] = 0.0;
+        }
+        for (int m = 0; m < N_SUMS; m++)
+            sums[m] = 0.0;
+        return 0;
+    }
+    Py_ssize_t si = SI[i], li = LI[i], li0 = li;
+    car_plan(self, v, f, u[i], rows + i * k * n_obs, gains + i * k, psi, plan);
+    double dwell = DW[i], clk = clock[i], req = dwell_req[i];
+    int dec = DEC[i], guard = guarded[i] != 0, is_arrived = 0;
+    double red = 0.0, stop_runs = 0.0, speed_exc = 0.0;
+    for (Py_ssize_t j = 0; j < k; j++) {
+        if (!active) {
+            vs[j + 1] = v;
+            fs[j + 1] = f;
+            tf[j] = tv[j] = tdt[j] = 0.0;
+            continue;
+        }
+        double fg = grade_force(self, s);
+        double f_hi = c[K_P_MAX] / (v > 1e-3 ? v : 1e-3);
+        f_hi = c[K_F_ADH] < f_hi ? c[K_F_ADH] : f_hi;
+        double f_cmd = plan[j];
+        f_cmd = f_cmd < c[K_F_MIN] ? c[K_F_MIN] : (f_cmd > f_hi ? f_hi : f_cmd);
+        /* stop guard (StopGuard.force_limits) */
+        double t_sig = t + clk;
+        double d_stop = self->stop_pos[si] - s - c[K_STANDOFF];
+        int at_line = v < c[K_STOPPED] && d_stop < c[K_STOP_ZONE];
+        dwell = at_line ? dwell + dt : 0.0;
+        if (at_line && dwell >= req) {
+            si += 1;
+            dwell = 0.0;
+            d_stop = self->stop_pos[si] - s - c[K_STANDOFF];
+        }
+        int phase = light_phase(self, li, t_sig);
+        double d_light = self->light_pos[li] - s - c[K_STANDOFF];
+        if (phase == 0 && dec == 1)
+            dec = 0;
+        if (phase == 1 && dec == 0)
+            dec = v * v <= 2.0 * c[K_YTHR] * np_max(d_light, 0.1) ? 1 : 2;
+        if (phase == 2 && dec == 0)
+            dec = 1;
+        if (li >= self->n_lights)
+            dec = 0;
+        double d = np_min(d_stop, dec == 1 ? d_light : inf);
+        if (guard) {   /* StopGuard.force_limits: creep floor, then the envelope cap */
+            double f_rl = v > 0.0 ? c[K_A_RL] + v * (c[K_B_RL] + c[K_C_RL] * v) : 0.0;
+            if (v < c[K_CREEP_SPEED]) {
+                double floor = c[K_M_EFF] * (c[K_K_ENV] * (c[K_CREEP_SPEED] - v)) + f_rl + fg;
+                f_cmd = np_max(f_cmd, floor);
+            }
+            if (d < inf) {
+                double v_allow = sqrt(2.0 * c[K_B_ENV] * np_max(d, 0.0));
+                double acc = c[K_K_ENV] * (v_allow - v) - (d > 0.0 ? c[K_B_ENV] : 0.0);
+                acc = np_max(acc, -c[K_EMERG]);
+                double cap = c[K_M_EFF] * acc + f_rl + fg;
+                if (!(v > 0.0) && cap < 0.0)
+                    cap = 0.0;
+                if (cap < f_cmd)
+                    f_cmd = cap;
+            }
+        }
+        double v_new = rk4_speed(c, v, f_cmd - fg);
+        double s_new = s + half_dt * (v + v_new);
+        /* lines crossed (StopGuard.passed) */
+        if (s_new > self->stop_pos[si]) {
+            si += 1;
+            dwell = 0.0;
+            stop_runs += 1.0;
+        }
+        if (s_new > self->light_pos[li]) {
+            if (light_phase(self, li, t_sig + dt) == 2)
+                red += 1.0;
+            li += 1;
+            dec = 0;
+        }
+        long idx = (long)s;
+        idx = idx < 0 ? 0 : (idx < self->n_limits ? idx : (long)self->n_limits - 1);
+        double vmid = 0.5 * (v + v_new);
+        double excess = vmid - self->limits[idx] - c[K_TOL];
+        if (excess > 0.0)
+            speed_exc += excess * dt;
+        tf[j] = f_cmd;
+        tv[j] = vmid;
+        tdt[j] = dt;
+        s = s_new;
+        v = v_new;
+        f = f_cmd;
+        t = t + dt;
+        vs[j + 1] = v;
+        fs[j + 1] = f;
+        if (s_new >= c[K_LENGTH] || (s_new >= c[K_FINISH] && v_new < c[K_STOPPED])) {
+            is_arrived = 1;
+            active = 0;
+        }
+    }
+    double u_oc = interp(soc[i], self->ocv_soc, self->ocv_v, self->n_ocv);
+    car_energy(c, tf, tv, tdt, k, soc[i], u_oc, work, sums);
+    for (Py_ssize_t j = 0; j < k; j++)  /* compliance: |v - v_adv| over the samples */
+        gap[j] = fabs(vs[j + 1] - v_adv[i]) * tdt[j];
+    sums[SUM_DT] = row_sum(tdt, k);
+    sums[SUM_GAP] = row_sum(gap, k);
+    sums[SUM_RED] = red;
+    sums[SUM_STOP] = stop_runs;
+    sums[SUM_SPEEDING] = speed_exc;
+    S[i] = s;
+    V[i] = v;
+    F[i] = f;
+    T[i] = t;
+    SI[i] = si;
+    LI[i] = li;
+    DW[i] = dwell;
+    DEC[i] = (int8_t)dec;
+    if (is_arrived)
+        arrived[i] = 1;
+    return li != li0;
+}
+
 static PyObject *Road_step(RoadObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     static const char *names[N_BUFS] = {
@@ -442,161 +598,49 @@ static PyObject *Road_step(RoadObject *self, PyObject *const *args, Py_ssize_t n
             n = bufs[i].view.len;
     }
 #define ARR(idx, type) ((type *)bufs[idx].view.buf)
-    const char *mask = ARR(B_MASK, char), *arrived_in = ARR(B_ARRIVED, char);
-    const char *guarded = ARR(B_GUARDED, char);
-    const double *u = ARR(B_U, double), *v_adv = ARR(B_VADV, double);
-    const double *rows = ARR(B_ROWS, double);
-    const double *gains = ARR(B_GAINS, double), *clock = ARR(B_CLOCK, double);
-    const double *soc = ARR(B_SOC, double), *dwell_req = ARR(B_DWELL_REQ, double);
-    double *S = ARR(B_S, double), *V = ARR(B_V, double), *F = ARR(B_F, double);
-    double *T = ARR(B_T, double), *DW = ARR(B_DWELL, double);
-    int64_t *SI = ARR(B_STOP, int64_t), *LI = ARR(B_LIGHT, int64_t);
-    int8_t *DEC = ARR(B_DECISION, int8_t);
-    char *arrived = ARR(B_ARRIVED, char);
-    double *VS = ARR(B_VS, double), *FS = ARR(B_FS, double), *DTS = ARR(B_DTS, double);
-    double *SUMS = ARR(B_SUMS, double);
-    (void)arrived_in;
-    const double *c = self->c;
-    double *work = self->scratch, *psi = work + 4 * k, *plan = psi + n_obs;
-    double *tf = plan + k, *tv = tf + k, *gap = tv + k;
+    Arrays A = {
+        .mask = ARR(B_MASK, char), .guarded = ARR(B_GUARDED, char),
+        .arrived = ARR(B_ARRIVED, char), .u = ARR(B_U, double), .v_adv = ARR(B_VADV, double),
+        .rows = ARR(B_ROWS, double), .gains = ARR(B_GAINS, double),
+        .clock = ARR(B_CLOCK, double), .soc = ARR(B_SOC, double),
+        .dwell_req = ARR(B_DWELL_REQ, double), .S = ARR(B_S, double), .V = ARR(B_V, double),
+        .F = ARR(B_F, double), .T = ARR(B_T, double), .DW = ARR(B_DWELL, double),
+        .VS = ARR(B_VS, double), .FS = ARR(B_FS, double), .DTS = ARR(B_DTS, double),
+        .SUMS = ARR(B_SUMS, double), .SI = ARR(B_STOP, int64_t), .LI = ARR(B_LIGHT, int64_t),
+        .DEC = ARR(B_DECISION, int8_t)};
+    Py_ssize_t bad = -1;
+    for (Py_ssize_t i = 0; i < n && bad < 0; i++)  /* the route tables end at a sentinel */
+        if (A.mask[i] && !A.arrived[i] && (A.SI[i] < 0 || A.SI[i] > self->n_stops
+                                          || A.LI[i] < 0 || A.LI[i] > self->n_lights))
+            bad = i;
+    if (bad >= 0) {
+        PyErr_Format(PyExc_ValueError, "kernel: car %zd has stop_idx %zd / light_idx %zd "
+                     "outside the route's %zd stops / %zd lights", bad, (Py_ssize_t)A.SI[bad],
+                     (Py_ssize_t)A.LI[bad], self->n_stops, self->n_lights);
+        release(bufs, N_BUFS);
+        return NULL;
+    }
     long crossed = 0;
-    const double dt = c[K_DT], half_dt = 0.5 * dt, inf = INFINITY;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        double *vs = VS + i * (k + 1), *fs = FS + i * (k + 1), *tdt = DTS + i * k;
-        double *sums = SUMS + i * N_SUMS;
-        double s = S[i], v = V[i], f = F[i], t = T[i];
-        vs[0] = v;
-        fs[0] = f;
-        int active = mask[i] && !arrived[i];
-        if (!active) {
-            for (Py_ssize_t j = 0; j < k; j++) {
-                vs[j + 1] = v;
-                fs[j + 1] = f;
-                tdt[j] = 0.0;
-            }
-            for (int m = 0; m < N_SUMS; m++)
-                sums[m] = 0.0;
-            continue;
+    int no_memory = 0;
+    const size_t scratch = (size_t)(8 * k + n_obs);
+    /* cars are independent: split them over threads when there are enough of them */
+#pragma omp parallel if (n >= PARALLEL_MIN_CARS) reduction(+ : crossed)
+    {
+        double *work = malloc(scratch * sizeof(double));
+        if (work == NULL) {
+#pragma omp atomic write
+            no_memory = 1;
         }
-        Py_ssize_t si = SI[i], li = LI[i], li0 = li;
-        if (si < 0 || si > self->n_stops || li < 0 || li > self->n_lights) {
-            release(bufs, N_BUFS);
-            PyErr_Format(PyExc_ValueError, "kernel: car %zd has stop_idx %zd / light_idx %zd "
-                         "outside the route's %zd stops / %zd lights", i, si, li,
-                         self->n_stops, self->n_lights);
-            return NULL;
-        }
-        car_plan(self, v, f, u[i], rows + i * k * n_obs, gains + i * k, psi, plan);
-        double dwell = DW[i], clk = clock[i], req = dwell_req[i];
-        int dec = DEC[i], guard = guarded[i] != 0, is_arrived = 0;
-        double red = 0.0, stop_runs = 0.0, speed_exc = 0.0;
-        for (Py_ssize_t j = 0; j < k; j++) {
-            if (!active) {
-                vs[j + 1] = v;
-                fs[j + 1] = f;
-                tf[j] = tv[j] = tdt[j] = 0.0;
-                continue;
-            }
-            double fg = grade_force(self, s);
-            double f_hi = c[K_P_MAX] / (v > 1e-3 ? v : 1e-3);
-            f_hi = c[K_F_ADH] < f_hi ? c[K_F_ADH] : f_hi;
-            double f_cmd = plan[j];
-            f_cmd = f_cmd < c[K_F_MIN] ? c[K_F_MIN] : (f_cmd > f_hi ? f_hi : f_cmd);
-            /* stop guard (StopGuard.force_cap) */
-            double t_sig = t + clk;
-            double d_stop = self->stop_pos[si] - s - c[K_STANDOFF];
-            int at_line = v < c[K_STOPPED] && d_stop < c[K_STOP_ZONE];
-            dwell = at_line ? dwell + dt : 0.0;
-            if (at_line && dwell >= req) {
-                si += 1;
-                dwell = 0.0;
-                d_stop = self->stop_pos[si] - s - c[K_STANDOFF];
-            }
-            int phase = light_phase(self, li, t_sig);
-            double d_light = self->light_pos[li] - s - c[K_STANDOFF];
-            if (phase == 0 && dec == 1)
-                dec = 0;
-            if (phase == 1 && dec == 0)
-                dec = v * v <= 2.0 * c[K_YTHR] * np_max(d_light, 0.1) ? 1 : 2;
-            if (phase == 2 && dec == 0)
-                dec = 1;
-            if (li >= self->n_lights)
-                dec = 0;
-            double d = np_min(d_stop, dec == 1 ? d_light : inf);
-            if (guard) {   /* StopGuard.force_limits: creep floor, then the envelope cap */
-                double f_rl = v > 0.0 ? c[K_A_RL] + v * (c[K_B_RL] + c[K_C_RL] * v) : 0.0;
-                if (v < c[K_CREEP_SPEED]) {
-                    double floor = c[K_M_EFF] * (c[K_K_ENV] * (c[K_CREEP_SPEED] - v)) + f_rl + fg;
-                    f_cmd = np_max(f_cmd, floor);
-                }
-                if (d < inf) {
-                    double v_allow = sqrt(2.0 * c[K_B_ENV] * np_max(d, 0.0));
-                    double acc = c[K_K_ENV] * (v_allow - v) - (d > 0.0 ? c[K_B_ENV] : 0.0);
-                    acc = np_max(acc, -c[K_EMERG]);
-                    double cap = c[K_M_EFF] * acc + f_rl + fg;
-                    if (!(v > 0.0) && cap < 0.0)
-                        cap = 0.0;
-                    if (cap < f_cmd)
-                        f_cmd = cap;
-                }
-            }
-            double v_new = rk4_speed(c, v, f_cmd - fg);
-            double s_new = s + half_dt * (v + v_new);
-            /* lines crossed (StopGuard.passed) */
-            if (s_new > self->stop_pos[si]) {
-                si += 1;
-                dwell = 0.0;
-                stop_runs += 1.0;
-            }
-            if (s_new > self->light_pos[li]) {
-                if (light_phase(self, li, t_sig + dt) == 2)
-                    red += 1.0;
-                li += 1;
-                dec = 0;
-            }
-            long idx = (long)s;
-            idx = idx < 0 ? 0 : (idx < self->n_limits ? idx : (long)self->n_limits - 1);
-            double vmid = 0.5 * (v + v_new);
-            double excess = vmid - self->limits[idx] - c[K_TOL];
-            if (excess > 0.0)
-                speed_exc += excess * dt;
-            tf[j] = f_cmd;
-            tv[j] = vmid;
-            tdt[j] = dt;
-            s = s_new;
-            v = v_new;
-            f = f_cmd;
-            t = t + dt;
-            vs[j + 1] = v;
-            fs[j + 1] = f;
-            if (s_new >= c[K_LENGTH] || (s_new >= c[K_FINISH] && v_new < c[K_STOPPED])) {
-                is_arrived = 1;
-                active = 0;
-            }
-        }
-        double u_oc = interp(soc[i], self->ocv_soc, self->ocv_v, self->n_ocv);
-        car_energy(c, tf, tv, tdt, k, soc[i], u_oc, work, sums);
-        for (Py_ssize_t j = 0; j < k; j++)  /* compliance: |v - v_adv| over the samples */
-            gap[j] = fabs(vs[j + 1] - v_adv[i]) * tdt[j];
-        sums[SUM_DT] = row_sum(tdt, k);
-        sums[SUM_GAP] = row_sum(gap, k);
-        sums[SUM_RED] = red;
-        sums[SUM_STOP] = stop_runs;
-        sums[SUM_SPEEDING] = speed_exc;
-        S[i] = s;
-        V[i] = v;
-        F[i] = f;
-        T[i] = t;
-        SI[i] = si;
-        LI[i] = li;
-        DW[i] = dwell;
-        DEC[i] = (int8_t)dec;
-        if (is_arrived)
-            arrived[i] = 1;
-        crossed += li != li0;
+#pragma omp for schedule(static)
+        for (Py_ssize_t i = 0; i < n; i++)
+            if (work != NULL)
+                crossed += step_car(self, &A, i, work);
+        free(work);
     }
 #undef ARR
     release(bufs, N_BUFS);
+    if (no_memory)
+        return PyErr_NoMemory();
     return PyLong_FromLong(crossed);
 }
 
@@ -619,10 +663,26 @@ static PyTypeObject RoadType = {
     .tp_new = PyType_GenericNew,
 };
 
+static PyObject *kernel_threads(PyObject *module, PyObject *unused)
+{
+    (void)module;
+    (void)unused;
+#ifdef _OPENMP
+    return PyLong_FromLong(omp_get_max_threads());
+#else
+    return PyLong_FromLong(1);
+#endif
+}
+
+static PyMethodDef kernel_functions[] = {
+    {"threads", kernel_threads, METH_NOARGS,
+     "threads() -> how many threads a large batch is split over (1 without OpenMP)"},
+    {NULL, NULL, 0, NULL}};
+
 static struct PyModuleDef kernel_module = {
     PyModuleDef_HEAD_INIT, "_kernel",
     "Compiled decision period of koopenv/SpeedAdvisory-v0 (see koopenv/envs/kernel.py).", -1,
-    NULL};
+    kernel_functions};
 
 PyMODINIT_FUNC PyInit__kernel(void)
 {

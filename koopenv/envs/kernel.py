@@ -10,7 +10,9 @@ both give the same bits (``tests/envs/test_kernel.py``). The numpy code stays th
 specification and runs every other seat (people, IDM, custom drivers).
 
 The extension is built by ``pip install`` (``setup.py``); where it could not be built the env
-falls back to the numpy path with a warning, slower but the same.
+falls back to the numpy path with a warning, slower but the same. Built with OpenMP, a batch
+of 64 or more cars (a vector env) is split over ``OMP_NUM_THREADS`` threads; every car is
+computed alone, so the results do not depend on the thread count.
 """
 
 from __future__ import annotations
@@ -41,6 +43,12 @@ _warned = False
 def available() -> bool:
     """Whether the compiled kernel could be imported."""
     return _kernel is not None
+
+
+def threads() -> int:
+    """Threads a large batch of cars is split over (``OMP_NUM_THREADS``; 1 without OpenMP or
+    without the kernel)."""
+    return int(_kernel.threads()) if _kernel is not None else 1
 
 
 def warn_unavailable() -> None:

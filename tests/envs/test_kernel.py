@@ -90,6 +90,21 @@ def test_own_fitted_koopman_model_sits_in_the_compiled_seat():
         SpeedAdvisoryEnv(driver=KoopmanDriverModel())
 
 
+def test_a_batch_split_over_threads_equals_the_reference():
+    n = 80  # above the kernel's PARALLEL_MIN_CARS
+    kw = dict(driver="koopman:population", max_time_s=120.0)
+    venv, vref = SpeedAdvisoryVectorEnv(n, **kw), SpeedAdvisoryVectorEnv(n, **kw)
+    vref.fleet.use_kernel = False
+    venv.reset(seed=21)
+    vref.reset(seed=21)
+    rng = np.random.default_rng(0)
+    for _ in range(130):  # through the time limit's autoreset
+        act = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+        r1, r2 = venv.step(act), vref.step(act)
+        for x, y in zip(r1[:4], r2[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
 def test_pickled_env_keeps_the_kernel_and_continues_identically():
     env = SpeedAdvisoryEnv(driver="koopman:17")
     env.reset(seed=3)
