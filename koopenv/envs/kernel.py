@@ -57,7 +57,7 @@ def warn_unavailable() -> None:
     if not _warned:
         _warned = True
         warnings.warn(f"koopenv.envs._kernel is not built ({_IMPORT_ERROR}); Koopman seats run "
-                      "on the numpy reference path: same results, but a single env is about 60x "
+                      "on the numpy reference path: same results, but a single env is 60-80x "
                       "slower. Reinstall with a C compiler (pip install -e .) to build it.",
                       RuntimeWarning, stacklevel=3)
 
