@@ -111,18 +111,30 @@ def write_markdown(table: pd.DataFrame, path: Path, st: FidelitySettings) -> Non
 
 
 def plot_j(table: pd.DataFrame, path: Path) -> None:
+    """Left: J of surrogate against person per driver and offset; right: the effect of the
+    advice, ``J(a) - J(0)``, of the surrogate against the person's."""
     per = summary_table(table)
-    fig, ax = plt.subplots(figsize=(5.5, 5))
-    for a, marker in zip(sorted(per.offset.unique()), "v o ^ s D".split(), strict=False):
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.5, 4.8))
+    offsets = sorted(per.offset.unique())
+    for j, a in enumerate(offsets):
         sub = per[per.offset == a]
-        ax.scatter(sub.J_human, sub.J_koopman, marker=marker, label=f"offset {a:+.2f}")
+        style = dict(marker="v o ^ s D".split()[j % 5], color=f"C{j}", label=f"offset {a:+.2f}")
+        ax.scatter(sub.J_human, sub.J_koopman, **style)
+        if a != 0.0:
+            bx.scatter(sub.dJ_human, sub.dJ_koopman, **style)
     lo = min(per.J_human.min(), per.J_koopman.min())
     hi = max(per.J_human.max(), per.J_koopman.max())
     ax.plot([lo, hi], [lo, hi], "k--", lw=0.8, label="equal")
     ax.set_xlabel("J, synthetic person (human:<id>)")
     ax.set_ylabel("J, Koopman surrogate (koopman:<id>)")
-    ax.set_title("Same advice, same seeds: trip cost of surrogate vs person")
+    ax.set_title("Same advice, same seeds: trip cost", fontsize=10)
     ax.legend(fontsize=8)
+    bx.axhline(0.0, color="0.6", lw=0.8)
+    bx.axvline(0.0, color="0.6", lw=0.8)
+    bx.set_xlabel("J(a) - J(0), person")
+    bx.set_ylabel("J(a) - J(0), surrogate")
+    bx.set_title("Effect of the advice: same sign in quadrants I and III", fontsize=10)
+    bx.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
