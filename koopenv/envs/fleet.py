@@ -332,10 +332,8 @@ class Fleet:
         v_adv = np.where(mask, self.advisory(action), self.v_adv)
         self.v_adv = v_adv
         u_seen = self._perceived(v_adv, mask)
-        x_start = np.stack([self.v, self.f], axis=1)
-        s0 = self.s.copy()
         if self.use_kernel:
-            vs, fs, trace_dt, sums = self._period_kernel(u_seen, v_adv, mask)
+            vs, fs, _, sums = self._period_kernel(u_seen, v_adv, mask)
             energy = PeriodEnergy(fuel_g=sums[:, 0], batt_j=sums[:, 1], eqf_g=sums[:, 2],
                                   dsoc=sums[:, 3], ice_s=sums[:, 4])
             self._red_step, self._stop_step, self._speed_step = sums[:, 5], sums[:, 6], sums[:, 7]
@@ -350,7 +348,6 @@ class Fleet:
                                    DP_EQUIVALENCE_FACTOR)
             dt_used = trace_dt.sum(axis=1)
             gap = np.sum(np.abs(vs[:, 1:] - v_adv[:, None]) * trace_dt, axis=1)
-        self._last_dt = trace_dt
         self.soc = np.clip(self.soc + energy.dsoc, 0.0, 1.0)
         self.fuel_g += energy.fuel_g
         self.batt_j += energy.batt_j
@@ -368,7 +365,7 @@ class Fleet:
         self.cost += np.where(mask, stage, 0.0)
         self.compliance = np.where(mask, gap / np.maximum(dt_used, 1e-9), self.compliance)
         if self.online:
-            self._update_online(x_start, vs, fs, v_adv, mask, s0)
+            self._update_online(vs, fs, v_adv, dt_used, mask)
         terminated = mask & self.arrived
         truncated = mask & ~terminated & (self.t >= cfg.max_time_s - 1e-9)
         return StepResult(reward=reward, terminated=terminated, truncated=truncated,
@@ -389,7 +386,7 @@ class Fleet:
             base = float(self.profile.speed_at(np.array([look]))[0])
             v_adv = min(max(base + a * cfg.offset_range_mps, 0.0), cap)
         self.v_adv[0] = v_adv
-        _, _, self._last_dt, sums = self._period_kernel(self.v_adv, self.v_adv, self._mask_one)
+        *_, sums = self._period_kernel(self.v_adv, self.v_adv, self._mask_one)
         fuel, batt, eqf, dsoc, ice, red, stop, speeding, dt_used, gap = sums[0].tolist()
         soc = float(self.soc[0]) + dsoc
         self.soc[0] = min(max(soc, 0.0), 1.0)
@@ -704,18 +701,29 @@ class Fleet:
             pf = out[:, 1] * lift.force_scale
         return np.where(np.isfinite(pv), pv, 0.0), np.where(np.isfinite(pf), pf, 0.0)
 
-    def _update_online(self, x_start, vs, fs, v_adv, mask, s0) -> None:
+    def _update_online(self, vs: FloatArray, fs: FloatArray, v_adv: FloatArray,
+                       dt_used: FloatArray, mask: NDArray[np.bool_]) -> None:
+        """Score the online model's prediction of the period just driven, feed it the period,
+        predict the next one.
+
+        :param vs: speeds at the K + 1 sample instants [m/s], (N, K + 1) (``vs[:, 0]`` the
+            period's start)
+        :param fs: forces at the same instants [N], (N, K + 1)
+        :param v_adv: the advisory displayed over the period [m/s], (N,)
+        :param dt_used: time driven in the period [s], (N,)
+        :param mask: (N,) envs stepped
+        """
         rows = np.flatnonzero(mask)
         if not rows.size:
             return
         decay = np.exp(-1.0 / ERROR_MEMORY_STEPS)
         # prediction of this period's response to what was displayed, from its start
-        pv, _ = self._predict(rows, x_start[rows, 0], x_start[rows, 1], v_adv[rows])
+        pv, _ = self._predict(rows, vs[rows, 0], fs[rows, 0], v_adv[rows])
         err = pv - self.v[rows]
         self.err2[rows] = decay * self.err2[rows] + (1.0 - decay) * err * err
         # a whole period is one RLS block; a car's last, shorter one (it arrived) would only
         # be buffered, and its episode ends
-        moved = np.rint(self._last_dt[rows].sum(axis=1) / self.dt).astype(np.int64)
+        moved = np.rint(dt_used[rows] / self.dt).astype(np.int64)
         full = rows[moved == self.k]
         if full.size:
             x = np.stack([vs[full], fs[full]], axis=2)
