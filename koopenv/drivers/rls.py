@@ -443,13 +443,7 @@ class RLSKoopman:
         if drivers is not None:
             return self._update_drivers(x, u, np.asarray(drivers, dtype=np.int64),
                                         input_is_previewed, return_history, t0)
-        x, u = self._check_trajectory(x, u)
-        if not input_is_previewed:
-            u = preview_input(u, self._template.preview_steps_)
-        psi = self.lifting.lift(x, scaled=True)  # once: x_next of one pair is x_k of the next
-        z = np.concatenate([psi[:, :-1], (u[:, :-1] / self._template.speed_scale)[..., None]],
-                           axis=-1)
-        y = psi[:, 1:, : self.n_out]
+        z, y = self._pair_regressors(*self._check_trajectory(x, u), input_is_previewed)
         z = np.concatenate([self._buf_z[:, : self._buf_n], z], axis=1)
         y = np.concatenate([self._buf_y[:, : self._buf_n], y], axis=1)
         offset = self._buf_n  # samples of z that precede x[0]
@@ -477,24 +471,13 @@ class RLSKoopman:
         """:meth:`update_trajectory` of the drivers ``rows`` alone (whole refresh periods)."""
         if rows.ndim != 1 or rows.size == 0 or rows.min() < 0 or rows.max() >= self.n_drivers:
             raise ValueError(f"drivers must be indices in 0..{self.n_drivers - 1}, got {rows}")
-        x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
-        if x.ndim != 3 or x.shape[0] != rows.size or x.shape[2] != 2 or x.shape[1] < 2:
-            raise ValueError(f"x must have shape ({rows.size}, T, 2) with T >= 2, got {x.shape}")
-        if u.shape != x.shape[:2]:
-            raise ValueError(f"u must match x's leading shape {x.shape[:2]}, got {u.shape}")
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
-            raise ValueError("x and u must be finite")
+        x, u = self._check_trajectory(x, u, n_rows=rows.size)
         n_blocks, rest = divmod(x.shape[1] - 1, self.block_size)
         if rest or self._buf_n:
             raise ValueError(f"an update of some drivers must fill whole refresh periods of "
                              f"{self.block_size} samples with none buffered; got "
                              f"{x.shape[1] - 1} samples and {self._buf_n} buffered")
-        if not input_is_previewed:
-            u = preview_input(u, self._template.preview_steps_)
-        psi = self.lifting.lift(x, scaled=True)
-        z = np.concatenate([psi[:, :-1], (u[:, :-1] / self._template.speed_scale)[..., None]],
-                           axis=-1)
-        y = psi[:, 1:, : self.n_out]
+        z, y = self._pair_regressors(x, u, input_is_previewed)
         if self.mode == "block":
             zb = z.reshape(rows.size, n_blocks, self.block_size, self.n_reg)
             yb = y.reshape(rows.size, n_blocks, self.block_size, self.n_out)
@@ -546,21 +529,39 @@ class RLSKoopman:
         self._buf_n = 0
         return True
 
-    def _check_trajectory(self, x, u):
+    def _check_trajectory(self, x, u, n_rows: int | None = None):
+        """``x`` (drivers, T, 2) and ``u`` (drivers, T) as float arrays, checked: all drivers
+        (an unbatched trajectory gets the driver axis; a 1-D ``u`` is shared), or, with
+        ``n_rows``, that many drivers' trajectories."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
-        if not self.batched:
+        if n_rows is not None:
+            want, n = f"({n_rows}, T, 2)", n_rows
+        elif not self.batched:
             x, u = x[None], u[None]
-        elif u.ndim == 1:
-            u = np.broadcast_to(u, (self.n_drivers, len(u)))
-        if x.ndim != 3 or x.shape[0] != self.n_drivers or x.shape[2] != 2 or x.shape[1] < 2:
-            want = "(n_drivers, T, 2)" if self.batched else "(T, 2)"
+            want, n = "(T, 2)", 1
+        else:
+            if u.ndim == 1:
+                u = np.broadcast_to(u, (self.n_drivers, len(u)))
+            want, n = "(n_drivers, T, 2)", self.n_drivers
+        if x.ndim != 3 or x.shape[0] != n or x.shape[2] != 2 or x.shape[1] < 2:
             raise ValueError(f"x must have shape {want} with T >= 2, got {np.shape(x)}")
         if u.shape != x.shape[:2]:
             raise ValueError(f"u must match x's leading shape {x.shape[:2]}, got {u.shape}")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
             raise ValueError("x and u must be finite")
         return x, u
+
+    def _pair_regressors(self, x, u, input_is_previewed: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Regressors ``z`` (drivers, T - 1, p) and targets ``y`` (drivers, T - 1, n) of the
+        consecutive pairs of checked trajectories (the model's look-ahead applied to ``u``
+        unless ``input_is_previewed``)."""
+        if not input_is_previewed:
+            u = preview_input(u, self._template.preview_steps_)
+        psi = self.lifting.lift(x, scaled=True)  # once: x_next of one pair is x_k of the next
+        z = np.concatenate([psi[:, :-1], (u[:, :-1] / self._template.speed_scale)[..., None]],
+                           axis=-1)
+        return z, psi[:, 1:, : self.n_out]
 
     def _block_steps(self, zb: np.ndarray, yb: np.ndarray, sel: Any = slice(None)) -> np.ndarray:
         """Apply blocks ``zb`` (drivers, n_blocks, b, p) to the drivers ``sel``; return every
