@@ -29,9 +29,7 @@ from koopenv.advisory import (
     solve_eco_driving,
 )
 from koopenv.route import Route
-
-MPS_PER_MPH = 0.44704
-"""m/s per mph (exact)."""
+from koopenv.units import MPS_PER_MPH
 
 
 def time_solves(route, runs: int) -> tuple[list[float], object]:

@@ -25,9 +25,10 @@ import pandas as pd  # noqa: E402
 from koopenv.advisory import solve_eco_driving  # noqa: E402
 from koopenv.data import Study, compliance_rmse_mps, generate_study, signal_stop_mask  # noqa: E402
 from koopenv.route import Route, mps_to_mph  # noqa: E402
+from koopenv.units import MPS_PER_MPH  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
-MPH = 1.0 / 0.44704
+MPH = 1.0 / MPS_PER_MPH
 
 
 def overview_figure(study: Study, profile, route: Route, path: Path) -> None:

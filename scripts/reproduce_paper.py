@@ -53,8 +53,9 @@ from koopenv.drivers.evaluation import (
     time_retraining,
 )
 from koopenv.route import Route
+from koopenv.units import MPS_PER_MPH
 
-MPH = 0.44704
+MPH = MPS_PER_MPH
 """m/s per mph."""
 
 PAPER_SPEED_RMSE_MPH = {"offline": (12.57, 11.58, 10.78, 7.22), "online": (10.45, 7.98, 5.93, 3.69)}

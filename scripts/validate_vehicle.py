@@ -19,6 +19,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from koopenv.units import METRES_PER_MILE
 from koopenv.vehicle import PACIFICA_HYBRID, load_epa_cycle, simulate_cycle
 
 EPA_RAW_CS_MPG = {"udds": 43.3, "hwfet": 42.9, "us06": 30.7}
@@ -29,7 +30,6 @@ TOLERANCE_PCT = 15.0
 """Acceptance band on the charge-sustaining fuel economy [%]."""
 CD_BAND_WH_PER_MI = (250.0, 450.0)
 """Physically plausible band of charge-depleting UDDS battery energy [Wh/mi]."""
-METRES_PER_MILE = 1609.344
 
 
 def validate() -> list[dict[str, object]]:

@@ -51,15 +51,12 @@ import koopenv  # noqa: F401  (registers koopenv/SpeedAdvisory-v0)
 from koopenv.advisory import DPConfig, evaluate_profile_cost
 from koopenv.envs import models
 from koopenv.route import Route
+from koopenv.units import METRES_PER_MILE, MPS_PER_MPH
 from koopenv.vehicle import PACIFICA_HYBRID, grade_force_n, road_load_force_n
 from koopenv.vehicle.params import KWH_PER_GALLON_EQUIVALENT, LITRES_PER_US_GALLON
 
 ENV_ID = "koopenv/SpeedAdvisory-v0"
 """The environment every rollout runs."""
-MPS_PER_MPH = 0.44704
-"""Metres per second in one mile per hour [m/s / mph] (exact, by definition of the mile)."""
-METRES_PER_MILE = 1609.344
-"""Metres in a statute mile [m] (exact)."""
 
 LAUNCH_SPEED_MPS = 2.0
 """Least speed of the perfect follower's look-ahead [m/s]: at rest on a stop line the DP

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from koopenv.units import MPS_PER_MPH
 from koopenv.vehicle import (
     PACIFICA_HYBRID,
     PHEVParams,
@@ -53,7 +54,7 @@ from koopenv.vehicle.params import J_PER_KWH
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-V_NORM_MPS = 35.0 * 0.44704
+V_NORM_MPS = 35.0 * MPS_PER_MPH
 """Reference cruise speed for the default normalising fuel rate [m/s] = 35 mph, the middle
 speed limit of the default route (a modelling choice of this package)."""
 

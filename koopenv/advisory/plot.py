@@ -11,8 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-MPH_PER_MPS = 1.0 / 0.44704
-"""mph per m/s (exact inverse of 0.44704 m/s per mph)."""
+from koopenv.units import MPS_PER_MPH
+
+MPH_PER_MPS = 1.0 / MPS_PER_MPH
+"""mph per m/s."""
 
 
 def plot_profile(profile, route, path: str | Path) -> Path:

@@ -26,11 +26,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from koopenv.atomic import write_atomic
+from koopenv.units import METRES_PER_MILE
 from koopenv.vehicle.params import (
     J_PER_KWH,
     KWH_PER_GALLON_EQUIVALENT,
     LITRES_PER_US_GALLON,
-    METRES_PER_MILE,
     PACIFICA_HYBRID,
     PHEVParams,
 )

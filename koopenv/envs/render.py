@@ -22,9 +22,11 @@ from typing import Any
 
 import numpy as np
 
+from koopenv.units import MPS_PER_MPH
+
 WIDTH, HEIGHT = 640, 400
 """Frame size [px]."""
-MPH = 1.0 / 0.44704
+MPH = 1.0 / MPS_PER_MPH
 """mph per m/s."""
 MAINTAIN_BAND_MPH = 1.0
 """Within this difference the HUD says *maintain* [mph]."""

@@ -16,9 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-MPS_PER_MPH = 0.44704
-"""Metres per second in one mile per hour [m/s per mph]; exact by definition
-(1 mile = 1609.344 m, international yard and pound agreement, 1959; 1 h = 3600 s)."""
+from koopenv.units import MPS_PER_MPH
 
 _NEIGHBOUR_ULPS = 4
 """How many floats either side of ``v / MPS_PER_MPH`` to try when inverting the conversion."""

@@ -39,12 +39,12 @@ from importlib import resources
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from koopenv.units import METRES_PER_MILE
 from koopenv.vehicle.longitudinal import tractive_force_n
 from koopenv.vehicle.params import (
     J_PER_KWH,
     KWH_PER_GALLON_EQUIVALENT,
     LITRES_PER_US_GALLON,
-    METRES_PER_MILE,
     PACIFICA_HYBRID,
     PHEVParams,
 )

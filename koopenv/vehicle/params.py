@@ -26,14 +26,12 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from koopenv.units import MPS_PER_MPH
+
 LBF_TO_N = 4.4482216152605
 """Newtons per pound-force [N/lbf] (exact by definition of the lbf)."""
-MPH_TO_MPS = 0.44704
-"""Metres per second per mile per hour [(m/s)/mph] (exact)."""
 LB_TO_KG = 0.45359237
 """Kilograms per pound [kg/lb] (exact)."""
-METRES_PER_MILE = 1609.344
-"""Metres per international mile [m/mi] (exact)."""
 LITRES_PER_US_GALLON = 3.785411784
 """Litres per US liquid gallon [L/gal] (exact)."""
 KWH_PER_GALLON_EQUIVALENT = 33.7
@@ -60,9 +58,9 @@ class PHEVParams:
     lengthens the effective mass in the ODE."""
     road_load_a_n: float = 31.40 * LBF_TO_N
     """Road-load coefficient A [N] = 31.40 lbf (EPA TCL target coefficient)."""
-    road_load_b_n_per_mps: float = 0.4851 * LBF_TO_N / MPH_TO_MPS
+    road_load_b_n_per_mps: float = 0.4851 * LBF_TO_N / MPS_PER_MPH
     """Road-load coefficient B [N/(m/s)] = 0.4851 lbf/mph (EPA TCL target coefficient)."""
-    road_load_c_n_per_mps2: float = 0.02263 * LBF_TO_N / MPH_TO_MPS**2
+    road_load_c_n_per_mps2: float = 0.02263 * LBF_TO_N / MPS_PER_MPH**2
     """Road-load coefficient C [N/(m/s)^2] = 0.02263 lbf/mph^2 (EPA TCL target coefficient)."""
     gravity_mps2: float = 9.80665
     """Standard gravity [m/s^2] (CGPM 1901)."""
