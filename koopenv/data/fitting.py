@@ -73,25 +73,40 @@ def advisory_segments(df: pd.DataFrame, route: Route | None, *, exclude_signal_s
 
 
 def study_trajectories(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int], *,
-                       route: Route | None = None, exclude_signal_stops: bool = True
-                       ) -> Trajectories:
-    """All advisory-response pieces of the given drivers' logs, in driver order.
+                       route: Route | None = None, exclude_signal_stops: bool = True,
+                       include_protocol: bool = True) -> Trajectories:
+    """All advisory-response pieces of the given drivers' trips, in driver order.
 
     :param study: a :class:`koopenv.data.Study` (or any mapping id -> log)
     :param driver_ids: the drivers to take
     :param route: the route; default the study's own ``route`` attribute
     :param exclude_signal_stops: see :func:`advisory_segments`
+    :param include_protocol: also take each driver's identification trips
+        (:attr:`koopenv.data.Study.protocol`, if the study has them) after their own
     """
     route = route if route is not None else getattr(study, "route", None)
+    ident = getattr(study, "protocol", None) if include_protocol else None
     xs: list[np.ndarray] = []
     us: list[np.ndarray] = []
     for i in driver_ids:
-        if i not in study:
-            raise ValueError(f"driver {i} is not in the study (ids: {sorted(study)})")
-        x, u = advisory_segments(study[i], route, exclude_signal_stops=exclude_signal_stops)
-        xs += x
-        us += u
+        keys = trip_keys(study, i)
+        extra = [] if ident is None else [ident[k] for k in trip_keys(ident, i)]
+        if not keys:
+            raise ValueError(f"driver {i} is not in the study (drivers: "
+                             f"{getattr(study, 'driver_ids', sorted(study))})")
+        for df in [study[key] for key in keys] + extra:
+            x, u = advisory_segments(df, route, exclude_signal_stops=exclude_signal_stops)
+            xs += x
+            us += u
     return xs, us
+
+
+def trip_keys(study: Mapping[int, pd.DataFrame], driver_id: int) -> list[int]:
+    """The keys of driver ``driver_id``'s trips in ``study`` (a :class:`Study` or a plain
+    mapping driver id -> log)."""
+    if hasattr(study, "trip_keys"):
+        return study.trip_keys(driver_id)
+    return [driver_id] if driver_id in study else []
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from koopenv.data.schema import (
@@ -213,29 +214,36 @@ def read_log(path: PathLike) -> pd.DataFrame:
 def load_logs(paths: PathLike | Iterable[PathLike], *, route: Route | None = None) -> Study:
     """Read real (or exported) logs in the schema into a :class:`Study`.
 
-    Each file holds one driver (its ``driver_id`` column). Logs at another constant sample
-    rate are resampled to 40 Hz with a :class:`~koopenv.data.schema.ResampleWarning`.
+    Each file holds one trip of one driver (its ``driver_id`` column). With one file per
+    driver the study's keys are the driver ids; when a driver has several files (trips under
+    different advice), the keys number the files 1..F in the order given and the study's
+    ``trips`` table says whose each is (``advisor`` is the file name). Logs at another constant
+    sample rate are resampled to 40 Hz with a :class:`~koopenv.data.schema.ResampleWarning`.
 
     :param paths: one file or several (CSV or Parquet)
     :param route: the route they were driven on, if known (signal-aware summaries need it)
     :raises LogValidationError: (a ``ValueError``) naming the file, the column and the row
-    :raises ValueError: unknown file type, or two files of the same driver
+    :raises ValueError: unknown file type, or no files
     """
     if isinstance(paths, str | os.PathLike):
         paths = [paths]
-    logs: dict[int, pd.DataFrame] = {}
-    sources: dict[int, str] = {}
+    frames: list[tuple[int, pd.DataFrame, str]] = []
     for p in paths:
         source = str(p)
         df = conform_log(read_log(p), source=source)
-        driver_id = int(df["driver_id"].iloc[0])
-        if driver_id in logs:
-            raise ValueError(f"{source}: column 'driver_id', row 0: driver {driver_id} again "
-                             f"(already in {sources[driver_id]}); one file per driver")
-        logs[driver_id], sources[driver_id] = df, source
-    if not logs:
+        frames.append((int(df["driver_id"].iloc[0]), df, source))
+    if not frames:
         raise ValueError("load_logs: no files given")
     meta = {"schema_version": SCHEMA_VERSION, "sample_rate_hz": SAMPLE_RATE_HZ,
-            "source": "logs", "files": {str(k): v for k, v in sources.items()},
-            "route_name": route.name if route is not None else None, "seed": None}
-    return Study(logs, meta, route=route)
+            "source": "logs", "route_name": route.name if route is not None else None,
+            "seed": None}
+    ids = [i for i, _, _ in frames]
+    if len(set(ids)) == len(ids):
+        meta["files"] = {str(i): src for i, _, src in frames}
+        return Study({i: df for i, df, _ in frames}, meta, route=route)
+    meta["files"] = {str(k + 1): src for k, (_, _, src) in enumerate(frames)}
+    trips = pd.DataFrame({"key": np.arange(1, len(frames) + 1), "driver_id": ids,
+                          "advisor": [Path(src).name for _, _, src in frames],
+                          "seed": -1})
+    return Study({k + 1: df for k, (_, df, _) in enumerate(frames)}, meta, route=route,
+                 trips=trips)

@@ -168,21 +168,51 @@ def _jsonable(obj: Any) -> Any:
 
 # ---------------------------------------------------------------------------- the Study
 class Study(Mapping[int, pd.DataFrame]):
-    """Driver id -> that driver's 40 Hz log (a DataFrame in the log schema).
+    """Trip key -> that trip's 40 Hz log (a DataFrame in the log schema).
 
-    :param logs: mapping driver id (>= 1) -> log
+    In a study of one trip per driver (the paper's: every person drives the DP advice once)
+    the keys are the driver ids. A study of several trips per driver (an identification
+    protocol, :func:`koopenv.data.record_trips`, a person's own logs) numbers its trips
+    1..M and says in :attr:`trips` who drove each and under which advice;
+    :meth:`trip_keys` finds a driver's trips either way.
+
+    :param logs: mapping key (>= 1) -> log
     :param meta: study metadata (seed, route name, sample rate, schema version, advisory ...)
     :param params: each driver's :class:`HumanParams`, for synthetic studies
     :param route: the route driven (signal-aware metrics need it)
+    :param trips: one row per key: ``key``, ``driver_id``, ``advisor`` (name of the advice
+        shown) and ``seed`` (episode seed, or -1); None: key = driver id
+    :param protocol: the identification trips of the same people (a :class:`Study` with
+        ``trips``), if the study was generated with a protocol
     """
 
     def __init__(self, logs: Mapping[int, pd.DataFrame], meta: Mapping[str, Any] | None = None,
                  params: Mapping[int, HumanParams] | None = None,
-                 route: Route | None = None) -> None:
+                 route: Route | None = None, trips: pd.DataFrame | None = None,
+                 protocol: Study | None = None) -> None:
         self._logs = {int(k): logs[k] for k in sorted(logs)}
         self.meta: dict[str, Any] = dict(meta or {})
         self.params: dict[int, HumanParams] = dict(params or {})
         self.route = route
+        if trips is not None:
+            trips = trips.sort_values("key").reset_index(drop=True)
+            if sorted(trips["key"].tolist()) != list(self._logs):
+                raise ValueError("Study: trips must have one row per log key")
+        self.trips = trips
+        self.protocol = protocol
+
+    def trip_keys(self, driver_id: int) -> list[int]:
+        """Keys of the trips of driver ``driver_id`` (in key order)."""
+        if self.trips is None:
+            return [driver_id] if driver_id in self._logs else []
+        return [int(k) for k in self.trips.loc[self.trips.driver_id == driver_id, "key"]]
+
+    @property
+    def driver_ids(self) -> list[int]:
+        """The drivers of the study, in order."""
+        if self.trips is None:
+            return list(self._logs)
+        return sorted({int(x) for x in self.trips.driver_id})
 
     def __getitem__(self, driver_id: int) -> pd.DataFrame:
         return self._logs[driver_id]
@@ -432,7 +462,7 @@ def generate_study(n_drivers: int = 18, seed: int = 0, route: Route | None = Non
                    profile: SpeedProfile | None = None,
                    params: Sequence[HumanParams] | None = None,
                    vehicle: PHEVParams = PACIFICA_HYBRID, soc0: float = SOC0,
-                   progress: bool = False) -> Study:
+                   protocol: Any = None, progress: bool = False) -> Study:
     """Generate the synthetic human-subject study: one 40 Hz log per driver.
 
     Deterministic by ``seed`` (population draw and noise come from independent streams of
@@ -446,6 +476,9 @@ def generate_study(n_drivers: int = 18, seed: int = 0, route: Route | None = Non
     :param params: the people (default: :func:`study_population(n_drivers, seed)`)
     :param vehicle: the vehicle
     :param soc0: initial SoC [-]
+    :param protocol: an :class:`koopenv.data.protocol.IdentificationProtocol`: every person
+        also drives its trips (in the environment, all people at once), kept in the
+        returned study's :attr:`Study.protocol`; None: the paper's DP trips only
     :param progress: show a progress bar
     """
     route = Route.default() if route is None else route
@@ -471,4 +504,39 @@ def generate_study(n_drivers: int = 18, seed: int = 0, route: Route | None = Non
         "advisory": profile_meta(profile), "source": "synthetic",
         "generator": "koopenv.data.generate_study",
     }
-    return Study(logs, meta, {i + 1: p for i, p in enumerate(people)}, route=route)
+    params_by_id = {i + 1: p for i, p in enumerate(people)}
+    ident = None
+    if protocol is not None:
+        ident = record_protocol(params_by_id, protocol, route=route, profile=profile,
+                                soc0=soc0, progress=progress)
+        meta["protocol"] = protocol.to_dict()
+    return Study(logs, meta, params_by_id, route=route, protocol=ident)
+
+
+def record_protocol(people: Mapping[int, HumanParams], protocol: Any, *,
+                    route: Route | None = None, profile: SpeedProfile | None = None,
+                    soc0: float = SOC0, progress: bool = False) -> Study:
+    """Every person's identification trips (:mod:`koopenv.data.protocol`), recorded in the
+    environment with all people in one vector env.
+
+    :param people: driver id -> the person
+    :param protocol: the :class:`~koopenv.data.protocol.IdentificationProtocol`
+    :param route: the route
+    :param profile: the DP profile the advice is relative to (default: the env's)
+    :param soc0: initial SoC [-]
+    :param progress: show a progress bar
+    :return: a :class:`Study` of the trips, with its ``trips`` table
+    """
+    from koopenv.data.recording import record_rows
+
+    rows, ids = [], []
+    for i, _ in people.items():
+        for advisor, seed in protocol.trips(i):
+            rows.append((advisor, seed))
+            ids.append(i)
+
+    def seat(n: int, idx: list[int]) -> HumanDriver:
+        return HumanDriver([people[ids[j]] for j in idx], vehicle=PACIFICA_HYBRID)
+
+    return record_rows(seat, rows, route=route, driver_ids=ids, progress=progress,
+                       meta={"protocol": protocol.to_dict()}, profile=profile, soc0=soc0)

@@ -11,18 +11,44 @@ buffer and is acted on ``tau_r`` seconds later (reaction delay, per driver, read
 buffer by fancy indexing). Without a profile (e.g. an agent that shows a single number) the
 shown value itself is what is perceived.
 
-**Personal target.** ``v_follow = g v_seen(t - tau_r(t)) + b(t) + n(t)``: gain ``g`` and offset
-``b`` on the advisory, and ``n`` an Ornstein-Uhlenbeck perception noise on the speed error,
+**Personal target.** ``v_follow = g v_seen(t - tau_r(t)) + b(t)``: gain ``g`` and offset
+``b`` on the advisory; the target adds ``n``, an Ornstein-Uhlenbeck perception noise on the
+speed error,
 ``n_{k+1} = n_k e^{-dt/tau_n} + sigma_n sqrt(1 - e^{-2 dt/tau_n}) xi_k`` (stationary std
 ``sigma_n``, correlation time ``tau_n``). **Fatigue** lets the delay and the offset drift
 linearly with the time on the road, ``tau_r(t) = tau_r + r_tau t``, ``b(t) = b + r_b t``.
+
+**Compliance.** People weigh advice against what they want. Each person has a wish
+``v_w = r_w v_cap(s)`` (:attr:`HumanParams.wish_speed_ratio` of the cap, lowered ahead of a
+lower cap as their own speed is); from the advice they would follow, ``v_follow``, they take
+
+``v_taken = v_w - d_s tanh(c / d_s)`` for a cut ``c = v_w - v_follow >= 0`` (slower advice),
+``v_taken = v_w + d_f tanh(-c / d_f)`` for faster advice, and never more than the posted
+limit plus a margin ``m`` (or their wish, if higher).
+
+A small change of advice is taken in full (``tanh x ~ x``); the share taken falls as the
+advice moves away from the wish and the speed given up saturates at ``d_s`` below and ``d_f``
+above it. This is the qualitative picture of the field and simulator studies of advisory
+systems: compliance with an advised or limit speed is high when it is close to the speed the
+driver would choose and falls as the gap grows (advisory intelligent speed adaptation: Lai &
+Carsten, "What benefit does Intelligent Speed Adaptation deliver: a close examination of its
+effect on vehicle speeds", *Accident Analysis & Prevention* 48, 2012, where advisory and
+voluntary ISA cut speeding mostly on the roads where drivers already drove near the limit;
+variable speed limits: Hellinga & Mandelzys, *J. Transportation Engineering* 137(4), 2011,
+who model compliance as a share that falls with the advised reduction; eco-driving support:
+Jamson, Hibberd & Merat, *Transportation Research Part C* 58, 2015, where drivers followed
+advice partly and less so when it conflicted with their own goals); drivers do not follow
+advice to speed (ISA studies report compliance with limits, never speeding on advice), and slow
+advice on an empty road is the case drivers most often override. The tolerances are drawn per
+person by style (:data:`COMPLIANCE_TABLE`, :data:`LIMIT_MARGIN_MPS`); their numeric values are
+assumptions in the range those studies suggest (a few mph of cut taken, 10-20 mph not).
 
 **Inattention.** Inside an episode the driver ignores the advisory and drifts to an own
 speed ``v_own = rho * v_cap(s)`` (the speed cap of the road, lowered ahead of a lower cap so
 that turns are still taken), with a sluggish response (tracking gain and pedal speed scaled
 down). An attention weight ``w`` in [0, 1] follows the episode indicator with time constant
 :data:`ATTENTION_SHIFT_S`, so attention leaves and comes back smoothly:
-``v_target = w v_follow + (1 - w) v_own``.
+``v_target = w v_taken + (1 - w) v_own + n``.
 
 **Speed tracking.** ``a_track = k (v_target - v)`` clipped to the person's comfort limits
 ``[-a_brake, a_max]``.
@@ -112,6 +138,10 @@ ATTENTION_SHIFT_S = 2.0
 """Time constant for attention to leave or return to the advisory [s]. Assumption: visual
 attention switches within a glance, re-engaging with a task takes a few seconds."""
 
+NOISE_BLOCK = 1024
+"""Samples of perception noise a row draws from its Generator at once [-] (one call per
+25.6 s of driving instead of one per sample)."""
+
 MAX_DELAY_S = 3.0
 """Longest reaction delay the ring buffer holds [s] (fatigue included)."""
 
@@ -151,6 +181,16 @@ class HumanParams:
     """Speed-tracking gain ``k`` [1/s]: desired acceleration per m/s of speed error."""
     preferred_speed_ratio: float = 1.0
     """Own speed when not attending to the advisory, as a fraction of the speed cap [-]."""
+    wish_speed_ratio: float = 1.0
+    """The speed the attentive person wants on a free road, as a fraction of the speed cap
+    [-]: what advice is weighed against (see *Compliance* in the module docstring)."""
+    slow_tolerance_mps: float = 6.0
+    """How far below their wish a person lets advice take them, at most [m/s]: advice
+    ``c`` below the wish is taken as ``d_s tanh(c / d_s)`` (> 0)."""
+    fast_tolerance_mps: float = 2.0
+    """How far above their wish a person lets advice take them, at most [m/s] (> 0)."""
+    limit_margin_mps: float = 1.0
+    """Highest speed above the posted limit that the person takes from advice [m/s]."""
     throttle_tau_s: float = 0.3
     """Pedal lag of the tractive force while driving (throttle) [s]."""
     brake_tau_s: float = 0.2
@@ -204,6 +244,7 @@ class HumanParams:
             if name != "style" and not all(math.isfinite(float(x)) for x in values):
                 raise ValueError(f"HumanParams.{name}: must be finite, got {value!r}")
         positive = ("preview_s", "speed_gain", "tracking_gain_per_s", "preferred_speed_ratio",
+                    "wish_speed_ratio", "slow_tolerance_mps", "fast_tolerance_mps",
                     "throttle_tau_s", "brake_tau_s", "max_accel_mps2", "max_decel_mps2",
                     "stop_decel_mps2", "emergency_decel_mps2", "noise_tau_s",
                     "yellow_stop_decel_mps2", "inattention_gain_factor",
@@ -212,7 +253,7 @@ class HumanParams:
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"HumanParams.{name}: must be > 0, got {getattr(self, name)!r}")
         for name in ("experience_years", "noise_std_mps", "rolling_stop_mps", "stop_dwell_s",
-                     "stop_standoff_m", "fatigue_delay_rate"):
+                     "stop_standoff_m", "fatigue_delay_rate", "limit_margin_mps"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"HumanParams.{name}: must be >= 0, got {getattr(self, name)!r}")
         if not 0.0 <= self.reaction_delay_s <= MAX_DELAY_S:
@@ -308,6 +349,11 @@ _ARRAY_FIELDS = tuple(f for f in HumanParams.field_names()
 class HumanDriver:
     """A batch of N synthetic people; ``step`` advances all of them by one 40 Hz sample.
 
+    Every row is a drive of its own: its own clock (time since its reset), memories and noise
+    stream, so :meth:`reset_rows` starts some rows while the others drive on (a vector env's
+    autoreset), and row ``i`` of a batch is bit for bit the same person driven alone with the
+    same Generator.
+
     :param params: one :class:`HumanParams` per driver
     :param advisory: the advisory along distance (``speed_at(s)``); with it each person reads
         the advisory at their preview point; without it the shown value passed to ``step`` is
@@ -316,6 +362,9 @@ class HumanDriver:
     :param dt_s: sample time [s]
     :param seed: seed of the noise Generator used when ``reset`` gets no ``rng``
     """
+
+    batched = True
+    """Steps all its rows in one call (the env's batched driver interface)."""
 
     def __init__(self, params: Sequence[HumanParams], *, advisory: SpeedProfile | None = None,
                  vehicle: PHEVParams = PACIFICA_HYBRID, dt_s: float = DT_S,
@@ -337,7 +386,6 @@ class HumanDriver:
         p = self._p
         self._noise_decay = np.exp(-self.dt_s / p["noise_tau_s"])
         self._noise_kick = p["noise_std_mps"] * np.sqrt(1.0 - self._noise_decay ** 2)
-        self._k = 0
         self._started = False
 
     @property
@@ -356,46 +404,84 @@ class HumanDriver:
         return self._decision.copy()
 
     @property
-    def time_s(self) -> float:
-        """Drive time of the batch [s] (steps since ``reset`` times ``dt_s``)."""
+    def time_s(self) -> FloatArray:
+        """Drive time of each row [s] (its steps since its reset times ``dt_s``)."""
         return self._k * self.dt_s
 
     def reset(self, v0_mps: ArrayLike, f0_n: ArrayLike, *,
               rng: np.random.Generator | None = None) -> None:
-        """Start a drive: clear memories, set the pedal state, draw the initial noise.
+        """Start a drive for every row: clear memories, set the pedal state, draw the noise.
+
+        Each row's noise comes from its own stream, spawned from ``rng`` in row order
+        (:meth:`reset_rows` with the spawned Generators).
 
         :param v0_mps: initial speeds [m/s], (N,) (kept for the interface; perception starts
             on the first step)
         :param f0_n: initial tractive forces [N], (N,): the pedal state
         :param rng: noise Generator; default ``np.random.default_rng(seed)``
         """
-        n = self.n
-        v0 = np.broadcast_to(np.asarray(v0_mps, dtype=float), (n,))
+        rng = rng if rng is not None else np.random.default_rng(self.seed)
+        self.reset_rows(self._cols, v0_mps, f0_n, rngs=[rng] * self.n)
+
+    def reset_rows(self, rows: ArrayLike, v0_mps: ArrayLike, f0_n: ArrayLike, *,
+                   rngs: Sequence[np.random.Generator]) -> None:
+        """Start a drive for the rows ``rows`` only; the other rows drive on.
+
+        :param rows: row indices, (M,)
+        :param v0_mps: initial speeds [m/s], scalar or (M,)
+        :param f0_n: initial tractive forces [N], scalar or (M,)
+        :param rngs: one Generator per row; each row's noise stream is seeded by one draw
+            from it, so the caller's Generator is advanced by exactly one draw per row
+        """
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        m = rows.size
+        v0 = np.broadcast_to(np.asarray(v0_mps, dtype=float), (m,))
         if np.any(v0 < 0.0) or not np.all(np.isfinite(v0)):
             raise ValueError("HumanDriver.reset: v0_mps must be finite and >= 0")
-        self._rng = rng if rng is not None else np.random.default_rng(self.seed)
-        self._f = np.array(np.broadcast_to(np.asarray(f0_n, dtype=float), (n,)))
-        self._buffer = np.zeros((self._buffer_len, n))
-        self._noise = self._p["noise_std_mps"] * self._rng.standard_normal(n)
-        self._noise_block = np.empty((0, n))
-        self._w = np.ones(n)
-        self._cleared_stop = np.full(n, np.nan)
-        self._dwell = np.zeros(n)
-        self._light_seen = np.full(n, -2, dtype=np.int64)
-        self._decision = np.zeros(n, dtype=np.int8)
-        self._k = 0
-        self._started = True
+        if len(rngs) != m:
+            raise ValueError(f"HumanDriver.reset_rows: {len(rngs)} Generators for {m} rows")
+        if not self._started:
+            n = self.n
+            self._f = np.zeros(n)
+            self._buffer = np.zeros((self._buffer_len, n))
+            self._noise = np.zeros(n)
+            self._noise_block = np.zeros((NOISE_BLOCK, n))
+            self._w = np.ones(n)
+            self._cleared_stop = np.full(n, np.nan)
+            self._dwell = np.zeros(n)
+            self._light_seen = np.full(n, -2, dtype=np.int64)
+            self._decision = np.zeros(n, dtype=np.int8)
+            self._k = np.zeros(n, dtype=np.int64)
+            self._rngs: list[np.random.Generator | None] = [None] * n
+            self._started = True
+        self._act = None
+        self._f[rows] = np.broadcast_to(np.asarray(f0_n, dtype=float), (m,))
+        self._buffer[:, rows] = 0.0
+        for i, rng in zip(rows.tolist(), rngs, strict=True):
+            own = np.random.default_rng(int(rng.integers(2 ** 63)))
+            self._rngs[i] = own
+            self._noise[i] = self._p["noise_std_mps"][i] * own.standard_normal()
+        self._w[rows] = 1.0
+        self._cleared_stop[rows] = np.nan
+        self._dwell[rows] = 0.0
+        self._light_seen[rows] = -2
+        self._decision[rows] = 0
+        self._k[rows] = 0
 
     # ----------------------------------------------------------------------------- step
-    def step(self, v_adv_mps: ArrayLike, road: RoadAhead) -> FloatArray:
+    def step(self, v_adv_mps: ArrayLike, road: RoadAhead, *,
+             active: NDArray[np.bool_] | None = None) -> FloatArray:
         """One sample: perceive, decide, press the pedals.
 
         :param v_adv_mps: advisory speed shown now [m/s], (N,)
         :param road: what each driver perceives of the road (see :class:`RoadAhead`)
+        :param active: (N,) rows that drive this sample; the others' state stays as it is
+            (their output is their last force). Default: all
         :return: tractive-force command ``F_tr`` [N], (N,)
         """
         if not self._started:
             raise RuntimeError("HumanDriver.step: call reset() first")
+        self._act = None if active is None or bool(np.all(active)) else np.asarray(active)
         p = self._p
         t = self._k * self.dt_s
         v = road.v_mps
@@ -413,9 +499,13 @@ class HumanDriver:
         # a car at rest is held by its brakes: no backward force is commanded there
         a_cmd = np.where(v > 0.0, a_cmd, np.maximum(a_cmd, 0.0))
         f_des = tractive_force_n(v, a_cmd, road.grade, self.vehicle)
-        self._f = self._pedal(f_des, v, w)
-        self._k += 1
+        self._f = self._keep(self._pedal(f_des, v, w), self._f)
+        self._k += 1 if self._act is None else self._act
         return self._f.copy()
+
+    def _keep(self, new: np.ndarray, old: np.ndarray) -> np.ndarray:
+        """``new`` on the rows that drive this sample, ``old`` on the others."""
+        return new if self._act is None else np.where(self._act, new, old)
 
     def _perceive(self, v_adv_mps: ArrayLike, road: RoadAhead) -> FloatArray:
         if self.advisory is None:
@@ -423,42 +513,77 @@ class HumanDriver:
         look = road.s_m + np.maximum(road.v_mps, PREVIEW_MIN_SPEED_MPS) * self._p["preview_s"]
         return np.asarray(self.advisory.speed_at(look), dtype=float)
 
-    def _delayed(self, v_seen: FloatArray, t: float) -> FloatArray:
+    def _delayed(self, v_seen: FloatArray, t: FloatArray) -> FloatArray:
         """Push the perceived advisory into the ring buffer, read it back ``tau_r(t)`` late."""
         L = self._buffer_len
-        if self._k == 0:  # nothing seen before the drive: the first reading fills the past
-            self._buffer[:] = v_seen
-        self._buffer[self._k % L] = v_seen
+        k = self._k
+        first = k == 0  # nothing seen before the drive: the first reading fills the past
+        if self._act is not None:
+            first &= self._act
+        if first.any():
+            self._buffer[:, first] = v_seen[first]
+        slot = k % L
+        self._buffer[slot, self._cols] = self._keep(v_seen, self._buffer[slot, self._cols])
         delay = np.minimum(self._p["reaction_delay_s"] + self._p["fatigue_delay_rate"] * t,
                            MAX_DELAY_S)
-        lag = np.minimum(np.rint(delay / self.dt_s).astype(np.int64), min(self._k, L - 1))
-        return self._buffer[(self._k - lag) % L, self._cols]
+        lag = np.minimum(np.rint(delay / self.dt_s).astype(np.int64), np.minimum(k, L - 1))
+        return self._buffer[(k - lag) % L, self._cols]
 
-    def _attention(self, t: float) -> FloatArray:
+    def _attention(self, t: FloatArray) -> FloatArray:
         start, end = self._episodes
-        attending = ~np.any((t >= start) & (t < end), axis=1)
-        self._w += (1.0 - math.exp(-self.dt_s / ATTENTION_SHIFT_S)) * (attending - self._w)
-        return self._w
+        tt = t[:, None]
+        attending = ~np.any((tt >= start) & (tt < end), axis=1)
+        w = self._w + (1.0 - math.exp(-self.dt_s / ATTENTION_SHIFT_S)) * (attending - self._w)
+        self._w = self._keep(w, self._w)
+        return w
 
     def _next_noise(self) -> FloatArray:
-        if self._noise_block.shape[0] == 0:  # draw in blocks: one Generator call per 1024 steps
-            self._noise_block = self._rng.standard_normal((1024, self.n))
-        xi, self._noise_block = self._noise_block[0], self._noise_block[1:]
-        self._noise = self._noise * self._noise_decay + self._noise_kick * xi
-        return self._noise
+        pos = self._k % NOISE_BLOCK
+        # each row draws its own block of NOISE_BLOCK samples when it needs one, so a row's
+        # numbers do not depend on the other rows
+        refill = pos == 0
+        if self._act is not None:
+            refill &= self._act
+        for i in np.flatnonzero(refill).tolist():
+            self._noise_block[:, i] = self._rngs[i].standard_normal(NOISE_BLOCK)
+        xi = self._noise_block[pos, self._cols]
+        noise = self._noise * self._noise_decay + self._noise_kick * xi
+        self._noise = self._keep(noise, self._noise)
+        return noise
 
     def _target(self, v_delayed: FloatArray, road: RoadAhead, w: FloatArray,
-                t: float) -> FloatArray:
+                t: FloatArray) -> FloatArray:
         p = self._p
         offset = p["speed_offset_mps"] + p["fatigue_offset_rate_mps_per_s"] * t
         v_follow = p["speed_gain"] * v_delayed + offset
-        rho = p["preferred_speed_ratio"]
-        # on their own, people still slow for a lower cap ahead (a turn) at their stop decel
-        ahead = np.sqrt((rho * road.next_cap_mps) ** 2
-                        + 2.0 * p["stop_decel_mps2"] * np.maximum(road.next_cap_dist_m, 0.0))
-        v_own = np.minimum(rho * road.cap_mps, ahead)
-        v_target = w * v_follow + (1.0 - w) * v_own + self._next_noise()
+        v_own = self._own_speed(road, p["preferred_speed_ratio"])
+        v_taken = self._comply(v_follow, road)
+        v_target = w * v_taken + (1.0 - w) * v_own + self._next_noise()
         return np.maximum(v_target, MIN_TARGET_SPEED_MPS)
+
+    def _own_speed(self, road: RoadAhead, ratio: FloatArray) -> FloatArray:
+        """``ratio`` times the cap, lowered ahead of a lower cap (a turn) under the person's
+        stop deceleration: what they drive on their own."""
+        ahead = np.sqrt((ratio * road.next_cap_mps) ** 2
+                        + 2.0 * self._p["stop_decel_mps2"] * np.maximum(road.next_cap_dist_m,
+                                                                         0.0))
+        return np.minimum(ratio * road.cap_mps, ahead)
+
+    def _comply(self, v_follow: FloatArray, road: RoadAhead) -> FloatArray:
+        """The speed the person takes from the advice they would follow, ``v_follow``.
+
+        The advice is weighed against the person's wish ``v_w`` (:attr:`HumanParams.
+        wish_speed_ratio` of the cap ahead): a cut ``c = v_w - v_follow > 0`` is taken as
+        ``d_s tanh(c / d_s)``, a push above the wish as ``d_f tanh(-c / d_f)``; nothing above
+        the posted limit plus :attr:`HumanParams.limit_margin_mps` is taken from advice.
+        """
+        p = self._p
+        wish = self._own_speed(road, p["wish_speed_ratio"])
+        cut = wish - v_follow
+        d_s, d_f = p["slow_tolerance_mps"], p["fast_tolerance_mps"]
+        taken = np.where(cut >= 0.0, wish - d_s * np.tanh(cut / d_s),
+                         wish + d_f * np.tanh(-cut / d_f))
+        return np.minimum(taken, np.maximum(road.limit_mps + p["limit_margin_mps"], wish))
 
     def _envelope_accel(self, d_eff: FloatArray, v_line: FloatArray | float,
                         v: FloatArray) -> FloatArray:
@@ -497,10 +622,11 @@ class HumanDriver:
         d_eff = road.stop_dist_m - p["stop_standoff_m"]
         rolling = p["rolling_stop_mps"] > 0.0
         at_line = active & ~rolling & (v <= STOPPED_MPS) & (d_eff < STOP_ZONE_M)
-        self._dwell = np.where(at_line, self._dwell + self.dt_s, 0.0)
-        served = (at_line & (self._dwell >= p["stop_dwell_s"])) | (active & rolling
-                                                                   & (d_eff <= 0.0))
-        self._cleared_stop = np.where(served, road.stop_pos_m, self._cleared_stop)
+        dwell = np.where(at_line, self._dwell + self.dt_s, 0.0)
+        served = (at_line & (dwell >= p["stop_dwell_s"])) | (active & rolling & (d_eff <= 0.0))
+        self._dwell = self._keep(dwell, self._dwell)
+        self._cleared_stop = self._keep(np.where(served, road.stop_pos_m, self._cleared_stop),
+                                        self._cleared_stop)
         active &= ~served
         a = self._envelope_accel(np.where(active, d_eff, np.inf), p["rolling_stop_mps"], v)
         return np.where(active, a, np.inf)
@@ -509,7 +635,7 @@ class HumanDriver:
         p = self._p
         v = road.v_mps
         new_light = road.light_index != self._light_seen
-        self._light_seen = road.light_index.copy()
+        self._light_seen = self._keep(road.light_index, self._light_seen).copy()
         decision = np.where(new_light, NO_DECISION, self._decision).astype(np.int8)
         phase = road.light_phase
         decision[(phase == 0) & (decision == STOP_DECISION)] = NO_DECISION
@@ -521,7 +647,7 @@ class HumanDriver:
         decision[yellow_now & ~can_stop] = GO_DECISION
         decision[(phase == 2) & (decision == NO_DECISION) & (road.light_index >= 0)] = \
             STOP_DECISION
-        self._decision = decision
+        self._decision = self._keep(decision, self._decision)
         stop = decision == STOP_DECISION
         a = self._envelope_accel(np.where(stop, d_eff, np.inf), 0.0, v)
         return np.where(stop, a, np.inf)
@@ -620,6 +746,28 @@ secondary-task engagement is frequent in naturalistic driving, Klauer et al., NH
 810 594, 2006)."""
 
 
+COMPLIANCE_TABLE: dict[str, dict[str, tuple[float, float]]] = {
+    "slow_tolerance_mps": {"cautious": (7.0, 1.5), "average": (5.0, 1.5),
+                           "assertive": (3.5, 1.0)},
+    "fast_tolerance_mps": {"cautious": (1.0, 0.4), "average": (2.0, 0.5),
+                           "assertive": (3.0, 0.6)},
+}
+"""Style-dependent ``(mean, std)`` of the compliance tolerances, truncated to
+``_COMPLIANCE_BOUNDS`` [m/s] (see *Compliance* in the module docstring for the sources).
+
+The values are assumptions of this model chosen inside what the literature reports
+qualitatively: advice a few mph below the wanted speed is mostly taken, advice 10-20 mph
+below it mostly not; cautious people go slower on advice more readily and faster less
+readily than assertive ones."""
+
+_COMPLIANCE_BOUNDS = {"slow_tolerance_mps": (2.0, 10.0), "fast_tolerance_mps": (0.3, 5.0)}
+"""Truncation bounds of the compliance tolerances [m/s]."""
+
+LIMIT_MARGIN_MPS = {"cautious": (0.0, 0.5), "average": (0.5, 1.5), "assertive": (1.0, 2.5)}
+"""Range (uniform) of the speed above the posted limit a person takes from advice, per style
+[m/s] (0-5.6 mph; assumption: the usual enforcement tolerance of a few mph)."""
+
+
 def _truncated_normal(rng: np.random.Generator, mean: float, std: float,
                       bounds: tuple[float, float]) -> float:
     """One draw from a normal truncated to ``bounds`` (rejection, then clip as a backstop)."""
@@ -639,11 +787,14 @@ def _draw_experience(rng: np.random.Generator) -> float:
     return float(rng.uniform(lo, hi))
 
 
-def sample_person(rng: np.random.Generator, style: str | None = None) -> HumanParams:
+def sample_person(rng: np.random.Generator, style: str | None = None, *,
+                  compliance_rng: np.random.Generator | None = None) -> HumanParams:
     """Draw one person (see :func:`sample_population` for the distributions).
 
     :param rng: the Generator to draw from
     :param style: force a style; default: drawn with :data:`STYLE_SHARES`
+    :param compliance_rng: Generator of the compliance fields (:data:`COMPLIANCE_TABLE`);
+        default ``rng``, after the other draws
     """
     if style is None:
         style = str(rng.choice(list(STYLE_SHARES), p=list(STYLE_SHARES.values())))
@@ -676,7 +827,18 @@ def sample_person(rng: np.random.Generator, style: str | None = None) -> HumanPa
     # time on task: up to ~0.15 s more delay and +-0.3 m/s offset drift per 10 minutes
     draw["fatigue_delay_rate"] = float(rng.uniform(0.0, 2.5e-4))
     draw["fatigue_offset_rate_mps_per_s"] = float(rng.normal(0.0, 5e-4))
+    draw.update(_draw_compliance(rng if compliance_rng is None else compliance_rng, style))
+    # attentive, a person wants what they drive on their own
+    draw["wish_speed_ratio"] = draw["preferred_speed_ratio"]
     return HumanParams(style=style, experience_years=years, **draw)
+
+
+def _draw_compliance(rng: np.random.Generator, style: str) -> dict[str, float]:
+    """The compliance fields of one person (:data:`COMPLIANCE_TABLE`)."""
+    out = {name: _truncated_normal(rng, *table[style], _COMPLIANCE_BOUNDS[name])
+           for name, table in COMPLIANCE_TABLE.items()}
+    out["limit_margin_mps"] = float(rng.uniform(*LIMIT_MARGIN_MPS[style]))
+    return out
 
 
 def sample_population(n: int, seed: int = 0) -> tuple[HumanParams, ...]:
@@ -696,7 +858,10 @@ def sample_population(n: int, seed: int = 0) -> tuple[HumanParams, ...]:
     if n < 1:
         raise ValueError(f"sample_population: n must be >= 1, got {n!r}")
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x48554D]))
-    return tuple(sample_person(rng) for _ in range(n))
+    # compliance from a stream of its own: the other fields are those of the population
+    # drawn before compliance was modelled
+    compliance = np.random.default_rng(np.random.SeedSequence([seed, 0x434F4D]))
+    return tuple(sample_person(rng, compliance_rng=compliance) for _ in range(n))
 
 
 DRIVER_18_EPISODE_S = (515.0, 115.0)
@@ -733,7 +898,8 @@ def study_population(n: int = 18, seed: int = 0) -> tuple[HumanParams, ...]:
             reaction_delay_s=0.6, preview_s=1.1, speed_gain=1.0, speed_offset_mps=0.0,
             tracking_gain_per_s=0.8, noise_std_mps=0.12, throttle_tau_s=0.25, brake_tau_s=0.18,
             inattention_start_s=(), inattention_duration_s=(), fatigue_delay_rate=0.0,
-            fatigue_offset_rate_mps_per_s=0.0)
+            fatigue_offset_rate_mps_per_s=0.0, wish_speed_ratio=1.0, slow_tolerance_mps=9.0,
+            fast_tolerance_mps=3.0, limit_margin_mps=0.5)
     if n >= 18:
         start, duration = DRIVER_18_EPISODE_S
         # an average follower (so that the drive outlasts the episode, as the paper's did),

@@ -32,6 +32,7 @@ from koopenv.envs.seats import (
     CREEP_SPEED_MPS,
     STOP_ZONE_M,
     STOPPED_MPS,
+    BatchSeat,
     GuardParams,
     KoopmanSeat,
     PopulationSeat,
@@ -197,14 +198,14 @@ class Fleet:
         cfg = self.cfg
         kw = dict(k_steps=self.k, dt=self.dt, route=self.route, vehicle=self.vehicle,
                   study_seed=cfg.study_seed)
-        first = make_seat(cfg.driver, **kw)
+        first = make_seat(cfg.driver, n=self.n, **kw)
         self.closed_form = bool(getattr(first, "closed_form", False))
+        self.batch = first if isinstance(first, BatchSeat) else None
+        """The sample-by-sample seat of every env (None for the closed-form seats)."""
         if isinstance(first, PopulationSeat):
             self.seats = [first] + [PopulationSeat(first.seats) for _ in range(self.n - 1)]
-        elif isinstance(first, KoopmanSeat):
-            self.seats = [first] * self.n  # stateless: shared
         else:
-            self.seats = [first] + [make_seat(cfg.driver, **kw) for _ in range(self.n - 1)]
+            self.seats = [first] * self.n  # Koopman: stateless; BatchSeat: holds every row
         self.guarded = np.array([bool(getattr(s, "guarded", True)) for s in self.seats])
         self.guard.dwell_required = np.where(self.guarded, self.guard.p.dwell_s, 0.0)
         if self.closed_form:
@@ -266,7 +267,7 @@ class Fleet:
             kseat = seat
         else:
             kseat = None
-            seat.reset(0.0, 0.0, rng)
+            seat.reset_row(i, rng)
         if kseat is not None:
             self.rows[i] = kseat.force_rows
             self.gains[i] = kseat.force_gain
@@ -310,6 +311,11 @@ class Fleet:
         look = s + np.maximum(v, PREVIEW_MIN_SPEED_MPS) * self.cfg.preview_s
         return np.asarray(self.profile.speed_at(look), dtype=float)
 
+    def reference_advisory(self) -> FloatArray:
+        """The DP reference of every env now [m/s]: the profile read ``preview_s`` ahead,
+        what offset 0 shows."""
+        return self._base_advisory(self.s, self.v)
+
     def advisory(self, action: FloatArray) -> FloatArray:
         """Displayed advisory [m/s] for actions in [-1, 1] at the current states."""
         a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
@@ -333,7 +339,7 @@ class Fleet:
         self.v_adv = v_adv
         u_seen = self._perceived(v_adv, mask)
         if self.use_kernel:
-            vs, fs, _, sums = self._period_kernel(u_seen, v_adv, mask)
+            vs, fs, trace_dt, sums = self._period_kernel(u_seen, v_adv, mask)
             energy = PeriodEnergy(fuel_g=sums[:, 0], batt_j=sums[:, 1], eqf_g=sums[:, 2],
                                   dsoc=sums[:, 3], ice_s=sums[:, 4])
             self._red_step, self._stop_step, self._speed_step = sums[:, 5], sums[:, 6], sums[:, 7]
@@ -348,6 +354,9 @@ class Fleet:
                                    DP_EQUIVALENCE_FACTOR)
             dt_used = trace_dt.sum(axis=1)
             gap = np.sum(np.abs(vs[:, 1:] - v_adv[:, None]) * trace_dt, axis=1)
+        self.last_period = (vs, fs, trace_dt)
+        """Speeds [m/s] and forces [N] at the K + 1 sample instants of the last period, and
+        the K sample durations [s] (0 after an arrival), (N, K + 1), (N, K + 1), (N, K)."""
         self.soc = np.clip(self.soc + energy.dsoc, 0.0, 1.0)
         self.fuel_g += energy.fuel_g
         self.batt_j += energy.batt_j
@@ -386,7 +395,8 @@ class Fleet:
             base = float(self.profile.speed_at(np.array([look]))[0])
             v_adv = min(max(base + a * cfg.offset_range_mps, 0.0), cap)
         self.v_adv[0] = v_adv
-        *_, sums = self._period_kernel(self.v_adv, self.v_adv, self._mask_one)
+        vs, fs, trace_dt, sums = self._period_kernel(self.v_adv, self.v_adv, self._mask_one)
+        self.last_period = (vs, fs, trace_dt)
         fuel, batt, eqf, dsoc, ice, red, stop, speeding, dt_used, gap = sums[0].tolist()
         soc = float(self.soc[0]) + dsoc
         self.soc[0] = min(max(soc, 0.0), 1.0)
@@ -670,11 +680,10 @@ class Fleet:
         return self._grade_tab[i] + (s - i) * self._grade_slope[i]
 
     def _generic_commands(self, u_seen, active, t_sig) -> FloatArray:
-        f_cmd = self.f.copy()
-        for i in np.flatnonzero(active):
-            road = self.sensor.sense(t_sig[i:i + 1], self.s[i:i + 1], self.v[i:i + 1])
-            f_cmd[i] = self.seats[i].step(u_seen[i:i + 1], road)[0]
-        return f_cmd
+        """Every row's command from the sample-by-sample seat, in one call (the others keep
+        their force)."""
+        road = self.sensor.sense(t_sig, self.s, self.v)
+        return np.where(active, self.batch.step(u_seen, road, active), self.f)
 
     # ------------------------------------------------------------------------------ online
     def _online_powers(self, rows: NDArray[np.int64]) -> FloatArray:

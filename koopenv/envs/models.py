@@ -39,7 +39,7 @@ KOOPMAN_PREVIEW = "auto"
 """Input look-ahead of the seated models: chosen by validation error (DESIGN.md: people
 anticipate; the current advisory as input gave an unstable operator)."""
 
-_FIT_TAG = f"d{KOOPMAN_DEGREE}-p{KOOPMAN_PREVIEW}-v2"
+_FIT_TAG = f"d{KOOPMAN_DEGREE}-p{KOOPMAN_PREVIEW}-v3"
 
 
 def cache_root() -> Path:
@@ -81,9 +81,11 @@ def mdot_norm(soc0: float = 0.40) -> float:
 @functools.lru_cache(maxsize=4)
 def study(route: Route, seed: int = 0) -> Any:
     """The synthetic study on ``route`` (computed only when a model is not on disk)."""
+    from koopenv.data.protocol import IdentificationProtocol
     from koopenv.data.study import generate_study
 
-    return generate_study(N_STUDY_DRIVERS, seed=seed, route=route)
+    return generate_study(N_STUDY_DRIVERS, seed=seed, route=route,
+                          protocol=IdentificationProtocol(seed=seed))
 
 
 def study_driver_ids(seed: int = 0) -> list[int]:
@@ -108,7 +110,9 @@ def _check_id(driver_id: int) -> None:
                          f"1..{N_STUDY_DRIVERS}")
 
 
-FIT_MODULES = ("koopenv.data.fitting", "koopenv.data.study", "koopenv.drivers.human",
+FIT_MODULES = ("koopenv.data.fitting", "koopenv.data.study", "koopenv.data.protocol",
+               "koopenv.data.recording", "koopenv.envs.fleet", "koopenv.envs.seats",
+               "koopenv.envs.physics", "koopenv.drivers.human",
                "koopenv.drivers.road", "koopenv.drivers.koopman", "koopenv.drivers.lifting",
                "koopenv.vehicle.longitudinal", "koopenv.vehicle.params", "koopenv.advisory.dp",
                "koopenv.advisory.cost")

@@ -64,6 +64,8 @@ theirs, and they are penalised as violations).
 from __future__ import annotations
 
 import copy
+import dataclasses
+import inspect
 import math
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -301,48 +303,164 @@ class StopGuard:
 
 
 # ------------------------------------------------------------------------------- seats
-class Seat:
-    """A driver in the seat of one env (N = 1), stepped sample by sample.
+def _check_interface(driver: Any) -> None:
+    if not (callable(getattr(driver, "reset", None)) and callable(getattr(driver, "step", None))):
+        raise TypeError(f"driver {driver!r} does not implement the batched driver interface: "
+                        "it needs reset(v0_mps, f0_n, *, rng=None) and "
+                        "step(v_adv_mps, road) -> f_tr_cmd_n (see koopenv.envs.seats)")
 
-    :param driver: a :class:`BatchedDriver`
+
+def _takes_active(driver: Any) -> bool:
+    """Whether ``driver.step`` accepts ``active=`` (the rows the env steps)."""
+    try:
+        return "active" in inspect.signature(driver.step).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+class BatchSeat:
+    """The seat of every env of a fleet for a driver stepped sample by sample.
+
+    One driver object holds all N rows and is stepped once per 25 ms sample for the whole
+    fleet (a vector env of 1024 people is one ``step`` call per sample, not 1024). A driver
+    that is not ``batched`` is wrapped in :class:`RowLoopDriver` (one copy per env).
+
+    Starting one row while the others drive on (a vector env's autoreset):
+
+    * a driver with ``reset_rows(rows, v0_mps, f0_n, *, rngs)`` (e.g.
+      :class:`koopenv.drivers.human.HumanDriver`) starts exactly those rows, each from its own
+      env's Generator: the vector env then equals N single envs bit for bit;
+    * otherwise the row is started on a fresh copy of the driver (``reset`` with arrays of
+      shape (1,)) and its per-row state is copied in: every attribute that is an array (or a
+      list of arrays) with N rows. A Generator the driver keeps is then shared by its rows, so
+      the vector env is deterministic under its seed but not equal to N single envs.
+
+    A batched driver whose ``step`` accepts ``active=`` ((N,) bool) is told which rows the env
+    steps and must leave the others' state as it is; any other is stepped on all rows and the
+    outputs of rows the env does not step are dropped.
+
+    :param driver: a :class:`BatchedDriver` (deep-copied)
+    :param n: number of envs
     :param guarded: whether the stop guard clips its commands
     :param name: the seat specification, for ``repr`` and ``info``
     """
 
     closed_form = False
 
-    def __init__(self, driver: Any, *, guarded: bool = True, name: str = "custom") -> None:
-        if not (callable(getattr(driver, "reset", None)) and callable(getattr(driver, "step",
-                                                                                None))):
-            raise TypeError(f"driver {driver!r} does not implement the batched driver interface:"
-                            " it needs reset(v0_mps, f0_n, *, rng=None) and "
-                            "step(v_adv_mps, road) -> f_tr_cmd_n (see koopenv.envs.seats)")
-        self.driver = driver
+    def __init__(self, driver: Any, n: int, *, guarded: bool = True,
+                 name: str = "custom") -> None:
+        _check_interface(driver)
+        if not getattr(driver, "batched", False):
+            driver = RowLoopDriver(driver, n)
+        rows = getattr(driver, "n", n)
+        if isinstance(rows, int) and rows != n:
+            raise ValueError(f"driver {name}: holds {rows} rows, the env has {n} (a batched "
+                             "driver with a fixed number of rows needs that many envs)")
+        self.proto = driver
+        self.driver = copy.deepcopy(driver)
+        self.n = n
         self.guarded = guarded
         self.name = name
+        self._by_rows = callable(getattr(driver, "reset_rows", None))
+        self._active_kw = _takes_active(driver)
+        self._started = False
+        self._zeros = np.zeros(n)
 
-    def reset(self, v0: float, f0: float, rng: np.random.Generator) -> None:
-        """Start a drive.
+    def reset_row(self, i: int, rng: np.random.Generator) -> None:
+        """Start a drive from rest in env ``i``.
 
-        :param v0: initial speed [m/s]
-        :param f0: initial force [N]
-        :param rng: Generator for the driver's noise
+        :param i: env index
+        :param rng: the env's Generator (the driver's noise is drawn from it)
         """
-        self.driver.reset(np.array([v0]), np.array([f0]), rng=rng)
+        if self._by_rows:
+            self.driver.reset_rows(np.array([i]), 0.0, 0.0, rngs=[rng])
+            return
+        if not self._started or self.n == 1:
+            self.driver.reset(self._zeros.copy(), self._zeros.copy(), rng=rng)
+            self._started = True
+            if self.n == 1:
+                return
+        fresh = copy.deepcopy(self.proto)
+        fresh.reset(np.zeros(1), np.zeros(1), rng=rng)
+        _copy_row(self.driver, fresh, i, self.n)
 
-    def step(self, v_adv: FloatArray, road: RoadAhead) -> FloatArray:
-        """One sample: the force command, shape (1,) [N].
+    def step(self, v_adv: FloatArray, road: RoadAhead, active: NDArray[np.bool_]) -> FloatArray:
+        """One sample of every row: the force commands, shape (N,) [N].
 
-        :param v_adv: perceived advisory [m/s], (1,)
-        :param road: the road ahead
+        :param v_adv: perceived advisory [m/s], (N,)
+        :param road: the road ahead of every row
+        :param active: (N,) rows the env steps
         """
-        out = self.driver.step(v_adv, road)
+        if self._active_kw:
+            out = self.driver.step(v_adv, road, active=active)
+        else:
+            out = self.driver.step(v_adv, road)
         if isinstance(out, tuple):
             out = out[1]
         f = np.asarray(out, dtype=float).reshape(-1)
-        if f.shape != (1,):
-            raise ValueError(f"seat {self.name}: step() returned shape {f.shape}, expected (1,)")
+        if f.shape != (self.n,):
+            raise ValueError(f"seat {self.name}: step() returned shape {f.shape}, expected "
+                             f"({self.n},)")
         return np.nan_to_num(f, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def _copy_row(big: Any, fresh: Any, i: int, n: int) -> None:
+    """Copy the state of the one-row driver ``fresh`` into row ``i`` of ``big``."""
+    for name, value in vars(fresh).items():
+        target = getattr(big, name, None)
+        if isinstance(value, np.ndarray) and isinstance(target, np.ndarray):
+            if value.shape[:1] == (1,) and target.shape[:1] == (n,):
+                target[i] = value[0]
+        elif isinstance(value, list | tuple) and isinstance(target, list | tuple) and \
+                len(value) == len(target):
+            for v_part, t_part in zip(value, target, strict=True):
+                if isinstance(v_part, np.ndarray) and isinstance(t_part, np.ndarray) and \
+                        v_part.shape[:1] == (1,) and t_part.shape[:1] == (n,):
+                    t_part[i] = v_part[0]
+
+
+class RowLoopDriver:
+    """N copies of a driver that works on one row, behind the batched interface.
+
+    Each env's copy is reset with its own Generator and stepped with arrays of shape (1,),
+    so a custom driver that knows nothing of batches still sits in a vector env.
+
+    :param driver: the one-row driver (deep-copied N times)
+    :param n: number of rows
+    """
+
+    batched = True
+
+    def __init__(self, driver: Any, n: int) -> None:
+        self.copies = [copy.deepcopy(driver) for _ in range(n)]
+        self.n = n
+        self._fields = [f.name for f in dataclasses.fields(RoadAhead)]
+
+    def reset(self, v0_mps: Any, f0_n: Any, *, rng: Any = None) -> None:
+        """Start every row (each copy gets ``rng``)."""
+        v0 = np.broadcast_to(np.asarray(v0_mps, dtype=float), (self.n,))
+        f0 = np.broadcast_to(np.asarray(f0_n, dtype=float), (self.n,))
+        self.reset_rows(np.arange(self.n), v0, f0, rngs=[rng] * self.n)
+
+    def reset_rows(self, rows: Any, v0_mps: Any, f0_n: Any, *, rngs: Any) -> None:
+        """Start the rows ``rows``, row ``rows[j]`` with Generator ``rngs[j]``."""
+        rows = np.asarray(rows).reshape(-1)
+        v0 = np.broadcast_to(np.asarray(v0_mps, dtype=float), rows.shape)
+        f0 = np.broadcast_to(np.asarray(f0_n, dtype=float), rows.shape)
+        for j, i in enumerate(rows.tolist()):
+            self.copies[i].reset(v0[j:j + 1].copy(), f0[j:j + 1].copy(), rng=rngs[j])
+
+    def step(self, v_adv_mps: Any, road: RoadAhead, *, active: Any = None) -> FloatArray:
+        """Step the active rows' copies one by one (the others give 0)."""
+        f = np.zeros(self.n)
+        rows = range(self.n) if active is None else np.flatnonzero(active).tolist()
+        for i in rows:
+            part = RoadAhead(**{k: getattr(road, k)[i:i + 1] for k in self._fields})
+            out = self.copies[i].step(np.asarray(v_adv_mps)[i:i + 1], part)
+            if isinstance(out, tuple):
+                out = out[1]
+            f[i] = np.asarray(out, dtype=float).reshape(-1)[0]
+        return f
 
 
 class _IDMRoad:
@@ -356,7 +474,10 @@ class _IDMRoad:
 
 class IDMSeatDriver:
     """IDM with the advisory (capped at the speed cap) as desired speed; the stop guard does
-    the stopping, so IDM drives a free road."""
+    the stopping, so IDM drives a free road. It keeps no state across samples (the speed is
+    read from ``road``), so starting a row is a no-op."""
+
+    batched = True
 
     def __init__(self, dt: float) -> None:
         from koopenv.drivers.idm import IDMDriver
@@ -365,6 +486,9 @@ class IDMSeatDriver:
 
     def reset(self, v0_mps, f0_n, *, rng=None) -> None:
         self.idm.reset(v0_mps, f0_n, rng=rng)
+
+    def reset_rows(self, rows, v0_mps, f0_n, *, rngs) -> None:
+        """Nothing to start: the IDM seat reads its state from the road every sample."""
 
     def step(self, v_adv_mps, road):
         self.idm.v_mps = np.array(road.v_mps, dtype=float)
@@ -454,10 +578,11 @@ def closed_form_force(model: Any, k_steps: int) -> tuple[FloatArray, FloatArray]
 
 
 def make_seat(spec: Any, *, k_steps: int, dt: float, route: Route,
-              vehicle: PHEVParams = PACIFICA_HYBRID, study_seed: int = 0) -> Any:
+              vehicle: PHEVParams = PACIFICA_HYBRID, study_seed: int = 0, n: int = 1) -> Any:
     """Build the seat for a ``driver=`` specification (see the module docstring).
 
     :param spec: seat string or a driver object (deep-copied, so envs do not share state)
+    :param n: number of envs the seat serves (the sample-by-sample seats hold all of them)
     :param k_steps: samples per decision period
     :param dt: sample time [s]
     :param route: the route
@@ -471,8 +596,12 @@ def make_seat(spec: Any, *, k_steps: int, dt: float, route: Route,
         if not spec.is_fitted:
             raise ValueError("driver: the KoopmanDriverModel is not fitted; call fit() first")
         return KoopmanSeat(copy.deepcopy(spec), k_steps, name="koopman:custom")
+    from koopenv.drivers.human import HumanDriver
+
+    if isinstance(spec, HumanDriver):  # people obey stops themselves: not guarded
+        return BatchSeat(spec, n, guarded=False, name="human:custom")
     if not isinstance(spec, str):
-        return Seat(copy.deepcopy(spec), guarded=True, name=type(spec).__name__)
+        return BatchSeat(spec, n, guarded=True, name=type(spec).__name__)
     kind, _, arg = spec.partition(":")
     from koopenv.envs import models
 
@@ -485,12 +614,11 @@ def make_seat(spec: Any, *, k_steps: int, dt: float, route: Route,
         return KoopmanSeat(models.koopman_driver(_driver_id(spec, arg), route=route,
                                                  seed=study_seed), k_steps, name=spec)
     if kind == "human":
-        from koopenv.drivers.human import HumanDriver
-
         params = models.human_params(_driver_id(spec, arg), seed=study_seed)
-        return Seat(HumanDriver([params], vehicle=vehicle, dt_s=dt), guarded=False, name=spec)
+        return BatchSeat(HumanDriver([params] * n, vehicle=vehicle, dt_s=dt), n, guarded=False,
+                         name=spec)
     if kind == "idm" and not arg:
-        return Seat(IDMSeatDriver(dt), guarded=True, name="idm")
+        return BatchSeat(IDMSeatDriver(dt), n, guarded=True, name="idm")
     raise ValueError(f"unknown driver {spec!r}; valid: 'koopman:<id>', 'koopman:population', "
                      f"'human:<id>', 'idm', or an object with reset()/step() "
                      f"(see koopenv.envs.seats)")

@@ -74,11 +74,11 @@ def test_bad_inputs_are_errors(study, route):
 
 
 def test_study_models_are_stabilised(study, route):
-    """Driver 11's own data fit a mode just outside the unit circle; the seated model not."""
+    """Driver 12's own data fit a mode just outside the unit circle; the seated model not."""
     from koopenv.data.fitting import STABLE_RADIUS
 
-    raw = fit_study_model(study, [11], preview_s=1.5, route=route, stabilize=False)
+    raw = fit_study_model(study, [12], preview_s=1.5, route=route, stabilize=False)
     assert raw.spectral_radius_ > 1.0
-    seated = fit_study_model(study, [11], preview_s=1.5, route=route)
+    seated = fit_study_model(study, [12], preview_s=1.5, route=route)
     assert seated.spectral_radius_ <= STABLE_RADIUS + 1e-12
     assert seated.stabilized_from_ == pytest.approx(raw.spectral_radius_)

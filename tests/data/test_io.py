@@ -192,11 +192,13 @@ def test_bad_logs_name_file_column_and_row(log, tmp_path, case, suffix):
         assert f"row {row}" in str(err)
 
 
-def test_duplicate_driver_and_unknown_type(log, tmp_path):
+def test_several_trips_of_one_driver_and_unknown_type(log, tmp_path):
     log.to_csv(tmp_path / "a.csv", index=False)
     log.to_csv(tmp_path / "b.csv", index=False)
-    with pytest.raises(ValueError, match="driver 5 again"):
-        load_logs([tmp_path / "a.csv", tmp_path / "b.csv"])
+    study = load_logs([tmp_path / "a.csv", tmp_path / "b.csv"])
+    assert list(study) == [1, 2] and study.trip_keys(5) == [1, 2] and study.driver_ids == [5]
+    assert list(study.trips.advisor) == ["a.csv", "b.csv"]
+    assert study[2].equals(load_logs(tmp_path / "b.csv")[5])
     (tmp_path / "c.xlsx").write_bytes(b"")
     with pytest.raises(ValueError, match="unknown log file type"):
         load_logs(tmp_path / "c.xlsx")

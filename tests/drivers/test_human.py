@@ -21,8 +21,10 @@ from koopenv.route import Route, SpeedLimit, StopSign, TrafficLight, Turn
 from koopenv.vehicle import PACIFICA_HYBRID, step_speed, tractive_force_n
 
 DT = 0.025
-QUIET = HumanParams(noise_std_mps=0.0, fatigue_delay_rate=0.0)
-"""A noise-free average person, for exact behavioural checks."""
+QUIET = HumanParams(noise_std_mps=0.0, fatigue_delay_rate=0.0, slow_tolerance_mps=1e9,
+                    fast_tolerance_mps=1e9, limit_margin_mps=1e3)
+"""A noise-free average person who takes any advice (no compliance limits), for exact checks
+of following."""
 
 
 class ConstantAdvisory:

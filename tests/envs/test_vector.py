@@ -11,8 +11,36 @@ from koopenv.envs.registration import ENV_ID, register_envs
 from koopenv.envs.sb3 import SB3SpeedAdvisoryVecEnv
 
 
+class NoisyLag:
+    """A one-row custom driver with noise from its Generator (stepped per row by the env)."""
+
+    def reset(self, v0_mps, f0_n, *, rng=None):
+        self.rng = rng
+
+    def step(self, v_adv_mps, road):
+        a = np.clip(0.5 * (v_adv_mps - road.v_mps), -2.0, 1.5)
+        return 2000.0 * (a + 0.1 * self.rng.standard_normal(a.shape)) + 300.0
+
+
+class BatchedNoRowReset:
+    """A batched driver without ``reset_rows``: rows are started on a fresh copy."""
+
+    batched = True
+
+    def reset(self, v0_mps, f0_n, *, rng=None):
+        self.t = np.zeros(np.shape(v0_mps)[0])
+        self.rng = rng
+
+    def step(self, v_adv_mps, road):
+        self.t = self.t + 0.025
+        a = np.clip(0.5 * (v_adv_mps - road.v_mps), -2.0, 1.5) * np.minimum(self.t / 5.0, 1.0)
+        return 2000.0 * a + 300.0
+
+
 @pytest.mark.parametrize("kw", [dict(driver="koopman:population", drift=True),
                                 dict(driver="idm", max_time_s=40.0),
+                                dict(driver="human:18", max_time_s=40.0, obs_noise_mps=0.2),
+                                dict(driver=NoisyLag(), max_time_s=30.0),
                                 dict(driver="koopman:17", online_model=True, max_time_s=50.0)])
 def test_make_vec_equals_n_single_envs_step_for_step(kw):
     register_envs()
@@ -78,3 +106,20 @@ def test_a_thousand_random_episodes_over_random_seats():
             done_once |= term | trunc
         episodes += n
     assert episodes >= 1000
+
+
+def test_batched_driver_without_row_reset_is_stepped_once_per_sample_and_deterministic():
+    def run():
+        venv = SpeedAdvisoryVectorEnv(num_envs=4, driver=BatchedNoRowReset(), max_time_s=20.0)
+        obs, _ = venv.reset(seed=3)
+        out = []
+        for k in range(45):  # two autoresets of every env
+            obs, rew, *_ = venv.step(np.full((4, 1), 0.1 * (k % 3), np.float32))
+            out.append(rew.copy())
+        return np.array(out), venv
+    a, venv = run()
+    b, _ = run()
+    np.testing.assert_array_equal(a, b)
+    assert np.all(np.isfinite(a)) and venv.fleet.batch.driver.t.shape == (4,)
+    # after an autoreset a row starts again from its own clock
+    assert venv.fleet.batch.driver.t.max() <= 20.0 + 1e-9
