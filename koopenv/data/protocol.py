@@ -102,28 +102,31 @@ class ScaledProfileAdvisor:
         return np.clip((self.k - 1.0) * np.asarray(dp_mps) / offset_range_mps, -1.0, 1.0)
 
 
-class CapAdvisor:
+class ConstantAdvisor:
+    """One action all trip long.
+
+    :param action: the action in [-1, 1]
+    :param action_mode: the env ``action_mode`` it is meant for
+    :param name: what the trip's ``advisor`` column says
+    """
+
+    def __init__(self, action: float, action_mode: str, name: str) -> None:
+        self.action, self.action_mode, self.name = float(action), action_mode, name
+
+    def action_at(self, t_s: np.ndarray, dp_mps: np.ndarray,
+                  offset_range_mps: float) -> np.ndarray:
+        """The action for every row."""
+        return np.full(len(np.atleast_1d(t_s)), self.action)
+
+
+def CapAdvisor() -> ConstantAdvisor:  # noqa: N802 (reads as the advisor it builds)
     """Show the speed cap: the posted limit, lowered in turn zones (absolute mode, 1)."""
-
-    action_mode = "absolute"
-    name = "speed_limit"
-
-    def action_at(self, t_s: np.ndarray, dp_mps: np.ndarray,
-                  offset_range_mps: float) -> np.ndarray:
-        """Action 1 for every row."""
-        return np.ones(len(np.atleast_1d(t_s)))
+    return ConstantAdvisor(1.0, "absolute", "speed_limit")
 
 
-class DPProfileAdvisor:
+def DPProfileAdvisor() -> ConstantAdvisor:  # noqa: N802
     """Show the DP profile unchanged (offset mode, action 0)."""
-
-    action_mode = "offset"
-    name = "dp"
-
-    def action_at(self, t_s: np.ndarray, dp_mps: np.ndarray,
-                  offset_range_mps: float) -> np.ndarray:
-        """Action 0 for every row."""
-        return np.zeros(len(np.atleast_1d(t_s)))
+    return ConstantAdvisor(0.0, "offset", "dp")
 
 
 @dataclass(frozen=True)

@@ -140,19 +140,19 @@ def _drive(driver: Any, rows: list[tuple[Any, int]], route: Any, mode: str, prog
 
 def _trace(parts: list[tuple[np.ndarray, ...]]) -> dict[str, np.ndarray]:
     """Samples of one trip: speed at each sample start, the force applied over it, the
-    display; the arrival state as the last row (as the study's logs)."""
-    v, f, u = [], [], []
+    display; the arrival state as the last row (its force and display repeated, as the
+    study's logs)."""
+    v, f, u, v_end = [], [], [], parts[0][0][:1]
     for vs, fs, dts, shown in parts:
         used = dts > 0.0
-        v.append(vs[:-1][used])
-        f.append(fs[1:][used])
-        u.append(np.full(int(used.sum()), shown))
-    v_last = parts[-1][0][:-1][parts[-1][2] > 0.0]
-    end_v = parts[-1][0][1:][parts[-1][2] > 0.0][-1:] if v_last.size else parts[-1][0][:1]
-    vv = np.concatenate(v + [end_v])
-    ff = np.concatenate(f + [np.concatenate(f)[-1:]])
-    uu = np.concatenate(u + [np.concatenate(u)[-1:]])
-    return {"v": vv, "f": ff, "u": uu}
+        if used.any():
+            v.append(vs[:-1][used])
+            f.append(fs[1:][used])
+            u.append(np.full(int(used.sum()), shown))
+            v_end = vs[1:][used][-1:]
+    f_all, u_all = np.concatenate(f), np.concatenate(u)
+    return {"v": np.concatenate(v + [v_end]), "f": np.append(f_all, f_all[-1]),
+            "u": np.append(u_all, u_all[-1])}
 
 
 def _log(tr: dict[str, np.ndarray], driver_id: int, soc0: float, route: Any) -> pd.DataFrame:

@@ -530,7 +530,7 @@ def record_protocol(people: Mapping[int, HumanParams], protocol: Any, *,
     from koopenv.data.recording import record_rows
 
     rows, ids = [], []
-    for i, _ in people.items():
+    for i in people:
         for advisor, seed in protocol.trips(i):
             rows.append((advisor, seed))
             ids.append(i)

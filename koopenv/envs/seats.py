@@ -350,18 +350,20 @@ class BatchSeat:
     def __init__(self, driver: Any, n: int, *, guarded: bool = True,
                  name: str = "custom") -> None:
         _check_interface(driver)
-        if not getattr(driver, "batched", False):
-            driver = RowLoopDriver(driver, n)
+        # one copy of the caller's object (RowLoopDriver makes its own per env)
+        driver = (copy.deepcopy(driver) if getattr(driver, "batched", False)
+                  else RowLoopDriver(driver, n))
         rows = getattr(driver, "n", n)
         if isinstance(rows, int) and rows != n:
             raise ValueError(f"driver {name}: holds {rows} rows, the env has {n} (a batched "
                              "driver with a fixed number of rows needs that many envs)")
-        self.proto = driver
-        self.driver = copy.deepcopy(driver)
+        self.driver = driver
         self.n = n
         self.guarded = guarded
         self.name = name
         self._by_rows = callable(getattr(driver, "reset_rows", None))
+        # a pristine copy to start single rows on, for drivers that cannot start rows
+        self.proto = None if self._by_rows else copy.deepcopy(driver)
         self._active_kw = _takes_active(driver)
         self._started = False
         self._zeros = np.zeros(n)
