@@ -47,7 +47,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.common import ADVICE_CHANGE_COST
 from koopenv.advisory import evaluate_profile_cost
+from koopenv.drivers.advice_map import perceived_cap
 from koopenv.envs import models
 from koopenv.envs.physics import period_energy
 from koopenv.envs.seats import GuardParams
@@ -57,7 +59,7 @@ FloatArray = NDArray[np.float64]
 
 # observation layout of SpeedAdvisory-v0 (its docstring's table)
 _IDX = {"position": 0, "speed": 1, "force": 2, "soc": 3, "stop": 7, "light": 8, "green": 9,
-        "yellow": 10, "red": 11, "ttc": 12, "elapsed": 19}
+        "yellow": 10, "red": 11, "ttc": 12, "advisory": 18, "elapsed": 19}
 V_SCALE_MPS = 40.0
 """Speed normalisation of the observation [m/s] (the env's)."""
 F_SCALE_N = 10_000.0
@@ -82,6 +84,9 @@ class MPCSettings:
     """Deceleration of the predicted braking envelope at stops [m/s^2] (the stop guard's)."""
     standoff_m: float = GuardParams().standoff_m
     """Where the predicted car stops, before the line [m] (the stop guard's)."""
+    change_cost: float = ADVICE_CHANGE_COST
+    """Price of a plan's change of the shown advice from the last shown one [cost units per
+    m/s] (:data:`agents.common.ADVICE_CHANGE_COST`); 0 off."""
 
 
 class MPCAdvisor:
@@ -90,18 +95,32 @@ class MPCAdvisor:
     Bind it to the env it advises (:meth:`bind`): it reads the env's configuration, DP
     profile and, with ``online_model=True``, the env's RLS model of each seated driver
     (driver ``i`` of ``env.unwrapped.fleet.rls``); without the online model it predicts with
-    the offline population model.
+    the offline population model. Given a fitted ``model`` of the person (e.g. the
+    ``model.npz`` of ``scripts/personalise.py``), it predicts with that model instead, taking
+    the advice through the model's advice map if it has one
+    (:mod:`koopenv.drivers.advice_map`), and needs no online model.
 
     :param settings: horizon, candidates, stop envelope
+    :param model: a fitted :class:`koopenv.drivers.koopman.KoopmanDriverModel`, or the path
+        of one
     """
 
     name = "mpc"
     action_mode = "offset"
     online_model = True
 
-    def __init__(self, settings: MPCSettings = MPCSettings()) -> None:
+    def __init__(self, settings: MPCSettings = MPCSettings(), *, model: Any = None) -> None:
         if settings.horizon_periods < 1 or settings.n_candidates < 2:
             raise ValueError("MPCSettings: need horizon_periods >= 1 and n_candidates >= 2")
+        if model is not None:
+            from koopenv.drivers.koopman import KoopmanDriverModel
+
+            if not isinstance(model, KoopmanDriverModel):
+                model = KoopmanDriverModel.load(model)
+            if not model.is_fitted:
+                raise ValueError("MPCAdvisor: the model is not fitted")
+            self.online_model = False
+        self.model = model
         self.settings = settings
         self.actions = np.linspace(-1.0, 1.0, settings.n_candidates)
         self.fleet = None
@@ -124,7 +143,8 @@ class MPCAdvisor:
         self.dt = fleet.dt
         self.mdot_norm = fleet.mdot_norm
         self.veh = PACIFICA_HYBRID
-        self._offline = models.koopman_population(self.route, cfg.study_seed)
+        self._offline = (self.model if self.model is not None
+                         else models.koopman_population(self.route, cfg.study_seed))
         self._cost_to_go_table()
         self._lights = np.array([lt.position_m for lt in self.route.traffic_lights])
         return self
@@ -143,7 +163,7 @@ class MPCAdvisor:
     # ------------------------------------------------------------------ model
     def _operator(self, i: int) -> tuple[FloatArray, FloatArray, Any]:
         """Scaled ``A``, ``B`` and lifting of the model of env ``i``'s driver."""
-        rls = self.fleet.rls if self.fleet.online else None
+        rls = self.fleet.rls if self.fleet.online and self.model is None else None
         if rls is None:
             m = self._offline
             return m.A_scaled_, m.B_scaled_[:, 0], m.lifting
@@ -223,6 +243,10 @@ class MPCAdvisor:
             look = s + np.maximum(v, PREVIEW_MIN_SPEED_MPS) * cfg.preview_s
             cap = np.asarray(self.route.speed_cap_at(np.minimum(s, length)), dtype=float)
             u = np.clip(np.asarray(self.profile.speed_at(look)) + offset, 0.0, cap)
+            if p == 0:
+                change = st.change_cost * np.abs(u - float(obs[_IDX["advisory"]]) * V_SCALE_MPS)
+            if self.model is not None and self.model.advice_map_ is not None:
+                u = self.model.advice_map_(u, perceived_cap(self.route, s, v))
             psi = lift.lift_scaled(np.stack([v / sv, f / lift.force_scale], axis=1))
             x = psi @ rows2
             vk = np.maximum((x[:, :k] + (u / sv)[:, None] * gains[0]) * sv, 0.0)
@@ -236,7 +260,7 @@ class MPCAdvisor:
             sl = slice(p * k, (p + 1) * k)
             v_tr[:, sl], f_tr[:, sl], s_tr[:, sl] = vbar, fk, sk
             v, f, s = vk[:, -1], fk[:, -1], sk[:, -1]
-        return self._cost(v_tr, f_tr, s_tr, v, s, soc)
+        return self._cost(v_tr, f_tr, s_tr, v, s, soc) + change
 
     def _stop_line(self, obs: FloatArray, s0: float, v0: float) -> float:
         """Where the predicted car must stop for the next unserved stop sign [m] (inf: none)."""

@@ -72,6 +72,8 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
+from agents.common import ADVICE_CHANGE_COST
+from koopenv.envs.config import EnvConfig
 from koopenv.envs.sb3 import ArrayVecEnv, SB3SpeedAdvisoryVecEnv
 
 ALGOS = ("ppo", "sac")
@@ -82,7 +84,8 @@ HELD_OUT_DRIVERS = (17, 18)
 """Study drivers the population policy never sees in training (its evaluation drivers)."""
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
 """Where the shipped policies live."""
-SHIPPED_POLICIES = {"personalised_18": POLICY_DIR / "ppo_driver18.zip",
+SHIPPED_POLICIES = {"personalised_17": POLICY_DIR / "ppo_driver17.zip",
+                    "personalised_18": POLICY_DIR / "ppo_driver18.zip",
                     "population": POLICY_DIR / "ppo_population.zip"}
 """The shipped PPO policies (see :func:`shipped_policy`)."""
 
@@ -92,8 +95,10 @@ class TrainSettings:
     """Settings of one training run (``scripts/train_advisor.py`` exposes every field)."""
 
     driver: str = "koopman:18"
-    """Who sits in the seat: ``"koopman:<id>"`` or ``<id>`` (personalised), ``"population"``
-    (study drivers 1..18 except :data:`HELD_OUT_DRIVERS`) or a comma list of ids."""
+    """Who sits in the seat: ``"koopman:<id>"`` or ``<id>`` (personalised), the path of a
+    fitted model (``.npz``, e.g. ``scripts/personalise.py``'s), ``"population"`` (study drivers
+    1..18 except :data:`HELD_OUT_DRIVERS`) or a comma list of ids. The warm start's MPC
+    teacher predicts with the seated model when there is one (:func:`seat_model`)."""
     algo: str = "ppo"
     """``"ppo"`` (default) or ``"sac"``."""
     timesteps: int = 600_000
@@ -155,6 +160,9 @@ class TrainSettings:
     """Adam step size of the behaviour-cloning fit [-]."""
     net_arch: int = 64
     """Width of the two hidden layers of the policy and of the value network [-]."""
+    change_cost: float = ADVICE_CHANGE_COST
+    """Price of changing the shown offset [cost units per m/s] added to the training reward
+    (:class:`AdviceChangeCost`; :data:`agents.common.ADVICE_CHANGE_COST` says why); 0 off."""
     torch_threads: int = 1
     """Torch CPU threads (the machine is shared) [-]."""
     progress: bool = True
@@ -168,6 +176,8 @@ class TrainSettings:
                              f"{WARM_STARTS}")
         if self.warm_start == "mpc" and self.algo != "ppo":
             raise ValueError("TrainSettings.warm_start='mpc' needs algo='ppo' (use 'none')")
+        if self.change_cost < 0:
+            raise ValueError("TrainSettings.change_cost: must be >= 0")
         for name in ("timesteps", "n_envs", "checkpoint_every", "n_steps", "batch_size",
                      "n_epochs", "torch_threads", "bc_rounds", "bc_steps", "bc_epochs",
                      "net_arch"):
@@ -190,6 +200,25 @@ def seat_ids(driver: str) -> list[int] | None:
         if bad:
             raise ValueError(f"driver ids {bad} are not study drivers (1..18)")
         return ids
+    return None
+
+
+def seat_model(driver: str, env_config: dict[str, Any] | None = None) -> Any:
+    """The fitted model in a single seat (``koopman:<id>`` or a model file), else None: what
+    the warm start's MPC teacher predicts with (the population model for the others)."""
+    from koopenv.drivers.koopman import KoopmanDriverModel
+    from koopenv.envs import models
+
+    spec = seat_spec(driver)
+    if seat_ids(driver) is not None:
+        return None
+    if spec.endswith(".npz"):
+        return KoopmanDriverModel.load(spec)
+    kind, _, arg = spec.partition(":")
+    if kind == "koopman" and arg.isdigit():
+        cfg = env_config or {}
+        return models.koopman_driver(int(arg), route=models.resolve_route(cfg.get("route")),
+                                     seed=cfg.get("study_seed", 0))
     return None
 
 
@@ -235,6 +264,37 @@ class MultiDriverVecEnv(ArrayVecEnv):
         for p in self.parts:
             p.close()
 
+
+
+class AdviceChangeCost(VecEnvWrapper):
+    """Subtracts ``cost * offset_range_mps * |a_t - a_(t-1)|`` from every reward: the price of
+    changing the shown offset (:data:`agents.common.ADVICE_CHANGE_COST`). Each episode
+    starts from offset 0 (the DP profile, what the env shows at reset).
+
+    :param venv: the SpeedAdvisory VecEnv (offset action mode)
+    :param cost: cost units per m/s of change
+    :param offset_range_mps: the env's ``offset_range_mps``
+    """
+
+    def __init__(self, venv: VecEnv, cost: float, offset_range_mps: float) -> None:
+        super().__init__(venv)
+        self.scale = float(cost) * float(offset_range_mps)
+        self.prev = np.zeros(venv.num_envs)
+        self.now = np.zeros(venv.num_envs)
+
+    def reset(self) -> np.ndarray:
+        self.prev[:] = 0.0
+        return self.venv.reset()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self.now = np.clip(np.asarray(actions, dtype=float).reshape(self.num_envs), -1.0, 1.0)
+        self.venv.step_async(actions)
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        rewards = rewards - self.scale * np.abs(self.now - self.prev)
+        self.prev = np.where(dones, 0.0, self.now)
+        return obs, rewards, dones, infos
 
 
 class DPProgressShaping(VecEnvWrapper):
@@ -409,6 +469,9 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
     if st.shaping:
         venv = DPProgressShaping(venv, **{k: env_config[k] for k in ("route", "soc0", "gamma")
                                     if k in env_config})
+    if st.change_cost > 0:
+        venv = AdviceChangeCost(venv, st.change_cost,
+                                EnvConfig(**env_config).offset_range_mps)
     if ckpt is not None:
         model = _algo_class(st.algo).load(ckpt, env=venv, device="cpu")
         buffer = ckpt.with_name(ckpt.name.replace("_steps.zip", "_steps_replay_buffer.pkl")
@@ -456,7 +519,9 @@ def _warm_start(st: TrainSettings, model: Any, venv: VecEnv, out: Path,
     res = dagger_warm_start(model, venv, env_config, rounds=st.bc_rounds,
                             steps_per_round=st.bc_steps, epochs=st.bc_epochs,
                             lr=st.bc_learning_rate, batch_size=st.batch_size, gamma=st.gamma,
-                            seed=st.seed, progress=st.progress)
+                            seed=st.seed, progress=st.progress,
+                            teacher_model=seat_model(st.driver, env_config),
+                            change_cost=st.change_cost)
     model.save(out / "bc_init.zip")
     (out / "warm_start.json").write_text(json.dumps(
         {"format_version": 1, **dataclasses.asdict(res)}, indent=2))
@@ -503,7 +568,7 @@ def _zip_algo(path: Path) -> str | None:
 
 
 def shipped_policy(kind: str) -> PolicyAdvisor:
-    """A shipped PPO policy: ``"personalised_18"`` or ``"population"``."""
+    """A shipped PPO policy: ``"personalised_17"``, ``"personalised_18"`` or ``"population"``."""
     if kind not in SHIPPED_POLICIES:
         raise ValueError(f"unknown shipped policy {kind!r}; valid: {sorted(SHIPPED_POLICIES)}")
     return PolicyAdvisor(SHIPPED_POLICIES[kind], name=f"ppo_{kind}")

@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from agents.common import ADVICE_CHANGE_COST
+
 
 @dataclass(frozen=True)
 class WarmStartResult:
@@ -45,15 +47,19 @@ class WarmStartResult:
     """Wall time [s]."""
 
 
-def mpc_teacher(env_config: dict[str, Any]) -> Any:
-    """The MPC advisor with the offline population model, bound to a one-episode env.
+def mpc_teacher(env_config: dict[str, Any], model: Any = None,
+                change_cost: float = ADVICE_CHANGE_COST) -> Any:
+    """The MPC advisor with the offline population model (or ``model``, the seated person's
+    own), bound to a one-episode env.
 
     :param env_config: env configuration of the training env (route, gamma, ...)
+    :param model: a fitted Koopman model the teacher predicts with (None: the population's)
+    :param change_cost: the teacher's price of changing the shown advice (the student's)
     """
     from agents.common import make_env
-    from agents.mpc import MPCAdvisor
+    from agents.mpc import MPCAdvisor, MPCSettings
 
-    teacher = MPCAdvisor()
+    teacher = MPCAdvisor(MPCSettings(change_cost=change_cost), model=model)
     teacher.online_model = False
     cfg = {k: v for k, v in env_config.items() if k != "online_model"}
     make_env(teacher, "koopman:population", online_model=False, **cfg)
@@ -142,7 +148,9 @@ def fit(policy: Any, obs: np.ndarray, y: np.ndarray, ret: np.ndarray, valid: np.
 
 def dagger_warm_start(model: Any, venv: VecEnv, env_config: dict[str, Any], *, rounds: int,
                       steps_per_round: int, epochs: int, lr: float, batch_size: int,
-                      gamma: float, seed: int, progress: bool = True) -> WarmStartResult:
+                      gamma: float, seed: int, progress: bool = True,
+                      teacher_model: Any = None,
+                      change_cost: float = ADVICE_CHANGE_COST) -> WarmStartResult:
     """Clone the MPC advisor into ``model.policy`` (see the module docstring).
 
     :param model: a fresh SB3 PPO model on ``venv``
@@ -156,13 +164,15 @@ def dagger_warm_start(model: Any, venv: VecEnv, env_config: dict[str, Any], *, r
     :param gamma: discount of the value targets (PPO's)
     :param seed: seed of the minibatch order
     :param progress: tqdm bar over rounds
+    :param teacher_model: the model the MPC teacher predicts with (:func:`mpc_teacher`)
+    :param change_cost: the teacher's price of changing the shown advice
     """
     import time
 
     from tqdm.auto import tqdm
 
     t0 = time.perf_counter()
-    teacher = mpc_teacher(env_config)
+    teacher = mpc_teacher(env_config, teacher_model, change_cost)
     rng = np.random.default_rng(seed)
     data: list[tuple[np.ndarray, ...]] = []
     episodes, mse = 0, float("nan")

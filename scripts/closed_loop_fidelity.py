@@ -1,20 +1,25 @@
-"""Closed-loop fidelity of the Koopman surrogates: koopman:<id> against human:<id>.
+"""Closed-loop counterfactual fidelity of the Koopman surrogates: koopman:<id> against human:<id>.
 
-Both seats of every study driver under the same constant-offset advisors and seeds
-(:mod:`agents.common.fidelity`); writes ``OUT/fidelity.csv`` (every pair of rollouts),
-``OUT/fidelity.md`` (per driver and offset, and a summary), ``OUT/J_koopman_vs_human.png``
-and ``OUT/speed_driver18.png``. The committed ``results/fidelity/`` is::
+Both seats of every study driver under the same constant-offset advisors and episode seeds
+(:mod:`agents.common.fidelity`), on seeds that no fit or model choice used; then the
+surrogates alone over the whole action range (the runaway check). Writes
+``OUT/fidelity.csv`` (every pair of rollouts), ``OUT/runaway.csv``, ``OUT/fidelity.md``
+(acceptance, per driver, per driver and offset), ``OUT/fidelity.json`` (the acceptance
+figures and each driver's fidelity score), ``OUT/effect_surrogate_vs_person.png`` and
+``OUT/speed_driver18.png``. The committed ``results/fidelity/`` is::
 
     python scripts/closed_loop_fidelity.py
 
-(all 18 drivers, offsets -0.5, 0, +0.5, seed 1000; about 5 minutes, the synthetic people
-being stepped sample by sample).
+(all 18 drivers, offsets -0.6, -0.3, +0.3, +0.6 and 0, seeds 2000-2003; runaway check at
+offsets -1, -0.5, 0, +0.5, +1 on seed 2000; about 2 minutes on 2 cores, plus the fits of the
+surrogates on the first use).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -27,7 +32,15 @@ import pandas as pd  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents.common import MPS_PER_MPH  # noqa: E402
-from agents.common.fidelity import compare_seats  # noqa: E402
+from agents.common.fidelity import (  # noqa: E402
+    ACCEPTANCE,
+    MIN_EFFECT,
+    RUNAWAY_MARGIN_MPS,
+    acceptance,
+    compare_seats,
+    per_driver_offset,
+    runaway_check,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,99 +49,143 @@ class FidelitySettings:
 
     drivers: str = "1-18"
     """Study drivers: a range ``a-b`` or a comma list."""
-    offsets: str = "-0.5,0,0.5"
-    """Actions of the constant-offset advisors (x ``offset_range_mps``); 0 is the DP advisor."""
-    seeds: str = "1000"
-    """Episode seeds (signal phases), comma-separated."""
+    offsets: str = "-0.6,-0.3,0.3,0.6"
+    """Actions of the constant-offset advisors (x ``offset_range_mps``); 0, the DP advisor, is
+    always added as the reference."""
+    seeds: str = "2000,2001,2002,2003"
+    """Episode seeds (signal phases), comma-separated: none of them is used by the study,
+    its identification protocol or any fit."""
+    runaway_offsets: str = "-1,-0.5,0,0.5,1"
+    """Offsets of the surrogates-only runaway check."""
+    runaway_seeds: str = "2000"
+    """Seeds of the runaway check."""
     out: str = "results/fidelity"
     """Output folder."""
 
 
 def parse_ids(text: str) -> list[int]:
     """``"1-18"`` or ``"17,18"`` -> driver ids."""
-    if "-" in text:
-        lo, hi = (int(x) for x in text.split("-"))
-        return list(range(lo, hi + 1))
-    return [int(x) for x in text.split(",") if x.strip()]
+    try:
+        if "-" in text:
+            lo, hi = (int(x) for x in text.split("-"))
+            return list(range(lo, hi + 1))
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"--drivers: expected a range like 1-18 or a list like 17,18, got "
+                         f"{text!r}") from None
+
+
+def parse_floats(text: str, name: str) -> list[float]:
+    """A comma list of numbers, or a clear exit."""
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"--{name}: expected comma-separated numbers, got {text!r}") from None
 
 
 def parse_args(argv=None) -> FidelitySettings:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    from agents.common import field_docs
+
+    docs = field_docs(FidelitySettings)
     for f in dataclasses.fields(FidelitySettings):
-        p.add_argument("--" + f.name, default=f.default)
+        p.add_argument("--" + f.name.replace("_", "-"), dest=f.name, default=f.default,
+                       help=docs.get(f.name, " "))
     return FidelitySettings(**vars(p.parse_args(argv)))
 
 
-def summary_table(table: pd.DataFrame) -> pd.DataFrame:
-    """Means over seeds, one row per driver and offset."""
-    cols = ["J_koopman", "J_human", "J_diff", "dJ_koopman", "dJ_human", "same_sign",
-            "speed_rmse_mph", "trip_time_koopman_s", "trip_time_human_s"]
-    return table.groupby(["driver", "offset"], as_index=False)[cols].mean()
+def _fmt(x) -> str:
+    if isinstance(x, bool | np.bool_):
+        return "yes" if x else "no"
+    return "" if pd.isna(x) else f"{x:.3g}"
 
 
-def _corr(moved: pd.DataFrame) -> float:
-    if len(moved) < 3:
-        return float("nan")
-    return float(np.corrcoef(moved.dJ_koopman, moved.dJ_human)[0, 1])
-
-
-def write_markdown(table: pd.DataFrame, path: Path, st: FidelitySettings) -> None:
-    per = summary_table(table)
+def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: Path,
+                   st: FidelitySettings) -> None:
+    per = per_driver_offset(table)
     dp = per[per.offset == 0.0]
-    moved = table[table.offset != 0.0]
+    mark = {True: "met", False: "**not met**"}
+    finished = bool(runaway.all_finished.all()) and acc["all_finished"]
     lines = [
         "# Closed-loop fidelity: Koopman surrogate against the synthetic person",
         "",
-        f"`python scripts/closed_loop_fidelity.py --drivers {st.drivers} --offsets "
-        f"{st.offsets} --seeds {st.seeds}`",
+        f"`python scripts/closed_loop_fidelity.py --drivers {st.drivers} --offsets {st.offsets} "
+        f"--seeds {st.seeds} --runaway-offsets {st.runaway_offsets} --runaway-seeds "
+        f"{st.runaway_seeds}`",
         "",
-        "Same advice (constant offset `a` around the DP profile, `a = 0` is the DP advisor) "
-        "and seeds for `koopman:<id>` and `human:<id>`. `speed_rmse_mph`: RMS difference of "
-        "the two speed traces along the route (5 m grid). `dJ = J(a) - J(0)`: the effect of "
-        "the advice on each seat; `same_sign`: whether the surrogate's effect has the "
-        "person's sign.",
+        "Same advice (constant offset `a` around the DP profile, x `offset_range_mps`; `a = 0` "
+        "is the DP advisor) and episode seeds for `koopman:<id>` and `human:<id>`. "
+        "`dJ = J(a) - J(0)`: the effect of the advice on each seat, means over the seeds. "
+        f"Seeds {st.seeds}: used by no fit and no model choice.",
         "",
-        "## Summary",
+        "## Acceptance",
         "",
-        f"* DP advice: speed RMSE along the route median {dp.speed_rmse_mph.median():.2f} mph "
-        f"(range {dp.speed_rmse_mph.min():.2f}-{dp.speed_rmse_mph.max():.2f}); "
-        f"|J_koopman - J_human| median {dp.J_diff.abs().median():.1f} "
-        f"(max {dp.J_diff.abs().max():.1f}) on J of {dp.J_human.median():.0f}.",
-        f"* Effect of the advice (offsets != 0): the surrogate's dJ has the person's sign in "
-        f"{100 * moved.same_sign.mean():.0f} % of {len(moved)} cases; "
-        f"correlation of dJ_koopman with dJ_human {_corr(moved):.2f}.",
+        "| figure | value | target | |",
+        "|---|---|---|---|",
+        f"| same sign of dJ (cases with \\|dJ_person\\| >= {MIN_EFFECT:g}) | "
+        f"{100 * acc['same_sign']:.0f} % of {acc['n_cases']} | >= "
+        f"{100 * ACCEPTANCE.same_sign:.0f} % | {mark[acc['same_sign'] >= ACCEPTANCE.same_sign]} |",
+        f"| correlation of dJ_surrogate with dJ_person | {acc['correlation']:.2f} | >= "
+        f"{ACCEPTANCE.correlation:g} | {mark[acc['correlation'] >= ACCEPTANCE.correlation]} |",
+        f"| DP advice: \\|J_surrogate / J_person - 1\\|, median (max) over drivers | "
+        f"{100 * acc['dp_ratio_median']:.1f} % ({100 * acc['dp_ratio_max']:.1f} %) | <= "
+        f"{100 * ACCEPTANCE.dp_ratio:.0f} % | "
+        f"{mark[acc['dp_ratio_median'] <= ACCEPTANCE.dp_ratio]} |",
+        f"| runaway check (offsets {st.runaway_offsets}): largest speed above the limit | "
+        f"{runaway.max_over_limit_mps.max() / MPS_PER_MPH:.1f} mph | <= "
+        f"{RUNAWAY_MARGIN_MPS / MPS_PER_MPH:.0f} mph | "
+        f"{mark[bool(runaway.ok.all())]} |",
+        f"| every surrogate trip finished | {_fmt(finished)} | yes | {mark[finished]} |",
         "",
-        "## Per driver and offset (means over seeds)",
+        f"DP advice: speed RMSE along the route median {dp.speed_rmse_mph.median():.2f} mph "
+        f"(range {dp.speed_rmse_mph.min():.2f}-{dp.speed_rmse_mph.max():.2f}).",
         "",
-        "| " + " | ".join(per.columns) + " |",
-        "|" + "---|" * len(per.columns),
+        "## Fidelity score per driver",
+        "",
+        "| driver | same sign | correlation | DP ratio | mean \\|dJ error\\| "
+        "| runaway: max over the limit [mph] |",
+        "|---|---|---|---|---|---|",
     ]
-    for _, r in per.iterrows():
-        cells = [f"{int(r.driver)}", f"{r.offset:+.2f}"] + [
-            "" if pd.isna(x) else f"{x:.3g}" for x in r.iloc[2:]]
+    run = runaway.set_index("driver")
+    for i, sc in acc["per_driver"].items():
+        lines.append(f"| {i} | {_fmt(sc['same_sign'])} | {_fmt(sc['correlation'])} | "
+                     f"{100 * sc['dp_ratio']:+.1f} % | {sc['mean_abs_effect_error']:.1f} | "
+                     f"{run.max_over_limit_mps.loc[i] / MPS_PER_MPH:.1f} |")
+    cols = ["driver", "offset", "J_person", "J_surrogate", "dJ_person", "dJ_surrogate",
+            "same_sign", "speed_rmse_mph", "trip_time_s_person", "trip_time_s_surrogate",
+            "red_light_person", "red_light_surrogate"]
+    lines += ["", "## Per driver and offset (means over seeds)", "",
+              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, r in per[cols].iterrows():
+        cells = [f"{int(r.driver)}", f"{r.offset:+.2f}"] + [_fmt(x) for x in r.iloc[2:]]
         lines.append("| " + " | ".join(cells) + " |")
     path.write_text("\n".join(lines) + "\n")
 
 
-def plot_j(table: pd.DataFrame, path: Path) -> None:
+def plot_effects(table: pd.DataFrame, path: Path) -> None:
     """Left: J of surrogate against person per driver and offset; right: the effect of the
     advice, ``J(a) - J(0)``, of the surrogate against the person's."""
-    per = summary_table(table)
+    per = per_driver_offset(table)
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.5, 4.8))
     offsets = sorted(per.offset.unique())
     for j, a in enumerate(offsets):
         sub = per[per.offset == a]
-        style = dict(marker="v o ^ s D".split()[j % 5], color=f"C{j}", label=f"offset {a:+.2f}")
-        ax.scatter(sub.J_human, sub.J_koopman, **style)
+        style = dict(marker="v<o>^sD"[j % 7], color=f"C{j}", label=f"offset {a:+.2f}")
+        ax.scatter(sub.J_person, sub.J_surrogate, **style)
         if a != 0.0:
-            bx.scatter(sub.dJ_human, sub.dJ_koopman, **style)
-    lo = min(per.J_human.min(), per.J_koopman.min())
-    hi = max(per.J_human.max(), per.J_koopman.max())
+            bx.scatter(sub.dJ_person, sub.dJ_surrogate, **style)
+    lo = min(per.J_person.min(), per.J_surrogate.min())
+    hi = max(per.J_person.max(), per.J_surrogate.max())
     ax.plot([lo, hi], [lo, hi], "k--", lw=0.8, label="equal")
     ax.set_xlabel("J, synthetic person (human:<id>)")
     ax.set_ylabel("J, Koopman surrogate (koopman:<id>)")
     ax.set_title("Same advice, same seeds: trip cost", fontsize=10)
     ax.legend(fontsize=8)
+    moved = per[per.offset != 0.0]
+    lo = min(moved.dJ_person.min(), moved.dJ_surrogate.min())
+    hi = max(moved.dJ_person.max(), moved.dJ_surrogate.max())
+    bx.plot([lo, hi], [lo, hi], "k--", lw=0.8)
     bx.axhline(0.0, color="0.6", lw=0.8)
     bx.axvline(0.0, color="0.6", lw=0.8)
     bx.set_xlabel("J(a) - J(0), person")
@@ -140,18 +197,18 @@ def plot_j(table: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_speed(traces: dict, driver: int, path: Path) -> None:
-    offsets = sorted({a for _, a in traces})
-    fig, axes = plt.subplots(len(offsets), 1, figsize=(9, 2.4 * len(offsets)), sharex=True,
+def plot_speed(traces: dict, driver: int, seed: int, path: Path) -> None:
+    keys = sorted(k for k in traces if k[0] == driver and k[2] == seed)
+    fig, axes = plt.subplots(len(keys), 1, figsize=(9, 2.2 * len(keys)), sharex=True,
                              squeeze=False)
-    for ax, a in zip(axes[:, 0], offsets, strict=True):
-        for seat, style in (("human", "-"), ("koopman", "--")):
-            tr = traces[(seat, a)]
-            ax.plot(tr["s_m"], tr["v_mps"] / MPS_PER_MPH, style, lw=1.0, label=f"{seat}:{driver}")
-        ax.plot(tr["s_m"], tr["v_adv_mps"] / MPS_PER_MPH, color="0.6", lw=0.8,
-                label="advisory (koopman run)")
+    for ax, key in zip(axes[:, 0], keys, strict=True):
+        sur, per = traces[key]
+        ax.plot(per["s_m"], per["v_mps"] / MPS_PER_MPH, "-", lw=1.0, label=f"human:{driver}")
+        ax.plot(sur["s_m"], sur["v_mps"] / MPS_PER_MPH, "--", lw=1.0, label=f"koopman:{driver}")
+        ax.plot(per["s_m"][1:], per["v_adv_mps"] / MPS_PER_MPH, color="0.6", lw=0.8,
+                label="advice shown to the person")
         ax.set_ylabel("speed [mph]")
-        ax.set_title(f"offset {a:+.2f}", fontsize=9)
+        ax.set_title(f"offset {key[1]:+.2f}, seed {seed}", fontsize=9)
         ax.legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("position [m]")
     fig.tight_layout()
@@ -159,25 +216,36 @@ def plot_speed(traces: dict, driver: int, path: Path) -> None:
     plt.close(fig)
 
 
-def main(argv=None) -> pd.DataFrame:
+def main(argv=None) -> dict:
     from tqdm.auto import tqdm
 
     st = parse_args(argv)
     ids = parse_ids(st.drivers)
-    offsets = sorted({0.0, *(float(x) for x in st.offsets.split(","))})
-    seeds = [int(x) for x in st.seeds.split(",")]
+    offsets = parse_floats(st.offsets, "offsets")
+    seeds = [int(x) for x in parse_floats(st.seeds, "seeds")]
+    if any(not -1.0 <= a <= 1.0 for a in offsets):
+        raise SystemExit(f"--offsets must lie in [-1, 1], got {offsets}")
     out = Path(st.out)
     out.mkdir(parents=True, exist_ok=True)
-    record = 18 if 18 in ids else ids[0]
-    with tqdm(total=len(ids) * len(offsets) * len(seeds), desc="seat pairs") as bar:
-        table, traces = compare_seats(ids, offsets, seeds, record_driver=record,
-                                      progress=bar.update)
+    print(f"held-out episode seeds: {seeds}; offsets {offsets} and 0; drivers {st.drivers}")
+    with tqdm(total=len(ids) + 1, desc="seats (people, then surrogates)") as bar:
+        table, traces = compare_seats(ids, offsets, seeds, progress=bar.update)
+    runaway = runaway_check(ids, parse_floats(st.runaway_offsets, "runaway-offsets"),
+                            [int(x) for x in parse_floats(st.runaway_seeds, "runaway-seeds")])
+    acc = acceptance(table)
     table.to_csv(out / "fidelity.csv", index=False)
-    write_markdown(table, out / "fidelity.md", st)
-    plot_j(table, out / "J_koopman_vs_human.png")
-    plot_speed(traces, record, out / f"speed_driver{record}.png")
-    print((out / "fidelity.md").read_text())
-    return table
+    runaway.to_csv(out / "runaway.csv", index=False)
+    acc["runaway_ok"] = bool(runaway.ok.all())
+    acc["passed"] = acc["passed"] and acc["runaway_ok"]
+    acc["seeds"] = seeds
+    (out / "fidelity.json").write_text(json.dumps(acc, indent=2) + "\n")
+    write_markdown(table, runaway, acc, out / "fidelity.md", st)
+    plot_effects(table, out / "effect_surrogate_vs_person.png")
+    record = 18 if 18 in ids else ids[0]
+    plot_speed(traces, record, seeds[0], out / f"speed_driver{record}.png")
+    text = (out / "fidelity.md").read_text()
+    print(text[: text.index("## Per driver and offset")])
+    return acc
 
 
 if __name__ == "__main__":

@@ -102,12 +102,15 @@ def write_markdown(table: pd.DataFrame, path: Path, args, dp_ref: dict) -> None:
               "* `compliance_rmse_mph`: RMS of speed at the end of each period minus the "
               "advisory shown during it (stops at red lights count).",
               "* `ppo`: the seated study driver's personalised policy where one is shipped "
-              "(`agents/policies/ppo_driver<id>.zip`: driver 18), else the population policy "
+              "(`agents/policies/ppo_driver<id>.zip`: drivers 17, 18), else the population policy "
               "(trained on drivers 1..16); `ppo_pop`: always the population policy. `mpc`: "
               "the driver-aware MPC advisor with the online Koopman-RLS model; `mpc_offline`: "
               "with the offline population model.",
               "* `speeding_m`: integral of (v - limit - 0.5 m/s)+ dt [m]; `violations` = "
-              "red_light + stop_sign."]
+              "red_light + stop_sign.",
+              "* Three episodes are few: one trip's red-light luck moves J by tens. The "
+              "transfer from surrogate to person is measured on 20 held-out seeds in "
+              "`results/transfer/transfer.md` (`scripts/transfer.py`)."]
     path.write_text("\n".join(lines) + "\n")
 
 

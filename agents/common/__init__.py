@@ -56,6 +56,21 @@ from koopenv.vehicle import PACIFICA_HYBRID, grade_force_n, road_load_force_n
 from koopenv.vehicle.params import KWH_PER_GALLON_EQUIVALENT, LITRES_PER_US_GALLON
 
 ENV_ID = "koopenv/SpeedAdvisory-v0"
+
+ADVICE_CHANGE_COST = 0.15
+"""What a learned or planning advisor pays per m/s by which it changes the shown advice
+[cost units per m/s]; not part of the trip's J. Why: the surrogates are identified on advice
+held 8-20 s (``docs/identification_protocol.md``) and have never seen advice that changes
+every period. Left free, MPC and PPO advisors found that jittering the display by 2-3 m/s
+every second damped the surrogate's own slow speed oscillation and saved it fuel, while the
+person it stood for tracked every jump and spent more (``scripts/personalise.py`` on
+human:17: DP 636, MPC 720, PPO 682 on the same held-out seeds). Measured on the shipped
+recipe (PPO for koopman:<id>, DP advice vs the policy, seeds 1000-1009, J gain on the
+surrogate / on the person): at 0.05, driver 17 20.9 / -5.7 and driver 18 29.7 / 11.8; at
+0.15, driver 17 17.5 / 21.8 and driver 18 32.9 / 12.2. A jitter of 2 m/s every period then
+costs about 200 per trip; following the protocol's kind of advice (a few dozen changes of a
+few m/s) about 10. An advisory display that changes every second is also one no driver
+would accept."""
 """The environment every rollout runs."""
 
 LAUNCH_SPEED_MPS = 2.0
@@ -81,6 +96,43 @@ def driver_id(spec: str) -> int | None:
     """Study driver id of a seat specification (None for population, IDM, objects)."""
     tail = str(spec).rpartition(":")[2]
     return int(tail) if tail.isdigit() else None
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of a settings dataclass (for ``--help``), by field name."""
+    import ast
+    import inspect
+    import textwrap
+
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:], strict=False):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)):
+            docs[node.target.id] = " ".join(str(nxt.value.value).split())
+    return docs
+
+
+def driver_from_spec(spec: str) -> Any:
+    """What a script's ``--driver``/``--person`` names, for ``driver=`` of the env: a seat
+    specification (``koopman:<id>``, ``human:<id>``, ``idm``, a ``.npz`` model file) as is,
+    ``package.module:Class`` imported and built without arguments (a driver object with the
+    batched driver interface, ``docs/driver_interface.md``).
+
+    :raises ValueError: naming what could not be imported
+    """
+    import importlib
+
+    text = str(spec).strip()
+    if text.endswith(".npz") or text == "idm" or text.split(":")[0] in ("koopman", "human"):
+        return text
+    module, _, name = text.partition(":")
+    try:
+        return getattr(importlib.import_module(module), name)()
+    except (ImportError, AttributeError, ValueError) as err:
+        raise ValueError(f"driver {spec!r}: not a seat specification and cannot be imported "
+                         f"as package.module:Class ({err})") from None
 
 
 def make_env(advisor: Any, driver: Any, **config: Any) -> gym.Env:

@@ -18,6 +18,10 @@ from typing import Any
 
 from agents.common import driver_id
 
+ADVISOR_META = "advisor.json"
+"""Name of the description written beside a personalised advisor (``scripts/personalise.py``):
+its ``action_mode``, the model it was trained against, the settings."""
+
 ADVISOR_NAMES = ("dp", "speed_limit", "mpc", "mpc_offline", "ppo", "ppo_pop")
 """Names :func:`make_advisor` knows."""
 
@@ -64,3 +68,37 @@ def make_advisor(name: str, spec: str, *, policy: str | Path | None = None,
     if name == "ppo_pop":
         return PolicyAdvisor(pop, name="ppo_pop")
     raise ValueError(f"unknown advisor {name!r}; valid: {', '.join(ADVISOR_NAMES)}")
+
+
+def load_advisor(path: str | Path) -> Any:
+    """A trained advisor from ``scripts/personalise.py``'s folder or any SB3 zip.
+
+    The returned object has SB3's ``predict`` (deterministic by default) and the
+    ``action_mode`` it was trained in, ready for
+    ``gym.make("koopenv/SpeedAdvisory-v0", driver=..., action_mode=advisor.action_mode)``.
+
+    :param path: a folder holding ``advisor.zip`` (and :data:`ADVISOR_META`), or an SB3 zip
+        (its action mode read from a ``.json`` of the same name beside it, else ``"offset"``)
+    :raises FileNotFoundError: nothing loadable at ``path``
+    :raises ValueError: the description names an unknown action mode
+    """
+    import json
+
+    from agents.training import PolicyAdvisor
+
+    path = Path(path)
+    if path.is_dir():
+        zip_path, meta_path = path / "advisor.zip", path / ADVISOR_META
+    else:
+        zip_path, meta_path = path, path.with_suffix(".json")
+    if not zip_path.is_file():
+        raise FileNotFoundError(f"load_advisor: no advisor at {path} (expected a folder with "
+                                "advisor.zip, as scripts/personalise.py writes, or an SB3 zip)")
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    mode = meta.get("action_mode", "offset")
+    if mode not in ("offset", "absolute"):
+        raise ValueError(f"{meta_path}: action_mode {mode!r} is not 'offset' or 'absolute'")
+    advisor = PolicyAdvisor(zip_path, name=meta.get("name", zip_path.stem))
+    advisor.action_mode = mode
+    advisor.meta = meta
+    return advisor

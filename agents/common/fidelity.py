@@ -1,42 +1,73 @@
-r"""Closed-loop fidelity of the Koopman surrogate: ``koopman:<id>`` against ``human:<id>``.
+r"""Closed-loop counterfactual fidelity of a surrogate: does it answer *changed* advice like its
+person?
 
 A policy trained against the surrogate of study driver ``<id>`` transfers to the person only
-as far as the two respond alike to the *same advice in the loop*, not only to the DP profile
-they were fitted on. :func:`compare_seats` runs both seats under the same constant-offset
-advisors (offset ``a`` shows ``v_dp + a * offset_range_mps``; ``a = 0`` is the DP advisor) and
-the same episode seeds (hence signal phases), and reports per driver and offset
+as far as the two respond alike to the *same advice in the loop*, not only to the DP profile.
+:func:`compare_seats` drives both seats under the same constant-offset advisors (offset ``a``
+shows ``v_dp + a * offset_range_mps``; ``a = 0`` is the DP advisor) and the same episode seeds
+(hence signal phases), every (driver, offset, seed) a row of one vector env per seat, and
+reports per row
 
-* ``J``, trip time and equivalent fuel of each seat, and their differences;
+* ``J``, trip time, equivalent fuel, red-light and stop-sign violations of each seat;
+* ``dJ_surrogate``, ``dJ_person`` -- the effect of the advice, ``J(a) - J(0)``: an advisor
+  learns from the surrogate's ``dJ``; ``same_sign`` says whether the person's goes the same way;
+* ``over_limit_surrogate_mps`` -- the surrogate's largest speed above the speed limit (the
+  runaway check: it must stay below :data:`RUNAWAY_MARGIN_MPS`; the limit, not the cap at
+  turns, so that taking a turn too fast counts as a fidelity error, not as a runaway), and
+  whether it finished;
 * ``speed_rmse_mph`` -- RMS difference of the two speed traces *along the route*
-  (:func:`speed_rmse_along_route`: on a common distance grid, so a red-light wait that one
-  car meets and the other misses counts where it happens, not as a time shift of the rest);
-* ``dJ_koopman``, ``dJ_human`` -- the effect of the advice: ``J(a) - J(0)`` of each seat.
-  An advisor learns from the surrogate's ``dJ``; ``same_sign`` says whether the person's goes
-  the same way.
+  (:func:`speed_rmse_along_route`).
+
+:func:`acceptance` condenses the table into the figures the surrogate is judged by
+(:data:`ACCEPTANCE`): the sign agreement where the person's effect is at least
+:data:`MIN_EFFECT` , the correlation of the effects, the DP-advice cost ratio, runaways.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from agents.baselines import ConstantActionAdvisor
-from agents.common import MPS_PER_MPH, make_env, run_episode
+from agents.common import MPS_PER_MPH
 
 GRID_STEP_M = 5.0
 """Distance step of the grid on which two speed traces are compared [m]."""
+
+RUNAWAY_MARGIN_MPS = 15.0 * MPS_PER_MPH
+"""A seated model must stay within the speed limit plus this [m/s] (15 mph) under any constant
+offset."""
+
+MIN_EFFECT = 5.0
+"""Smallest ``|J(a) - J(0)|`` of the person that counts for the sign agreement [-]: below it
+the seeds' signal luck decides the sign."""
+
+
+@dataclass(frozen=True)
+class Acceptance:
+    """What a faithful surrogate population must reach."""
+
+    same_sign: float = 0.85
+    """Share of cases with ``|dJ_person| >= MIN_EFFECT`` where the signs agree, at least."""
+    correlation: float = 0.8
+    """Pearson correlation of ``dJ_surrogate`` with ``dJ_person``, at least."""
+    dp_ratio: float = 0.03
+    """Median over drivers of ``|J_surrogate / J_person - 1|`` under DP advice, at most."""
+
+
+ACCEPTANCE = Acceptance()
+"""The figures of the fidelity acceptance (see the README's fidelity row)."""
 
 
 def speed_rmse_along_route(a: dict[str, np.ndarray], b: dict[str, np.ndarray],
                            step_m: float = GRID_STEP_M) -> float:
     """RMS difference [m/s] of two recorded traces' speeds along the distance both covered.
 
-    Each trace (``s_m``, ``v_mps`` of :func:`agents.common.run_episode`) is read at the
-    first time it reaches each grid point (positions never decrease; at rest the car's
-    first arrival counts).
+    Each trace (``s_m``, ``v_mps``) is read at the first time it reaches each grid point
+    (positions never decrease; at rest the car's first arrival counts).
 
     :param a: trace with ``s_m`` and ``v_mps``
     :param b: trace with ``s_m`` and ``v_mps``
@@ -58,55 +89,229 @@ def _speed_on_grid(trace: dict[str, np.ndarray], grid: np.ndarray) -> np.ndarray
     return np.interp(grid, s[first], np.asarray(trace["v_mps"], dtype=float)[first])
 
 
+def rollout_rows(driver: Any, actions: Sequence[float] | None, seeds: Sequence[int], *,
+                 advisor: Any = None, action_mode: str = "offset", **config: Any
+                 ) -> tuple[pd.DataFrame, list[dict]]:
+    """One episode per row, all in one vector env of seat ``driver``: a constant action per
+    row, or an advisor's actions for every row.
+
+    :param driver: any ``driver=`` of the env (a seat string, a model, a driver object)
+    :param actions: constant action of each row, in [-1, 1] (None with ``advisor``)
+    :param seeds: episode seed of each row
+    :param advisor: an object with SB3's ``predict`` (and ``action_mode``; bound with ``bind``
+        if it has one) that acts in every row instead of ``actions``
+    :param action_mode: the env's action mode (the advisor's, if given)
+    :param config: further env configuration
+    :return: one row of metrics per episode (``J``, ``trip_time_s``, ``eq_fuel_g``,
+        ``finished``, ``red_light``, ``stop_sign``, ``over_limit_mps``) and each episode's
+        trace (``s_m``, ``v_mps`` at the decision instants, ``v_adv_mps``)
+    """
+    from koopenv.envs.vector import SpeedAdvisoryVectorEnv
+
+    if advisor is None and (actions is None or len(actions) != len(seeds)) or not len(seeds):
+        raise ValueError(f"rollout_rows: {0 if actions is None else len(actions)} actions for "
+                         f"{len(seeds)} seeds")
+    n = len(seeds)
+    if advisor is not None:
+        action_mode = getattr(advisor, "action_mode", action_mode)
+        if getattr(advisor, "online_model", False):
+            config = {**config, "online_model": True}
+    env = SpeedAdvisoryVectorEnv(num_envs=n, driver=driver, action_mode=action_mode, **config)
+    try:
+        fleet = env.fleet
+        if hasattr(advisor, "bind"):
+            advisor.bind(env)
+        obs, _ = env.reset(seed=[int(s) for s in seeds])
+        act = None if advisor is None else np.zeros((n, 1), dtype=np.float32)
+        if act is None:
+            act = np.asarray(actions, dtype=np.float32)[:, None]
+        done = np.zeros(n, dtype=bool)
+        out = {k: np.zeros(n) for k in ("J", "trip_time_s", "eq_fuel_g", "red_light",
+                                         "stop_sign")}
+        finished = np.zeros(n, dtype=bool)
+        over = np.full(n, -np.inf)
+        traces = [{"s_m": [0.0], "v_mps": [0.0], "v_adv_mps": []} for _ in range(n)]
+        while not done.all():
+            s_before = fleet.s.copy()
+            if advisor is not None:
+                act = np.asarray(advisor.predict(obs, deterministic=True)[0],
+                                 dtype=np.float32).reshape(n, 1)
+            obs, _, term, trunc, _ = env.step(act)
+            vs = fleet.last_period[0]
+            limit = np.maximum(np.asarray(fleet.route.speed_limit_at(s_before), dtype=float),
+                               np.asarray(fleet.route.speed_limit_at(fleet.s), dtype=float))
+            over = np.where(done, over, np.maximum(over, vs.max(axis=1) - limit))
+            for i in np.flatnonzero(~done):
+                traces[i]["s_m"].append(float(fleet.s[i]))
+                traces[i]["v_mps"].append(float(fleet.v[i]))
+                traces[i]["v_adv_mps"].append(float(fleet.v_adv[i]))
+            end = ~done & (term | trunc)
+            for key, arr in (("J", fleet.cost), ("trip_time_s", fleet.t),
+                             ("eq_fuel_g", fleet.eqf_g), ("red_light", fleet.n_red),
+                             ("stop_sign", fleet.n_stop)):
+                out[key] = np.where(end, arr, out[key])
+            finished = np.where(end, term, finished)
+            done |= term | trunc
+    finally:
+        env.close()
+    table = pd.DataFrame({"action": np.asarray(actions if advisor is None else [np.nan] * n,
+                                               dtype=float),
+                          "seed": np.asarray(seeds, dtype=int), **out,
+                          "finished": finished, "over_limit_mps": over})
+    return table, [{k: np.asarray(v) for k, v in tr.items()} for tr in traces]
+
+
 def compare_seats(driver_ids: Sequence[int], offsets: Sequence[float], seeds: Sequence[int],
-                  *, record_driver: int | None = None, progress: Any = None,
+                  *, surrogate: Callable[[int], Any] | None = None,
+                  person: Callable[[list[int]], Any] | None = None,
+                  progress: Callable[[int], Any] | None = None,
                   **config: Any) -> tuple[pd.DataFrame, dict]:
-    """Both seats of every driver under every constant offset and seed (see module doc).
+    """Surrogate and person of every driver under every constant offset and seed.
 
     :param driver_ids: study driver ids
     :param offsets: actions in [-1, 1] of the constant-offset advisors; 0 is added if absent
         (the reference of ``dJ``)
     :param seeds: episode seeds
-    :param record_driver: keep this driver's traces of the first seed
-    :param progress: optional callable taking the number of finished pairs (e.g. a tqdm
-        bar's ``update``)
+    :param surrogate: driver id -> the surrogate's ``driver=`` (default ``koopman:<id>``)
+    :param person: list of driver ids (one per row) -> the people's ``driver=`` for one
+        vector env (default the study's :class:`~koopenv.drivers.human.HumanDriver` s, the
+        seat ``human:<id>`` of each row)
+    :param progress: called with the number of seats finished (1 + number of drivers)
     :param config: further env configuration
-    :return: one row per driver, offset and seed; the traces ``{(seat, offset): trace}`` of
-        ``record_driver``
+    :return: one row per driver, offset and seed; every row's two traces
+        ``{(driver, offset, seed): (surrogate trace, person trace)}``
     """
     offsets = sorted({0.0, *map(float, offsets)})
-    rows, traces = [], {}
+    grid = [(i, a, int(s)) for i in driver_ids for a in offsets for s in seeds]
+    surrogate = surrogate or (lambda i: f"koopman:{i}")
+    person = person or _study_people(config.get("study_seed", 0))
+    people, person_traces = rollout_rows(person([i for i, _, _ in grid]),
+                                         [a for _, a, _ in grid], [s for *_, s in grid], **config)
+    if progress is not None:
+        progress(1)
+    parts, traces = [], {}
     for i in driver_ids:
-        for a in offsets:
-            advisor = ConstantActionAdvisor(a, "offset")
-            envs = {seat: make_env(advisor, f"{seat}:{i}", **config)
-                    for seat in ("koopman", "human")}
-            for seed in seeds:
-                eps = {seat: run_episode(advisor, env, seed, record=True)
-                       for seat, env in envs.items()}
-                if i == record_driver and seed == seeds[0]:
-                    traces.update({(seat, a): ep.trace for seat, ep in eps.items()})
-                k, h = eps["koopman"].metrics, eps["human"].metrics
-                rows.append({
-                    "driver": i, "offset": a, "seed": seed,
-                    "J_koopman": k["J"], "J_human": h["J"],
-                    "trip_time_koopman_s": k["trip_time_s"],
-                    "trip_time_human_s": h["trip_time_s"],
-                    "eq_fuel_koopman_g": k["eq_fuel_g"], "eq_fuel_human_g": h["eq_fuel_g"],
-                    "finished_koopman": k["finished"], "finished_human": h["finished"],
-                    "speed_rmse_mph": speed_rmse_along_route(
-                        eps["koopman"].trace, eps["human"].trace) / MPS_PER_MPH,
-                })
-                if progress is not None:
-                    progress(1)
-            for env in envs.values():
-                env.close()
-    table = pd.DataFrame(rows)
-    table["J_diff"] = table["J_koopman"] - table["J_human"]
+        rows = [j for j, (d, _, _) in enumerate(grid) if d == i]
+        sub, sur_traces = rollout_rows(surrogate(i), [grid[j][1] for j in rows],
+                                       [grid[j][2] for j in rows], **config)
+        ppl = people.iloc[rows].reset_index(drop=True)
+        part = pd.DataFrame({"driver": i, "offset": sub.action, "seed": sub.seed})
+        for col in ("J", "trip_time_s", "eq_fuel_g", "red_light", "stop_sign", "finished"):
+            part[f"{col}_surrogate"] = sub[col]
+            part[f"{col}_person"] = ppl[col]
+        part["over_limit_surrogate_mps"] = sub.over_limit_mps
+        part["speed_rmse_mph"] = [
+            speed_rmse_along_route(sur_traces[k], person_traces[j]) / MPS_PER_MPH
+            for k, j in enumerate(rows)]
+        for k, j in enumerate(rows):
+            traces[grid[j]] = (sur_traces[k], person_traces[j])
+        parts.append(part)
+        if progress is not None:
+            progress(1)
+    table = pd.concat(parts, ignore_index=True)
+    return add_effects(table), traces
+
+
+def _study_people(study_seed: int) -> Callable[[list[int]], Any]:
+    def people(ids: list[int]) -> Any:
+        from koopenv.drivers.human import HumanDriver
+        from koopenv.envs import models
+
+        return HumanDriver([models.human_params(i, seed=study_seed) for i in ids])
+    return people
+
+
+def add_effects(table: pd.DataFrame) -> pd.DataFrame:
+    """Add ``J_diff``, the effects ``dJ_surrogate``/``dJ_person`` (against offset 0 of the same
+    driver and seed) and ``same_sign`` to a table of paired rollouts (in place; returned)."""
+    table["J_diff"] = table["J_surrogate"] - table["J_person"]
     ref = table[table.offset == 0.0].set_index(["driver", "seed"])
     key = pd.MultiIndex.from_frame(table[["driver", "seed"]])
-    table["dJ_koopman"] = table["J_koopman"].to_numpy() - ref["J_koopman"].loc[key].to_numpy()
-    table["dJ_human"] = table["J_human"].to_numpy() - ref["J_human"].loc[key].to_numpy()
-    table["same_sign"] = np.where(table.offset == 0.0, np.nan,
-                                  (np.sign(table.dJ_koopman) == np.sign(table.dJ_human)) * 1.0)
-    return table, traces
+    for who in ("surrogate", "person"):
+        table[f"dJ_{who}"] = table[f"J_{who}"].to_numpy() - ref[f"J_{who}"].loc[key].to_numpy()
+    table["same_sign"] = np.where(
+        table.offset == 0.0, np.nan,
+        (np.sign(table.dJ_surrogate) == np.sign(table.dJ_person)) * 1.0)
+    return table
+
+
+def per_driver_offset(table: pd.DataFrame) -> pd.DataFrame:
+    """Means over seeds, one row per driver and offset (the maxima for the runaway check)."""
+    cols = [c for c in table.columns if c not in ("driver", "offset", "seed")]
+    agg = {c: "mean" for c in cols}
+    agg["over_limit_surrogate_mps"] = "max"
+    agg["finished_surrogate"] = "min"
+    return table.groupby(["driver", "offset"], as_index=False).agg(agg)
+
+
+def acceptance(table: pd.DataFrame, criteria: Acceptance = ACCEPTANCE) -> dict[str, Any]:
+    """The fidelity figures of a :func:`compare_seats` table, on the means over seeds.
+
+    :return: ``same_sign`` (share), ``n_cases`` (cases with ``|dJ_person| >= MIN_EFFECT``),
+        ``correlation``, ``dp_ratio_median`` and ``dp_ratio_max``, ``max_over_limit_mps``,
+        ``all_finished``, ``passed`` (all criteria met), ``per_driver`` (each driver's
+        sign share, correlation and DP ratio: its fidelity score)
+    """
+    per = per_driver_offset(table)
+    moved = per[per.offset != 0.0]
+    big = moved[moved.dJ_person.abs() >= MIN_EFFECT]
+    dp = per[per.offset == 0.0].set_index("driver")
+    ratio = (dp.J_surrogate / dp.J_person - 1.0).abs()
+    out = {
+        "same_sign": float(np.mean(np.sign(big.dJ_surrogate) == np.sign(big.dJ_person)))
+        if len(big) else float("nan"),
+        "n_cases": int(len(big)),
+        "correlation": _corr(moved.dJ_surrogate, moved.dJ_person),
+        "dp_ratio_median": float(ratio.median()),
+        "dp_ratio_max": float(ratio.max()),
+        "max_over_limit_mps": float(table.over_limit_surrogate_mps.max()),
+        "all_finished": bool(table.finished_surrogate.all()),
+    }
+    out["passed"] = bool(out["same_sign"] >= criteria.same_sign
+                         and out["correlation"] >= criteria.correlation
+                         and out["dp_ratio_median"] <= criteria.dp_ratio
+                         and out["max_over_limit_mps"] <= RUNAWAY_MARGIN_MPS
+                         and out["all_finished"])
+    out["per_driver"] = {int(i): driver_score(g, float(ratio.loc[i]))
+                         for i, g in moved.groupby("driver")}
+    return out
+
+
+def driver_score(moved: pd.DataFrame, dp_ratio: float) -> dict[str, float]:
+    """One driver's fidelity score from its rows with moved advice (means over seeds)."""
+    big = moved[moved.dJ_person.abs() >= MIN_EFFECT]
+    return {"same_sign": float(np.mean(np.sign(big.dJ_surrogate) == np.sign(big.dJ_person)))
+            if len(big) else float("nan"),
+            "correlation": _corr(moved.dJ_surrogate, moved.dJ_person),
+            "dp_ratio": dp_ratio,
+            "mean_abs_effect_error": float(np.mean(np.abs(moved.dJ_surrogate
+                                                          - moved.dJ_person)))}
+
+
+def _corr(a: pd.Series, b: pd.Series) -> float:
+    if len(a) < 3 or np.std(a) == 0 or np.std(b) == 0:
+        return float("nan")
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def runaway_check(driver_ids: Sequence[int], offsets: Sequence[float], seeds: Sequence[int], *,
+                  surrogate: Callable[[int], Any] | None = None, **config: Any
+                  ) -> pd.DataFrame:
+    """The surrogates alone under constant offsets spanning the action range: does any run
+    away (speed above the limit by more than :data:`RUNAWAY_MARGIN_MPS`) or not finish?
+
+    :return: one row per driver: ``max_over_limit_mps``, ``worst_offset``, ``all_finished``,
+        ``ok``
+    """
+    surrogate = surrogate or (lambda i: f"koopman:{i}")
+    grid = [(a, int(s)) for a in offsets for s in seeds]
+    rows = []
+    for i in driver_ids:
+        tab, _ = rollout_rows(surrogate(i), [a for a, _ in grid], [s for _, s in grid], **config)
+        worst = int(np.argmax(tab.over_limit_mps.to_numpy()))
+        rows.append({"driver": i, "max_over_limit_mps": float(tab.over_limit_mps.max()),
+                     "worst_offset": float(tab.action.iloc[worst]),
+                     "all_finished": bool(tab.finished.all())})
+    out = pd.DataFrame(rows)
+    out["ok"] = (out.max_over_limit_mps <= RUNAWAY_MARGIN_MPS) & out.all_finished
+    return out

@@ -28,7 +28,13 @@ import numpy as np
 import pandas as pd
 
 from koopenv.data.study import signal_stop_mask
-from koopenv.drivers.koopman import KoopmanDriverModel, KoopmanFitWarning
+from koopenv.drivers.advice_map import PARAM_BOUNDS, AdviceMap, perceived_cap, take_advice
+from koopenv.drivers.koopman import (
+    KoopmanDriverModel,
+    KoopmanFitWarning,
+    preview_input,
+    rollout_scaled,
+)
 from koopenv.route import Route
 
 MIN_SEGMENT_S = 5.0
@@ -51,54 +57,104 @@ def log_arrays(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
 
 
 def advisory_segments(df: pd.DataFrame, route: Route | None, *, exclude_signal_stops: bool = True,
-                      min_segment_s: float = MIN_SEGMENT_S, dt_s: float = 0.025) -> Trajectories:
+                      keep_departures: bool = False, min_segment_s: float = MIN_SEGMENT_S,
+                      dt_s: float = 0.025) -> Trajectories:
     """The pieces of one log in which the driver responds to the advisory.
 
     :param df: a log in the schema of :mod:`koopenv.data.schema`
     :param route: the route it was driven on (needed to find the signal stops)
     :param exclude_signal_stops: cut out the stretches where a red light held the driver
+    :param keep_departures: keep the pull-away from a red light (braking and waiting are
+        still cut; :func:`koopenv.data.signal_stop_mask`)
     :param min_segment_s: drop pieces shorter than this [s]
     :param dt_s: sample time [s]
     """
     x, u = log_arrays(df)
+    pieces = _advisory_pieces(df, route, exclude_signal_stops, keep_departures, min_segment_s,
+                              dt_s)
+    return [x[a:b] for a, b in pieces], [u[a:b] for a, b in pieces]
+
+
+def segment_roads(df: pd.DataFrame, route: Route, *, exclude_signal_stops: bool = True,
+                  keep_departures: bool = False, min_segment_s: float = MIN_SEGMENT_S,
+                  dt_s: float = 0.025) -> list[np.ndarray]:
+    """The road along the pieces of :func:`advisory_segments` (same arguments, same pieces):
+    ``(T_i, 2)`` columns perceived cap [m/s]
+    (:func:`koopenv.drivers.advice_map.perceived_cap`) and grade [-]."""
+    cap = perceived_cap(route, df["s_m"].to_numpy(dtype=float), df["v_mps"].to_numpy(dtype=float))
+    road = np.column_stack([cap, df["grade"].to_numpy(dtype=float)])
+    pieces = _advisory_pieces(df, route, exclude_signal_stops, keep_departures, min_segment_s,
+                              dt_s)
+    return [road[a:b] for a, b in pieces]
+
+
+def _advisory_pieces(df: pd.DataFrame, route: Route | None, exclude_signal_stops: bool,
+                     keep_departures: bool, min_segment_s: float, dt_s: float
+                     ) -> list[tuple[int, int]]:
     if not exclude_signal_stops:
-        return [x], [u]
+        return [(0, len(df))]
     if route is None:
         raise ValueError("excluding signal stops needs the route the log was driven on")
-    keep = ~signal_stop_mask(df, route)
+    keep = ~signal_stop_mask(df, route, keep_departures=keep_departures)
     edges = np.flatnonzero(np.diff(np.r_[False, keep, False]))
     min_len = max(2, int(round(min_segment_s / dt_s)))
-    pieces = [(a, b) for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a >= min_len]
-    return [x[a:b] for a, b in pieces], [u[a:b] for a, b in pieces]
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)
+            if b - a >= min_len]
 
 
 def study_trajectories(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int], *,
                        route: Route | None = None, exclude_signal_stops: bool = True,
-                       include_protocol: bool = True) -> Trajectories:
+                       keep_departures: bool = False, include_protocol: bool = True
+                       ) -> Trajectories:
     """All advisory-response pieces of the given drivers' trips, in driver order.
 
     :param study: a :class:`koopenv.data.Study` (or any mapping id -> log)
     :param driver_ids: the drivers to take
     :param route: the route; default the study's own ``route`` attribute
     :param exclude_signal_stops: see :func:`advisory_segments`
+    :param keep_departures: see :func:`advisory_segments`
     :param include_protocol: also take each driver's identification trips
         (:attr:`koopenv.data.Study.protocol`, if the study has them) after their own
     """
     route = route if route is not None else getattr(study, "route", None)
-    ident = getattr(study, "protocol", None) if include_protocol else None
     xs: list[np.ndarray] = []
     us: list[np.ndarray] = []
+    for df in _study_logs(study, driver_ids, include_protocol):
+        x, u = advisory_segments(df, route, exclude_signal_stops=exclude_signal_stops,
+                                 keep_departures=keep_departures)
+        xs += x
+        us += u
+    return xs, us
+
+
+def study_roads(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int], *,
+                route: Route | None = None, exclude_signal_stops: bool = True,
+                keep_departures: bool = False, include_protocol: bool = True
+                ) -> list[np.ndarray]:
+    """The road (:func:`segment_roads`) along the pieces of :func:`study_trajectories` (same
+    arguments)."""
+    route = route if route is not None else getattr(study, "route", None)
+    if route is None:
+        raise ValueError("the perceived cap needs the route the logs were driven on")
+    roads: list[np.ndarray] = []
+    for df in _study_logs(study, driver_ids, include_protocol):
+        roads += segment_roads(df, route, exclude_signal_stops=exclude_signal_stops,
+                               keep_departures=keep_departures)
+    return roads
+
+
+def _study_logs(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int],
+                include_protocol: bool) -> list[pd.DataFrame]:
+    ident = getattr(study, "protocol", None) if include_protocol else None
+    logs = []
     for i in driver_ids:
         keys = trip_keys(study, i)
-        extra = [] if ident is None else [ident[k] for k in trip_keys(ident, i)]
         if not keys:
             raise ValueError(f"driver {i} is not in the study (drivers: "
                              f"{getattr(study, 'driver_ids', sorted(study))})")
-        for df in [study[key] for key in keys] + extra:
-            x, u = advisory_segments(df, route, exclude_signal_stops=exclude_signal_stops)
-            xs += x
-            us += u
-    return xs, us
+        logs += [study[key] for key in keys]
+        logs += [] if ident is None else [ident[k] for k in trip_keys(ident, i)]
+    return logs
 
 
 def trip_keys(study: Mapping[int, pd.DataFrame], driver_id: int) -> list[int]:
@@ -160,8 +216,8 @@ def cascade_split(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int],
 def fit_study_model(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int], *,
                     degree: int = 3, preview_s: float | str = "auto",
                     include_constant: bool = False, route: Route | None = None,
-                    exclude_signal_stops: bool = True, stabilize: bool = True
-                    ) -> KoopmanDriverModel:
+                    exclude_signal_stops: bool = True, keep_departures: bool = False,
+                    stabilize: bool = True, advice_map: bool = False) -> KoopmanDriverModel:
     """A Koopman model of the given drivers (one driver: personal; several: population).
 
     With ``preview_s="auto"`` the look-ahead is chosen on the last 20 % of every trajectory
@@ -174,14 +230,27 @@ def fit_study_model(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int]
     :param include_constant: add the constant observable
     :param route: see :func:`study_trajectories`
     :param exclude_signal_stops: see :func:`advisory_segments`
+    :param keep_departures: see :func:`advisory_segments`
     :param stabilize: if the fitted ``A`` has spectral radius above 1, scale its unstable
         eigenvalues onto :data:`STABLE_RADIUS` (:meth:`KoopmanDriverModel.stabilized`; the
         fitted radius is kept in ``stabilized_from_``)
+    :param advice_map: also fit the advice the person takes (:func:`fit_advice_map`, at the
+        look-ahead chosen without it; needs the route). Off: the paper's model, driven by
+        the displayed advice.
     """
-    xs, us = study_trajectories(study, driver_ids, route=route,
-                                exclude_signal_stops=exclude_signal_stops)
-    model = KoopmanDriverModel(degree=degree, preview_s=preview_s,
-                               include_constant=include_constant)
+    cut = {"route": route, "exclude_signal_stops": exclude_signal_stops,
+           "keep_departures": keep_departures}
+    xs, us = study_trajectories(study, driver_ids, **cut)
+    model = _fit_stable(KoopmanDriverModel(degree=degree, preview_s=preview_s,
+                                           include_constant=include_constant),
+                        xs, us, stabilize)
+    if not advice_map:
+        return model
+    roads = study_roads(study, driver_ids, **cut)
+    return fit_advice_map(xs, us, roads, template=model, stabilize=stabilize)
+
+
+def _fit_stable(model: KoopmanDriverModel, xs, us, stabilize: bool) -> KoopmanDriverModel:
     if not stabilize:
         return model.fit(xs, us)
     with warnings.catch_warnings():
@@ -189,3 +258,144 @@ def fit_study_model(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int]
                                 category=KoopmanFitWarning)
         model.fit(xs, us)
     return model.stabilized(STABLE_RADIUS)
+
+
+MAP_HORIZON_S = 30.0
+"""Horizon of the open-loop runs whose speed error :func:`fit_advice_map` minimises [s]: long
+enough that the settled speed under a held advice counts (the protocol holds advice 8-20 s),
+short enough that one unlucky window does not dominate."""
+
+MAP_START = AdviceMap(wish_ratio=1.2, full_cut_mps=3.0, far_share=0.7, above_share=1.0)
+"""Where the search of :func:`fit_advice_map` starts: close to taking the advice as shown."""
+
+MAP_MAX_EVALS = 120
+"""Objective evaluations of the Nelder-Mead search of :func:`fit_advice_map` (a few seconds
+for one person's 1.3 h of trips on one core)."""
+
+
+def fit_advice_map(xs: list[np.ndarray], us: list[np.ndarray], roads: list[np.ndarray], *,
+                   template: KoopmanDriverModel, stabilize: bool = True,
+                   horizon_s: float = MAP_HORIZON_S, max_evals: int = MAP_MAX_EVALS
+                   ) -> KoopmanDriverModel:
+    """The Koopman model driven by the advice the person *takes*
+    (:mod:`koopenv.drivers.advice_map`), operator and map fitted together.
+
+    For a candidate map the operator is the EDMD least-squares fit on the mapped input; the
+    map's four numbers minimise the speed RMSE of open-loop runs of that operator,
+    re-initialised from the measurement every ``horizon_s`` (Nelder-Mead within
+    :data:`~koopenv.drivers.advice_map.PARAM_BOUNDS`). One-step error cannot choose them:
+    it barely depends on the input, while how far a held advice moves the speed is what an
+    advisor learns from. The look-ahead is the template's.
+
+    Tried and not kept (measured with ``scripts/closed_loop_fidelity.py`` on the default
+    study): choosing the map and the look-ahead by *seat replays* (the model driving the
+    logged road as the environment's seat does, through the vehicle model) instead of
+    open-loop runs; it helped some drivers and hurt others, and over all 18 the effect
+    correlation fell from 0.75 to 0.70.
+
+    :param xs: states of the pieces (:func:`study_trajectories`)
+    :param us: displayed advice of the pieces
+    :param roads: perceived cap and grade along the pieces (:func:`study_roads`)
+    :param template: a fitted model whose hyper-parameters and look-ahead are kept
+    :param stabilize: stabilise the operator (:func:`fit_study_model`)
+    :param horizon_s: see :data:`MAP_HORIZON_S`
+    :param max_evals: see :data:`MAP_MAX_EVALS`
+    :return: a fitted model with ``advice_map_`` set, ``advice_map_rmse_`` (speed RMSE
+        [m/s] of the runs with the map) and ``advice_map_rmse_start_`` (without it)
+    """
+    from scipy.optimize import minimize
+
+    if not (len(xs) == len(us) == len(roads)) or any(
+            len(x) != len(u) or len(x) != len(r) for x, u, r in zip(xs, us, roads, strict=True)):
+        raise ValueError("fit_advice_map: xs, us and roads must be aligned pieces")
+    caps = [r[:, 0] for r in roads]
+    objective = _MapObjective(xs, us, caps, template, horizon_s, stabilize)
+    res = minimize(objective, MAP_START.as_array(), method="Nelder-Mead",
+                   bounds=PARAM_BOUNDS,
+                   options={"maxfev": int(max_evals), "xatol": 1e-3, "fatol": 1e-5})
+    amap = AdviceMap.from_array(np.clip(res.x, *np.array(PARAM_BOUNDS).T))
+    params = {**template.get_params(), "preview_s": template.preview_s_}
+    model = _fit_stable(KoopmanDriverModel(**params), xs,
+                        [amap(u, c) for u, c in zip(us, caps, strict=True)], stabilize)
+    model.advice_map_ = amap
+    model.advice_map_rmse_ = objective(amap.as_array())
+    model.advice_map_rmse_start_ = objective.without_map()
+    return model
+
+
+class _MapObjective:
+    """Speed RMSE of re-initialised open-loop runs for a candidate map (fit_advice_map).
+
+    The lifted regressors and the runs' windows are built once; a candidate changes only the
+    input column of the regression and the runs' inputs.
+    """
+
+    def __init__(self, xs, us, caps, template: KoopmanDriverModel, horizon_s: float,
+                 stabilize: bool) -> None:
+        self.template = template
+        self.stabilize = stabilize
+        p = template.preview_steps_
+        self.z, self.y = template.regression_data(xs, us, p)
+        n = self.z.shape[1] - 1
+        self.gram_x = self.z[:, :n].T @ self.z[:, :n]
+        self.rhs_x = self.z[:, :n].T @ self.y
+        self.u_fit = np.concatenate([preview_input(u, p)[:-1] for u in us])
+        self.c_fit = np.concatenate([preview_input(c, p)[:-1] for c in caps])
+        h = max(2, int(round(horizon_s / template.dt)))
+        starts, u_idx, x_idx, valid = [], [], [], []
+        offset = 0
+        k = np.arange(h)
+        for x in xs:
+            length = len(x)
+            for s0 in range(0, length - 1, h):
+                starts.append(offset + s0)
+                u_idx.append(offset + np.minimum(s0 + k[:-1] + p, length - 1))
+                x_idx.append(offset + np.minimum(s0 + k, length - 1))
+                valid.append(s0 + k < length)
+            offset += length
+        self.x_all = np.concatenate(xs)
+        self.u_all = np.concatenate(us)
+        self.c_all = np.concatenate(caps)
+        self.starts = np.array(starts)
+        self.u_idx = np.array(u_idx)
+        self.x_idx = np.array(x_idx)
+        self.valid = np.array(valid)
+        self.valid[:, 0] = False  # the measured start is not a prediction
+
+    def __call__(self, theta: np.ndarray) -> float:
+        u_col = take_advice(self.u_fit, self.c_fit, theta)
+        return self._rmse(self._operator(u_col),
+                          take_advice(self.u_all[self.u_idx], self.c_all[self.u_idx], theta))
+
+    def without_map(self) -> float:
+        """The same runs with the displayed advice as input (no map)."""
+        return self._rmse(self._operator(self.u_fit), self.u_all[self.u_idx])
+
+    def _operator(self, u_col: np.ndarray) -> KoopmanDriverModel | None:
+        n = self.gram_x.shape[0]
+        u_s = u_col / self.template.speed_scale
+        gram = np.empty((n + 1, n + 1))
+        gram[:n, :n] = self.gram_x
+        gram[:n, n] = gram[n, :n] = self.z[:, :n].T @ u_s
+        gram[n, n] = u_s @ u_s
+        rhs = np.vstack([self.rhs_x, u_s @ self.y])
+        theta = np.linalg.solve(gram, rhs).T
+        params = {**self.template.get_params(), "preview_s": self.template.preview_s_}
+        model = KoopmanDriverModel.from_operator(theta, self.template.preview_steps_, **params)
+        if self.stabilize and model.spectral_radius_ > STABLE_RADIUS:
+            try:
+                model = model.stabilized(STABLE_RADIUS)
+            except ValueError:
+                return None
+        return model
+
+    def _rmse(self, model: KoopmanDriverModel | None, u_runs: np.ndarray) -> float:
+        if model is None:
+            return np.inf
+        scale = model.lifting.state_scale
+        sim = rollout_scaled(model.A_scaled_, model.B_scaled_[:, 0], model.lifting,
+                             self.x_all[self.starts] / scale, u_runs / model.speed_scale)
+        err = sim[:, :, 0] * scale[0] - self.x_all[self.x_idx, 0]
+        with np.errstate(invalid="ignore", over="ignore"):
+            val = float(np.sqrt(np.mean(err[self.valid] ** 2)))
+        return val if np.isfinite(val) else np.inf

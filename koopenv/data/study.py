@@ -271,7 +271,8 @@ def compliance_rmse_mps(df: pd.DataFrame, mask: ArrayLike | None = None) -> floa
 
 
 def signal_stop_mask(df: pd.DataFrame, route: Route, *, window_m: float = SIGNAL_WINDOW_M,
-                     held_mps: float = SIGNAL_HELD_MPS) -> NDArray[np.bool_]:
+                     held_mps: float = SIGNAL_HELD_MPS, keep_departures: bool = False
+                     ) -> NDArray[np.bool_]:
     """Samples where a stop at a traffic light, not the advisory, set the speed.
 
     The advisory is a function of distance and knows nothing of signal phases, so a driver
@@ -283,14 +284,20 @@ def signal_stop_mask(df: pd.DataFrame, route: Route, *, window_m: float = SIGNAL
     :param route: the route it was driven on
     :param window_m: half-width of the marked stretch [m]
     :param held_mps: speed below which the light held the driver [m/s]
+    :param keep_departures: leave the pull-away unmarked: only the samples up to the last one
+        below ``held_mps`` before the light are marked. From there on the driver accelerates
+        towards the advice, which is how a surrogate must launch when it meets a red light
     """
     s = df["s_m"].to_numpy()
     v = df["v_mps"].to_numpy()
     mask = np.zeros(s.shape, dtype=bool)
+    index = np.arange(len(s))
     for pos in route.light_positions_m:
         approach = (s >= pos - 40.0) & (s <= pos)
-        if approach.any() and v[approach].min() < held_mps:
-            mask |= np.abs(s - pos) <= window_m
+        held = approach & (v < held_mps)
+        if held.any():
+            near = np.abs(s - pos) <= window_m
+            mask |= near & (index <= index[held][-1]) if keep_departures else near
     return mask
 
 

@@ -73,6 +73,7 @@ from pathlib import Path
 import numpy as np
 
 from koopenv.atomic import write_atomic
+from koopenv.drivers.advice_map import AdviceMap
 from koopenv.drivers.lifting import (
     DEFAULT_FORCE_SCALE_N,
     DEFAULT_SPEED_SCALE_MPS,
@@ -262,7 +263,17 @@ class KoopmanDriverModel:
     ``n_samples_`` (pairs), ``n_trajectories_``; ``one_step_rmse_`` ([m/s, N]);
     ``preview_s_``, ``preview_steps_`` (resolved look-ahead); ``preview_scores_`` (dict
     look-ahead -> validation score, only for ``"auto"``); ``fit_time_s_``.
+
+    ``fidelity_``: a JSON-able dict of closed-loop fidelity figures a workflow attached to
+    the model (e.g. ``scripts/personalise.py``); saved and loaded with it.
+
+    ``advice_map_``: the advice the person takes (:class:`koopenv.drivers.advice_map.AdviceMap`),
+    set by :func:`koopenv.data.fitting.fit_advice_map`; the operator's input ``u`` is then
+    ``advice_map_(v_ref, cap)`` instead of the displayed ``v_ref``. None (the paper's model):
+    ``u = v_ref``. Saved and loaded with the model.
     """
+
+    advice_map_: AdviceMap | None = None
 
     def __init__(self, degree: int = 3, preview_s: float | str = 0.0, dt: float = 0.025, *,
                  include_constant: bool = False,
@@ -488,11 +499,37 @@ class KoopmanDriverModel:
         theta = self._theta.copy()
         theta[:, :n_poly] = a_poly
         model = type(self).from_operator(theta, self.preview_steps_, **self.get_params())
-        for name, value in vars(self).items():  # keep the fit's diagnostics
-            if name.endswith("_") and not hasattr(model, name):
+        for name, value in vars(self).items():  # keep the fit's diagnostics and advice map
+            if name.endswith("_") and name not in vars(model):
                 setattr(model, name, value)
         model.stabilized_from_ = self.spectral_radius_
         return model
+
+    def period_plan(self, k_steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """The closed form of ``k_steps`` samples with the input held: rows ``C_F A^(k+1)``
+        and gains ``C_F sum_{i<=k} A^i B`` (scaled), ``k = 0..K-1``.
+
+        With them the force predicted for sample ``k + 1`` from the lifted state ``psi_0``
+        under the held (scaled) input ``u`` is ``rows[k] @ psi_0 + gains[k] u`` (scaled
+        units): how the environment's Koopman seat commands a decision period.
+
+        :param k_steps: samples per period ``K``
+        :return: ``rows`` (K, n_obs), ``gains`` (K,)
+        """
+        self._require_fitted()
+        a = np.asarray(self.A_scaled_, dtype=float)
+        b = np.asarray(self.B_scaled_, dtype=float).reshape(-1)
+        n = a.shape[0]
+        rows = np.empty((k_steps, n))
+        gains = np.empty(k_steps)
+        power = np.eye(n)
+        acc_b = np.zeros(n)
+        for k in range(k_steps):
+            acc_b = a @ acc_b + b      # sum_{i<=k} A^i B
+            power = a @ power          # A^(k+1)
+            rows[k] = power[1]
+            gains[k] = acc_b[1]
+        return rows, gains
 
     def _require_fitted(self) -> None:
         if not self.is_fitted:
@@ -594,6 +631,7 @@ class KoopmanDriverModel:
                 "params": {**self.get_params(), "preview_grid_s": list(self.preview_grid_s)},
                 "preview_steps": self.preview_steps_,
                 "observables": self.lifting.names,
+                "advice_map": None if self.advice_map_ is None else self.advice_map_.to_dict(),
                 "diagnostics": self._diagnostics()}
         arrays = {"theta_scaled": self._theta, "A": self.A_, "B": self.B_, "C": self.C_,
                   "metadata_json": np.array(json.dumps(meta))}
@@ -603,12 +641,14 @@ class KoopmanDriverModel:
 
     def _diagnostics(self) -> dict:
         keys = ("spectral_radius_", "rank_", "n_regressors_", "condition_number_", "n_samples_",
-                "n_trajectories_", "fit_time_s_")
+                "n_trajectories_", "fit_time_s_", "advice_map_rmse_", "advice_map_rmse_start_")
         diag = {k: getattr(self, k) for k in keys if hasattr(self, k)}
         if hasattr(self, "one_step_rmse_"):
             diag["one_step_rmse_"] = [float(v) for v in self.one_step_rmse_]
         if hasattr(self, "preview_scores_"):
             diag["preview_scores_"] = {str(k): v for k, v in self.preview_scores_.items()}
+        if hasattr(self, "fidelity_"):
+            diag["fidelity_"] = self.fidelity_
         return {k: (float(v) if isinstance(v, float | np.floating) else v)
                 for k, v in diag.items()}
 
@@ -633,6 +673,8 @@ class KoopmanDriverModel:
         params = meta["params"]
         params["preview_grid_s"] = tuple(params["preview_grid_s"])
         model = cls.from_operator(theta, meta["preview_steps"], **params)
+        if meta.get("advice_map") is not None:
+            model.advice_map_ = AdviceMap.from_dict(meta["advice_map"])
         for k, v in meta.get("diagnostics", {}).items():
             if k == "one_step_rmse_":
                 v = np.asarray(v)

@@ -25,6 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from koopenv.advisory import DP_EQUIVALENCE_FACTOR
+from koopenv.drivers.advice_map import PARAM_NAMES as ADVICE_PARAMS
+from koopenv.drivers.advice_map import perceived_cap, take_advice
 from koopenv.envs import kernel, models
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.physics import DT_S, PeriodEnergy, SpeedStepper, period_energy
@@ -214,6 +216,11 @@ class Fleet:
             n_obs = kseat.force_rows.shape[1]
             self.rows = np.zeros((self.n, self.k, n_obs))
             self.gains = np.zeros((self.n, self.k))
+            self.advice_params = np.zeros((self.n, len(ADVICE_PARAMS)))
+            """Each env's seated advice map (:mod:`koopenv.drivers.advice_map`), rows of
+            :data:`~koopenv.drivers.advice_map.PARAM_NAMES`; see :attr:`mapped`."""
+            self.mapped = np.zeros(self.n, dtype=bool)
+            """Envs whose seated model takes the advice through a map."""
 
     def _alloc(self) -> None:
         n = self.n
@@ -271,6 +278,9 @@ class Fleet:
         if kseat is not None:
             self.rows[i] = kseat.force_rows
             self.gains[i] = kseat.force_gain
+            self.mapped[i] = kseat.advice_params is not None
+            if self.mapped[i]:
+                self.advice_params[i] = kseat.advice_params
         if cfg.drift:
             self.drift_t0[i] = rng.uniform(*cfg.drift_start_s)
             self.drift_t1[i] = self.drift_t0[i] + rng.uniform(*cfg.drift_duration_s)
@@ -337,7 +347,7 @@ class Fleet:
             return self._step_single(float(action[0]))
         v_adv = np.where(mask, self.advisory(action), self.v_adv)
         self.v_adv = v_adv
-        u_seen = self._perceived(v_adv, mask)
+        u_seen = self._taken(self._perceived(v_adv, mask))
         if self.use_kernel:
             vs, fs, trace_dt, sums = self._period_kernel(u_seen, v_adv, mask)
             energy = PeriodEnergy(fuel_g=sums[:, 0], batt_j=sums[:, 1], eqf_g=sums[:, 2],
@@ -395,7 +405,8 @@ class Fleet:
             base = float(self.profile.speed_at(np.array([look]))[0])
             v_adv = min(max(base + a * cfg.offset_range_mps, 0.0), cap)
         self.v_adv[0] = v_adv
-        vs, fs, trace_dt, sums = self._period_kernel(self.v_adv, self.v_adv, self._mask_one)
+        u = self._taken(self.v_adv) if self.mapped[0] else self.v_adv
+        vs, fs, trace_dt, sums = self._period_kernel(u, self.v_adv, self._mask_one)
         self.last_period = (vs, fs, trace_dt)
         fuel, batt, eqf, dsoc, ice, red, stop, speeding, dt_used, gap = sums[0].tolist()
         soc = float(self.soc[0]) + dsoc
@@ -442,6 +453,13 @@ class Fleet:
                                                  self.cfg.decision_period_s), self.w)
         own = self.drift_rho * np.asarray(self.route.speed_cap_at(self.s), dtype=float)
         return self.w * v_adv + (1.0 - self.w) * own
+
+    def _taken(self, u_seen: FloatArray) -> FloatArray:
+        """The advice the seated models take (their advice maps; others as seen)."""
+        if not self.closed_form or not self.mapped.any():
+            return u_seen
+        cap = perceived_cap(self.route, self.s, self.v)
+        return np.where(self.mapped, take_advice(u_seen, cap, self.advice_params), u_seen)
 
     def _plan(self, u_seen: FloatArray, mask: NDArray[np.bool_]) -> FloatArray | None:
         if not self.closed_form:

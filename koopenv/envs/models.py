@@ -6,8 +6,9 @@ takes seconds, once per machine (on disk), never per episode:
 * the eco-driving DP profile: :func:`koopenv.advisory.solve_eco_driving`'s own memory and disk
   cache (``$KOOPENV_CACHE_DIR/dp``, by default ``~/.cache/koopenv/dp``);
 * the Koopman models of the study drivers and of the population: fitted once on the
-  synthetic study (:func:`koopenv.data.generate_study`) by
-  :func:`koopenv.data.fitting.fit_study_model` (signal stops cut out) and stored as ``.npz`` + JSON
+  synthetic study (:func:`koopenv.data.generate_study`: the DP trip and the identification
+  protocol's trips) by :func:`koopenv.data.fitting.fit_study_model` (signal stops cut out;
+  the per-driver models with their advice maps, :data:`ADVICE_MAP`) and stored as ``.npz`` + JSON
   metadata (:meth:`KoopmanDriverModel.save`) under :func:`cache_root` ``/envs``, keyed by the
   route's fingerprint, the study seed, the fit's hyper-parameters and the source of the
   modules behind the study and the fit (:data:`FIT_MODULES`). A file of another
@@ -39,7 +40,14 @@ KOOPMAN_PREVIEW = "auto"
 """Input look-ahead of the seated models: chosen by validation error (DESIGN.md: people
 anticipate; the current advisory as input gave an unstable operator)."""
 
-_FIT_TAG = f"d{KOOPMAN_DEGREE}-p{KOOPMAN_PREVIEW}-v3"
+ADVICE_MAP = True
+"""Fit the seated per-driver models for closed-loop use: with the advice their person takes
+(:mod:`koopenv.drivers.advice_map`) and on data that keeps the pull-away from red lights
+(``keep_departures``: a seated model must launch after every red it meets). The population
+model (the base of the online RLS model) stays the paper's: one map for 18 people of different
+wishes would be nobody's."""
+
+_FIT_TAG = f"d{KOOPMAN_DEGREE}-p{KOOPMAN_PREVIEW}-v4"
 
 
 def cache_root() -> Path:
@@ -114,6 +122,7 @@ FIT_MODULES = ("koopenv.data.fitting", "koopenv.data.study", "koopenv.data.proto
                "koopenv.data.recording", "koopenv.envs.fleet", "koopenv.envs.seats",
                "koopenv.envs.physics", "koopenv.drivers.human",
                "koopenv.drivers.road", "koopenv.drivers.koopman", "koopenv.drivers.lifting",
+               "koopenv.drivers.advice_map",
                "koopenv.vehicle.longitudinal", "koopenv.vehicle.params", "koopenv.advisory.dp",
                "koopenv.advisory.cost")
 """Modules whose source enters the key of a cached fit (the study and the fit behind it)."""
@@ -147,6 +156,23 @@ def koopman_population(route: Route | None = None, seed: int = 0) -> Any:
     return _cached_fit(route, seed, "population", tuple(study_driver_ids(seed)))
 
 
+def fit_seated_model(study: Any, driver_ids: Any, *, route: Route, personal: bool = True) -> Any:
+    """Fit a model the way the environment's seats are fitted (one owner of the recipe).
+
+    :param study: a :class:`koopenv.data.Study` (the synthetic study, or a person's logs from
+        :func:`koopenv.data.load_logs`)
+    :param driver_ids: whose trips to fit
+    :param route: the route the trips were driven on
+    :param personal: a person's model for the seat (:data:`ADVICE_MAP`: advice map and
+        pull-aways kept); False: the population's, the paper's fit
+    """
+    from koopenv.data.fitting import fit_study_model
+
+    seat = personal and ADVICE_MAP
+    return fit_study_model(study, driver_ids, degree=KOOPMAN_DEGREE, preview_s=KOOPMAN_PREVIEW,
+                           route=route, advice_map=seat, keep_departures=seat)
+
+
 def _cached_fit(route: Route, seed: int, key: str, ids: tuple[int, ...]) -> Any:
     from koopenv.drivers.koopman import KoopmanDriverModel
 
@@ -156,10 +182,7 @@ def _cached_fit(route: Route, seed: int, key: str, ids: tuple[int, ...]) -> Any:
             return KoopmanDriverModel.load(path)
         except (ValueError, OSError, KeyError) as err:
             warnings.warn(f"refitting {path.name}: {err}", stacklevel=3)
-    from koopenv.data.fitting import fit_study_model
-
-    model = fit_study_model(study(route, seed), ids, degree=KOOPMAN_DEGREE,
-                            preview_s=KOOPMAN_PREVIEW, route=route)
+    model = fit_seated_model(study(route, seed), ids, route=route, personal=len(ids) == 1)
     path.parent.mkdir(parents=True, exist_ok=True)
     model.save(path)
     return model

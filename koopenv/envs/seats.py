@@ -24,11 +24,15 @@ Seat specifications (``driver=`` of the env)
 ``"idm"``                the Intelligent Driver Model with the advisory as desired speed
 KoopmanDriverModel       a fitted :class:`koopenv.drivers.KoopmanDriverModel` of your own
                          (stepped in closed form, like the study's models)
+``"path/model.npz"``     the same, from a file written by ``KoopmanDriverModel.save`` (e.g.
+                         ``scripts/personalise.py``'s ``model.npz``); seat name
+                         ``koopman:<file stem>``
 object                   any object implementing the interface above
 =======================  ===============================================================
 
 A Koopman seat is stepped in closed form over a decision period (the advisory is constant
-within it): from the lifted *measured* state ``psi_0 = psi(v, F)`` at the period start,
+within it; a model with an advice map, :mod:`koopenv.drivers.advice_map`, takes the advice
+through it first): from the lifted *measured* state ``psi_0 = psi(v, F)`` at the period start,
 ``x_k = C A^k psi_0 + C (sum_{i<k} A^i) B u`` for ``k = 1..K``, and the predicted force
 ``F_{k+1}`` is the command over sample ``k``. Re-lifting from the measured state every period
 keeps the model's lifted state consistent with what the car actually does (after a guard
@@ -67,7 +71,9 @@ import copy
 import dataclasses
 import inspect
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -513,13 +519,17 @@ class KoopmanSeat:
         self.model = model
         self.name = name
         self.k_steps = k_steps
-        self.force_rows, self.force_gain = closed_form_force(model, k_steps)
+        self.force_rows, self.force_gain = model.period_plan(k_steps)
         lift = model.lifting
         self.exponents = tuple((int(a), int(b)) for a, b in lift.exponents)
         self.include_constant = bool(lift.include_constant)
         self.inv_sv = 1.0 / lift.speed_scale
         self.inv_sf = 1.0 / lift.force_scale
         self.sf = lift.force_scale
+        amap = getattr(model, "advice_map_", None)
+        self.advice_params = None if amap is None else amap.as_array()
+        """The model's advice map (:mod:`koopenv.drivers.advice_map`) as ``(4,)`` parameters,
+        applied by the fleet to the advice before :meth:`plan`; None: the advice as shown."""
 
     def lift_scaled(self, v: FloatArray, f: FloatArray) -> FloatArray:
         """Scaled observables of measured states, (N, n_obs)."""
@@ -554,31 +564,6 @@ def _power(x: FloatArray, n: int) -> FloatArray:
     return out
 
 
-def closed_form_force(model: Any, k_steps: int) -> tuple[FloatArray, FloatArray]:
-    """Rows ``C_F A^(k+1)`` and gains ``C_F sum_{i<=k} A^i B`` (scaled), ``k = 0..K-1``.
-
-    With them the force predicted for sample ``k + 1`` of a period is
-    ``rows[k] @ psi_0 + gains[k] u`` (scaled units): the command over sample ``k``.
-
-    :param model: fitted Koopman model (``A_scaled_``, ``B_scaled_``)
-    :param k_steps: samples per period ``K``
-    :return: ``rows`` (K, n_obs), ``gains`` (K,)
-    """
-    a = np.asarray(model.A_scaled_, dtype=float)
-    b = np.asarray(model.B_scaled_, dtype=float).reshape(-1)
-    n = a.shape[0]
-    rows = np.empty((k_steps, n))
-    gains = np.empty(k_steps)
-    power = np.eye(n)
-    acc_b = np.zeros(n)
-    for k in range(k_steps):
-        acc_b = a @ acc_b + b      # sum_{i<=k} A^i B
-        power = a @ power          # A^(k+1)
-        rows[k] = power[1]
-        gains[k] = acc_b[1]
-    return rows, gains
-
-
 def make_seat(spec: Any, *, k_steps: int, dt: float, route: Route,
               vehicle: PHEVParams = PACIFICA_HYBRID, study_seed: int = 0, n: int = 1) -> Any:
     """Build the seat for a ``driver=`` specification (see the module docstring).
@@ -597,11 +582,15 @@ def make_seat(spec: Any, *, k_steps: int, dt: float, route: Route,
     if isinstance(spec, KoopmanDriverModel):  # a lab's own fit: the closed-form seat
         if not spec.is_fitted:
             raise ValueError("driver: the KoopmanDriverModel is not fitted; call fit() first")
-        return KoopmanSeat(copy.deepcopy(spec), k_steps, name="koopman:custom")
+        return KoopmanSeat(_faithful(copy.deepcopy(spec), "koopman:custom"), k_steps,
+                           name="koopman:custom")
     from koopenv.drivers.human import HumanDriver
 
     if isinstance(spec, HumanDriver):  # people obey stops themselves: not guarded
         return BatchSeat(spec, n, guarded=False, name="human:custom")
+    if isinstance(spec, os.PathLike) or (isinstance(spec, str) and spec.endswith(".npz")):
+        name = f"koopman:{Path(spec).stem}"
+        return KoopmanSeat(_faithful(_load_model(spec), name), k_steps, name=name)
     if not isinstance(spec, str):
         return BatchSeat(spec, n, guarded=True, name=type(spec).__name__)
     kind, _, arg = spec.partition(":")
@@ -622,8 +611,38 @@ def make_seat(spec: Any, *, k_steps: int, dt: float, route: Route,
     if kind == "idm" and not arg:
         return BatchSeat(IDMSeatDriver(dt), n, guarded=True, name="idm")
     raise ValueError(f"unknown driver {spec!r}; valid: 'koopman:<id>', 'koopman:population', "
-                     f"'human:<id>', 'idm', or an object with reset()/step() "
+                     f"'human:<id>', 'idm', the path of a fitted model ('.npz'), a "
+                     f"KoopmanDriverModel, or an object with reset()/step() "
                      f"(see koopenv.envs.seats)")
+
+
+class UnfaithfulModelWarning(UserWarning):
+    """A seated model's own fidelity figures (``fidelity_``) say it failed a check."""
+
+
+def _faithful(model: Any, name: str) -> Any:
+    """The model, after warning if its ``fidelity_`` metadata (``scripts/personalise.py``)
+    records a failed runaway check or a failed closed-loop comparison with its person."""
+    import warnings
+
+    fid = getattr(model, "fidelity_", None) or {}
+    failed = [k for k, bad in (("runaway check", fid.get("runaway_ok") is False),
+                               ("closed-loop fidelity against the person",
+                                fid.get("against_person", {}).get("passed") is False)) if bad]
+    if failed:
+        warnings.warn(f"{name}: the seated model failed its {' and '.join(failed)} "
+                      f"(fidelity_ = {fid}); an advisor trained on it may not help the person",
+                      UnfaithfulModelWarning, stacklevel=4)
+    return model
+
+
+def _load_model(path: Any) -> Any:
+    """A fitted model file for the seat, or an error naming the file."""
+    from koopenv.drivers.koopman import KoopmanDriverModel
+
+    if not Path(path).is_file():
+        raise ValueError(f"driver: model file {str(path)!r} does not exist")
+    return KoopmanDriverModel.load(path)
 
 
 def _driver_id(spec: str, arg: str) -> int:

@@ -3,9 +3,20 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
-from agents.common.fidelity import compare_seats, speed_rmse_along_route
+from agents.baselines import ConstantActionAdvisor, DPAdvisor
+from agents.common import make_env, run_episode
+from agents.common.fidelity import (
+    RUNAWAY_MARGIN_MPS,
+    acceptance,
+    add_effects,
+    compare_seats,
+    rollout_rows,
+    runaway_check,
+    speed_rmse_along_route,
+)
 
 
 def _trace(s, v):
@@ -36,12 +47,64 @@ def test_speed_rmse_rejects_traces_shorter_than_a_grid_step():
 
 
 def test_compare_seats_runs_both_seats_under_the_same_advice():
-    table, traces = compare_seats([17], [0.5], [3], record_driver=17, max_time_s=60.0)
-    assert list(table.offset) == [0.0, 0.5]
-    assert set(traces) == {("koopman", 0.0), ("human", 0.0), ("koopman", 0.5), ("human", 0.5)}
+    table, traces = compare_seats([17], [0.5], [3, 4], max_time_s=60.0)
+    assert list(table.offset) == [0.0, 0.0, 0.5, 0.5]
+    assert set(traces) == {(17, a, s) for a in (0.0, 0.5) for s in (3, 4)}
     ref = table[table.offset == 0.0].iloc[0]
-    assert ref.dJ_koopman == 0.0 and ref.dJ_human == 0.0 and np.isnan(ref.same_sign)
-    moved = table[table.offset == 0.5].iloc[0]
+    assert ref.dJ_surrogate == 0.0 and ref.dJ_person == 0.0 and np.isnan(ref.same_sign)
+    moved = table[(table.offset == 0.5) & (table.seed == ref.seed)].iloc[0]
     assert moved.same_sign in (0.0, 1.0)
-    assert moved.dJ_koopman == pytest.approx(moved.J_koopman - ref.J_koopman)
+    assert moved.dJ_surrogate == pytest.approx(moved.J_surrogate - ref.J_surrogate)
     assert np.all(table.speed_rmse_mph >= 0.0) and np.all(np.isfinite(table.J_diff))
+
+
+def test_vector_rollouts_equal_single_env_episodes():
+    """One vector env of (action, seed) rows gives each row's single-env episode."""
+    table, _ = rollout_rows("koopman:17", [0.3, -0.3], [5, 6], max_time_s=80.0)
+    for _, row in table.iterrows():
+        ep = run_episode(ConstantActionAdvisor(row.action, "offset"),
+                         make_env(ConstantActionAdvisor(0.0, "offset"), "koopman:17",
+                                  max_time_s=80.0), int(row.seed))
+        assert row.J == pytest.approx(ep.metrics["J"], rel=1e-12)
+        assert row.trip_time_s == pytest.approx(ep.metrics["trip_time_s"])
+
+
+def test_rollout_rows_with_an_advisor_equals_its_constant_action():
+    a, _ = rollout_rows("koopman:17", [0.0, 0.0], [5, 6], max_time_s=40.0)
+    b, _ = rollout_rows("koopman:17", None, [5, 6], advisor=DPAdvisor(), max_time_s=40.0)
+    np.testing.assert_allclose(a.J, b.J, rtol=1e-12)
+
+
+def test_rollout_rows_rejects_misaligned_rows():
+    with pytest.raises(ValueError, match="actions for"):
+        rollout_rows("koopman:17", [0.0], [1, 2])
+
+
+def _table(d_person, d_surr, j_person=600.0, j_surr=600.0):
+    rows = []
+    for i, (dp, ds) in enumerate(zip(d_person, d_surr, strict=True)):
+        for a, jp, js in ((0.0, j_person, j_surr), (0.5, j_person + dp, j_surr + ds)):
+            rows.append({"driver": i + 1, "offset": a, "seed": 0, "J_person": jp,
+                         "J_surrogate": js, "finished_surrogate": True,
+                         "over_limit_surrogate_mps": 1.0})
+    return add_effects(pd.DataFrame(rows))
+
+
+def test_acceptance_figures_of_a_known_table():
+    acc = acceptance(_table([10.0, -10.0, 20.0, 2.0], [12.0, -8.0, -5.0, -1.0],
+                            j_surr=612.0))
+    assert acc["n_cases"] == 3  # |2.0| < MIN_EFFECT is left out of the sign count
+    assert acc["same_sign"] == pytest.approx(2 / 3)
+    expect = np.corrcoef([10.0, -10.0, 20.0, 2.0], [12.0, -8.0, -5.0, -1.0])[0, 1]
+    assert acc["correlation"] == pytest.approx(expect)
+    assert acc["dp_ratio_median"] == pytest.approx(0.02)
+    assert not acc["passed"]
+    good = acceptance(_table([10.0, -10.0, 20.0, 5.0], [11.0, -9.0, 19.0, 6.0]))
+    assert good["passed"] and good["same_sign"] == 1.0 and good["correlation"] > 0.99
+
+
+def test_runaway_check_flags_a_model_far_above_the_limit():
+    out = runaway_check([17], [1.0], [3], max_time_s=60.0)
+    assert out.columns.tolist() == ["driver", "max_over_limit_mps", "worst_offset",
+                                    "all_finished", "ok"]
+    assert out.max_over_limit_mps.iloc[0] < RUNAWAY_MARGIN_MPS

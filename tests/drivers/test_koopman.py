@@ -291,3 +291,40 @@ def test_stabilized_model_keeps_stable_modes_and_predictions_stay_bounded():
     assert np.abs(run).max() <= 1.0 + 1e-12
     assert stable.stabilized_from_ == pytest.approx(1.001)
     assert model.stabilized(1.5) is model
+
+
+def test_advice_map_and_fidelity_survive_save_load_and_stabilisation(model, tmp_path):
+    import copy
+
+    from koopenv.drivers.advice_map import AdviceMap
+
+    m = copy.deepcopy(model)
+    m.advice_map_ = AdviceMap(wish_ratio=1.1, full_cut_mps=2.0, far_share=0.3, above_share=0.8)
+    m.fidelity_ = {"runaway_ok": True, "replay_rmse_mps": 1.5}
+    back = KoopmanDriverModel.load(m.save(tmp_path / "m.npz"))
+    assert back.advice_map_ == m.advice_map_
+    assert back.fidelity_ == m.fidelity_
+    assert KoopmanDriverModel.load(model.save(tmp_path / "plain.npz")).advice_map_ is None
+    unstable = KoopmanDriverModel.from_operator(np.c_[np.diag([1.001, 0.9]), [0.0, 1.0]],
+                                                degree=1)
+    unstable.advice_map_ = m.advice_map_
+    assert unstable.stabilized(0.999).advice_map_ == m.advice_map_
+
+
+def test_period_plan_is_the_models_own_force_prediction(model, data):
+    """rows[k] psi_0 + gains[k] u is the force the linear predictor gives k + 1 samples on."""
+    x, _ = data
+    k = 40
+    rows, gains = model.period_plan(k)
+    x0 = x[0][1000]
+    u = 12.5
+    u_s = u / model.speed_scale
+    psi = model.lifting.lift(x0[None], scaled=True)[0]
+    plan = (rows @ psi + gains * u_s) * model.force_scale
+    # the same with the operator stepped sample by sample (input held, no look-ahead)
+    p = psi.copy()
+    expect = []
+    for _ in range(k):
+        p = model.A_scaled_ @ p + model.B_scaled_[:, 0] * u_s
+        expect.append(p[1] * model.force_scale)
+    np.testing.assert_allclose(plan, expect, rtol=1e-10, atol=1e-6)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import pickle
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -260,3 +261,58 @@ def test_a_koopman_seat_that_stops_short_of_the_last_line_still_finishes():
     assert terminated and info["elapsed_s"] < 800.0
     assert info["position_m"] >= env.fleet.length - 5.0
     assert info["violations"]["stop_sign"] == 0
+
+
+def _trip(driver, action, seed=7, **kw):
+    env = gym.make(ENV_ID, driver=driver, max_time_s=120.0, **kw)
+    env.reset(seed=seed)
+    while True:
+        _, _, te, tr, info = env.step(np.array([action], dtype=np.float32))
+        if te or tr:
+            return env.unwrapped.fleet.cost[0], info
+
+
+def test_a_model_file_seats_like_the_model_it_holds(tmp_path):
+    from koopenv.envs import models
+
+    model = models.koopman_driver(17)
+    path = model.save(tmp_path / "alice.npz")
+    j_file, info = _trip(str(path), -0.5)
+    j_model, _ = _trip(model, -0.5)
+    assert j_file == j_model
+    assert info["driver"] == "koopman:alice"
+    with pytest.raises(ValueError, match="does not exist"):
+        gym.make(ENV_ID, driver=str(tmp_path / "nobody.npz"))
+
+
+def test_the_seat_takes_the_advice_through_the_models_map():
+    import copy
+
+    from koopenv.drivers.advice_map import AdviceMap
+    from koopenv.envs import models
+
+    model = copy.deepcopy(models.koopman_driver(17))
+    assert model.advice_map_ is not None  # the seated study models carry one
+    ignores_cuts = copy.deepcopy(model)
+    ignores_cuts.advice_map_ = AdviceMap(wish_ratio=1.0, full_cut_mps=0.0, far_share=0.0,
+                                         above_share=0.0)
+    # a map that takes nothing of any advice drives the same under slow and fast advice
+    assert _trip(ignores_cuts, -1.0)[0] == pytest.approx(_trip(ignores_cuts, 1.0)[0])
+    assert _trip(model, -1.0)[0] != pytest.approx(_trip(model, 1.0)[0])
+
+
+def test_seating_a_model_that_failed_its_own_checks_warns(tmp_path):
+    import copy
+
+    from koopenv.envs import models
+    from koopenv.envs.seats import UnfaithfulModelWarning
+
+    model = copy.deepcopy(models.koopman_driver(17))
+    model.fidelity_ = {"runaway_ok": True, "against_person": {"passed": True}}
+    path = model.save(tmp_path / "ok.npz")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnfaithfulModelWarning)
+        gym.make(ENV_ID, driver=str(path))
+    model.fidelity_ = {"runaway_ok": False}
+    with pytest.warns(UnfaithfulModelWarning, match="runaway check"):
+        gym.make(ENV_ID, driver=model)

@@ -1,0 +1,145 @@
+r"""The advice a person *takes*: a static map in front of the Koopman model (Hammerstein form).
+
+Why
+    The paper's model is driven by the displayed advisory, ``u = v_ref``, so it answers a cut
+    of 5 m/s five times as strongly as a cut of 1 m/s. People do not: compliance with
+    advisory and limit speeds falls as the advice moves away from the speed the person wants
+    (Lai & Carsten 2012, intelligent speed adaptation; Hellinga & Mandelzys 2011, variable
+    speed limits; Jamson et al. 2015, eco-driving support), and nobody follows advice far
+    above the limit. A model fitted only on the DP trip never sees this, and one fitted on
+    perturbed advice with a linear input learns an average that is wrong at both ends:
+    on the default study it answered an offset of -0.6 (x 5 m/s) with 5-7x the person's
+    change of trip cost.
+
+The map
+    With the perceived cap ``c`` (:func:`perceived_cap`) and the person's wish
+    ``w = wish_ratio * c``, the advice ``v_ref`` is taken as
+
+    .. math::
+
+        u = \begin{cases}
+            w - \min(\delta, \kappa) - \sigma_b \max(\delta - \kappa, 0), & v_{ref} < w,
+                \quad \delta = w - v_{ref} \\
+            w + \sigma_a (v_{ref} - w), & v_{ref} \ge w
+        \end{cases}
+
+    a cut up to ``kappa = full_cut_mps`` is taken in full, the rest of it only in the share
+    ``sigma_b = far_share``; advice above the wish is taken in the share
+    ``sigma_a = above_share``. The map is continuous and non-decreasing in ``v_ref``; with a
+    ``full_cut_mps`` beyond any cut and ``above_share = 1`` it is the identity (a model
+    without a map, ``advice_map_ = None``, is the paper's). Its
+    four numbers are fitted with the operator (:func:`koopenv.data.fitting.fit_advice_map`),
+    so the form is a prior on *how* compliance falls off, not on how much.
+
+The map is stored with the model (:attr:`koopenv.drivers.koopman.KoopmanDriverModel.advice_map_`)
+and applied by the environment's Koopman seat once per decision period, to the advice it
+shows, before the operator's input term (:class:`koopenv.envs.fleet.Fleet`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+CAP_LOOKAHEAD_S = 3.0
+"""How far ahead a lower cap lowers the wish [s at the current speed, at least
+:data:`CAP_LOOKAHEAD_MIN_SPEED_MPS`]: about the time a driver takes to ease off for a lower
+limit or a turn they can see coming. Design choice."""
+
+CAP_LOOKAHEAD_MIN_SPEED_MPS = 3.0
+"""Speed below which the look-ahead distance stops shrinking [m/s] (so a car at rest still
+sees the cap a few metres ahead)."""
+
+PARAM_NAMES = ("wish_ratio", "full_cut_mps", "far_share", "above_share")
+"""The map's parameters, in the order of :meth:`AdviceMap.as_array`."""
+
+PARAM_BOUNDS = ((0.5, 2.0), (0.0, 20.0), (0.0, 1.5), (0.0, 1.5))
+"""Bounds of the fitted parameters: a wish between half and twice the cap [-], a fully taken
+cut up to 20 m/s [m/s], shares up to 1.5 [-] (people may over-react to advice)."""
+
+
+def perceived_cap(route: Any, s_m: Any, v_mps: Any) -> np.ndarray:
+    """The cap a driver heeds [m/s]: the lower of the cap here and the cap
+    :data:`CAP_LOOKAHEAD_S` ahead (``route.speed_cap_at``: the limit, lowered at turns).
+
+    :param route: a :class:`koopenv.route.Route`
+    :param s_m: positions [m]
+    :param v_mps: speeds [m/s], same shape
+    """
+    s = np.asarray(s_m, dtype=float)
+    ahead = s + np.maximum(np.asarray(v_mps, dtype=float), CAP_LOOKAHEAD_MIN_SPEED_MPS) \
+        * CAP_LOOKAHEAD_S
+    return np.minimum(np.asarray(route.speed_cap_at(s), dtype=float),
+                      np.asarray(route.speed_cap_at(ahead), dtype=float))
+
+
+def take_advice(v_ref: Any, cap: Any, params: Any) -> np.ndarray:
+    """The map of the module docstring, broadcast over rows of ``params``.
+
+    :param v_ref: displayed advice [m/s]
+    :param cap: perceived cap [m/s] (:func:`perceived_cap`)
+    :param params: ``(..., 4)`` rows ``(wish_ratio, full_cut_mps, far_share, above_share)``
+    :return: the advice taken [m/s]
+    """
+    p = np.asarray(params, dtype=float)
+    u = np.asarray(v_ref, dtype=float)
+    wish = p[..., 0] * np.asarray(cap, dtype=float)
+    cut = wish - u
+    kappa = p[..., 1]
+    below = wish - np.minimum(cut, kappa) - p[..., 2] * np.maximum(cut - kappa, 0.0)
+    above = wish + p[..., 3] * (u - wish)
+    return np.where(u < wish, below, above)
+
+
+@dataclass(frozen=True)
+class AdviceMap:
+    """The fitted map of one person (module docstring)."""
+
+    wish_ratio: float
+    """Wished speed as a share of the perceived cap [-]."""
+    full_cut_mps: float
+    """Cut below the wish that is taken in full [m/s]."""
+    far_share: float
+    """Share taken of the cut beyond ``full_cut_mps`` [-]."""
+    above_share: float
+    """Share taken of advice above the wish [-]."""
+
+    def __post_init__(self) -> None:
+        for name, (lo, hi) in zip(PARAM_NAMES, PARAM_BOUNDS, strict=True):
+            val = getattr(self, name)
+            if not (isinstance(val, int | float) and math.isfinite(val) and lo <= val <= hi):
+                raise ValueError(f"AdviceMap.{name} must be a number in [{lo}, {hi}], got "
+                                 f"{val!r}")
+
+    def __call__(self, v_ref: Any, cap: Any) -> np.ndarray:
+        """The advice taken [m/s] for displayed advice ``v_ref`` under perceived cap ``cap``."""
+        return take_advice(v_ref, cap, self.as_array())
+
+    def as_array(self) -> np.ndarray:
+        """``(4,)`` parameters in :data:`PARAM_NAMES` order."""
+        return np.array([getattr(self, k) for k in PARAM_NAMES], dtype=float)
+
+    @classmethod
+    def from_array(cls, values: Any) -> AdviceMap:
+        """Inverse of :meth:`as_array`."""
+        vals = [float(x) for x in np.asarray(values, dtype=float).reshape(-1)]
+        if len(vals) != len(PARAM_NAMES):
+            raise ValueError(f"AdviceMap needs {len(PARAM_NAMES)} values, got {len(vals)}")
+        return cls(*vals)
+
+    def to_dict(self) -> dict[str, float]:
+        """Plain dict (JSON metadata of a saved model)."""
+        return {k: float(v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> AdviceMap:
+        """Inverse of :meth:`to_dict`; names the missing or unknown keys."""
+        missing = set(PARAM_NAMES) - set(d)
+        extra = set(d) - set(PARAM_NAMES)
+        if missing or extra:
+            raise ValueError(f"AdviceMap: missing keys {sorted(missing)}, unknown keys "
+                             f"{sorted(extra)}")
+        return cls(**{k: float(d[k]) for k in PARAM_NAMES})

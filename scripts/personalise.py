@@ -1,0 +1,264 @@
+"""Personalise the speed advisory for one person: logs -> surrogate -> advisor -> report.
+
+    python scripts/personalise.py --logs trips/*.csv --out runs/person7 [--seed 0]
+
+1. **Logs** in the documented schema (``docs/log_schema.md``): any number of trips of one
+   person, DP advice and perturbed advice mixed (``docs/identification_protocol.md``). Logs
+   that cannot identify how the person answers *changed* advice (one person only, at least
+   20 min of data, at least two different advisories) stop here with an error saying what to
+   record.
+2. **Surrogate**: the person's Koopman model fitted the way the environment's seats are
+   (:func:`koopenv.envs.models.fit_seated_model`: advice map, look-ahead by open-loop validation),
+   then driven alone over the whole action range (the runaway check). ``OUT/model.npz``,
+   with these figures in its metadata (``fidelity_``).
+3. **Advisor**: PPO against the surrogate, warm-started by behaviour cloning of the MPC
+   advisor that predicts with the same surrogate (``agents.training``). ``OUT/advisor.zip``
+   and ``OUT/advisor.json`` (read by ``agents.load_advisor(OUT)``), ``OUT/train/`` (logs,
+   checkpoints).
+4. **Report**: J of the DP advice, the MPC with the surrogate and the personalised advisor
+   on the surrogate over held-out episode seeds, trip time, violations, training time, the
+   fit's figures: ``OUT/report.md`` and ``OUT/evaluation.csv``. With ``--person`` (a seat
+   specification of the real person where one exists: ``human:<id>``, ``module:Class`` of a
+   driver object) the same advisors are tried on the person too, with the surrogate's
+   closed-loop fidelity against them (``OUT/fidelity.csv``).
+
+The defaults take about 4 minutes on 2 cores (most of it training: the shipped policies'
+recipe, ``agents/policies/README.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from agents.training import TrainSettings  # noqa: E402
+
+
+@dataclasses.dataclass(frozen=True)
+class PersonaliseSettings:
+    """What :func:`main` runs (every field is a command-line option)."""
+
+    logs: tuple[str, ...] = ()
+    """The person's log files (CSV or Parquet in the schema), one trip each."""
+    out: str = ""
+    """Output folder."""
+    seed: int = 0
+    """Seed of the training (policy initialisation, episodes)."""
+    route: str = ""
+    """Route JSON the logs were driven on (default: the built-in route)."""
+    timesteps: int = TrainSettings.timesteps
+    """PPO steps after the warm start [-] (the shipped policies' recipe)."""
+    n_envs: int = TrainSettings.n_envs
+    """Episodes trained together [-]."""
+    bc_rounds: int = TrainSettings.bc_rounds
+    """DAgger rounds of the MPC warm start [-]."""
+    eval_episodes: int = 8
+    """Held-out episodes per advisor in the report [-]."""
+    eval_seed: int = 5000
+    """First held-out episode seed of the report (no fit or training uses seeds from here)."""
+    person: str = ""
+    """Optional: the real person's seat, to try the advisors and the surrogate's fidelity on
+    (``human:<id>``, or ``package.module:Class`` of a driver object built without arguments)."""
+    progress: bool = True
+    """Progress bars."""
+
+
+def parse_args(argv=None) -> PersonaliseSettings:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--logs", nargs="+", required=True, help="the person's log files")
+    p.add_argument("--out", required=True, help="output folder")
+    defaults = PersonaliseSettings()
+    from agents.common import field_docs
+
+    docs = field_docs(PersonaliseSettings)
+    for f in dataclasses.fields(PersonaliseSettings):
+        if f.name in ("logs", "out"):
+            continue
+        kind = {bool: _bool, int: int}.get(type(getattr(defaults, f.name)), str)
+        p.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=kind,
+                       default=getattr(defaults, f.name), help=docs.get(f.name, " "))
+    ns = vars(p.parse_args(argv))
+    ns["logs"] = tuple(ns["logs"])
+    return PersonaliseSettings(**ns)
+
+
+def _bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes"):
+        return True
+    if text.lower() in ("0", "false", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
+
+
+def stage(text: str) -> None:
+    print(f"\n== {text}", flush=True)
+
+
+def main(argv=None) -> dict:
+    from agents.baselines import DPAdvisor
+    from agents.common import driver_from_spec
+    from agents.common.advisors import ADVISOR_META, load_advisor
+    from agents.common.fidelity import acceptance, compare_seats, rollout_rows, runaway_check
+    from agents.mpc import MPCAdvisor
+    from agents.training import train
+    from koopenv.data import LogValidationError, load_logs
+    from koopenv.data.identification import IdentificationError, check_identification
+    from koopenv.envs import models
+
+    st = parse_args(argv)
+    t_start = time.perf_counter()
+    out = Path(st.out)
+    out.mkdir(parents=True, exist_ok=True)
+    route = models.resolve_route(st.route or None)
+    config = {"route": st.route} if st.route else {}
+
+    stage(f"1/4 logs: {len(st.logs)} file(s)")
+    missing = [p for p in st.logs if not Path(p).is_file()]
+    if missing:
+        raise SystemExit(f"--logs: no such file(s): {', '.join(missing)}")
+    try:
+        logs = load_logs(list(st.logs), route=route)
+        check = check_identification(logs, route)
+    except (LogValidationError, IdentificationError) as err:
+        raise SystemExit(f"cannot personalise from these logs: {err}") from None
+    print(f"driver {check.driver_id}: {check.n_trips} trips, {check.fit_minutes:.0f} min of "
+          f"advisory-response data, advice differs by up to {check.advice_spread_mps:.1f} m/s")
+
+    stage("2/4 surrogate: fit and runaway check")
+    t0 = time.perf_counter()
+    model = models.fit_seated_model(logs, [check.driver_id], route=route)
+    fit_s = time.perf_counter() - t0
+    model_path = out / "model.npz"
+    model.save(model_path)  # the runaway check seats the file
+    runaway = runaway_check([check.driver_id], [-1.0, -0.5, 0.0, 0.5, 1.0], [st.eval_seed],
+                            surrogate=lambda i: str(model_path), **config)
+    model.fidelity_ = {
+        "open_loop_rmse_mps": model.advice_map_rmse_,
+        "open_loop_rmse_without_map_mps": model.advice_map_rmse_start_,
+        "runaway_max_over_limit_mps": float(runaway.max_over_limit_mps.iloc[0]),
+        "runaway_ok": bool(runaway.ok.iloc[0]),
+        "fit_minutes": check.fit_minutes, "n_trips": check.n_trips,
+    }
+    model.save(model_path)
+    print(f"fitted in {fit_s:.0f} s: look-ahead {model.preview_s_:g} s, {model.advice_map_}; "
+          f"open-loop speed RMSE (30 s runs) {model.advice_map_rmse_:.2f} m/s "
+          f"({model.advice_map_rmse_start_:.2f} without the advice map); runaway check "
+          f"{'passed' if runaway.ok.iloc[0] else 'FAILED'}")
+
+    stage("3/4 advisor: MPC warm start and PPO against the surrogate")
+    t0 = time.perf_counter()
+    res = train(TrainSettings(driver=str(model_path), timesteps=st.timesteps, seed=st.seed,
+                              n_envs=st.n_envs, bc_rounds=st.bc_rounds,
+                              checkpoint_every=max(st.timesteps // 4, 1),
+                              out=str(out / "train"), progress=st.progress), **config)
+    train_s = time.perf_counter() - t0
+    shutil.copyfile(res.policy_path, out / "advisor.zip")
+    (out / ADVISOR_META).write_text(json.dumps({
+        "format_version": 1, "name": f"ppo_{Path(st.out).name}", "action_mode": "offset",
+        "algo": "ppo", "driver_model": "model.npz", "driver_id": check.driver_id,
+        "logs": list(st.logs), "timesteps": res.timesteps, "seed": st.seed,
+        "train_wall_s": train_s}, indent=2) + "\n")
+
+    stage("4/4 report: held-out episodes")
+    seeds = list(range(st.eval_seed, st.eval_seed + st.eval_episodes))
+    advisors = {"dp": DPAdvisor, "mpc_surrogate": lambda: MPCAdvisor(model=model),
+                "personalised": lambda: load_advisor(out)}
+    seats = {"surrogate": str(model_path)}
+    if st.person:
+        try:
+            seats["person"] = driver_from_spec(st.person)
+        except ValueError as err:
+            raise SystemExit(f"--person: {err}") from None
+    rows = []
+    for seat, drv in seats.items():
+        for name, make in advisors.items():
+            tab, _ = rollout_rows(drv, None, seeds, advisor=make(), **config)
+            rows.append(tab.assign(advisor=name, seat=seat))
+    ev = pd.concat(rows, ignore_index=True)
+    ev.to_csv(out / "evaluation.csv", index=False)
+    fid = None
+    if st.person:
+        table, _ = compare_seats([check.driver_id], [-0.6, -0.3, 0.3, 0.6], seeds[:4],
+                                 surrogate=lambda i: str(model_path),
+                                 person=lambda ids: seats["person"], **config)
+        table.to_csv(out / "fidelity.csv", index=False)
+        fid = acceptance(table)
+        model.fidelity_["against_person"] = {k: v for k, v in fid.items() if k != "per_driver"}
+        model.save(model_path)
+    summary = {"driver_id": check.driver_id, "fit_s": fit_s, "train_s": train_s,
+               "total_s": time.perf_counter() - t_start, "fidelity": model.fidelity_,
+               "seeds": seeds}
+    write_report(out, st, check, model, ev, fid, summary, res)
+    print((out / "report.md").read_text())
+    return summary
+
+
+def _means(ev: pd.DataFrame) -> pd.DataFrame:
+    cols = ["J", "trip_time_s", "eq_fuel_g", "red_light", "stop_sign", "finished"]
+    return ev.groupby(["seat", "advisor"], sort=False)[cols].mean().reset_index()
+
+
+def write_report(out: Path, st: PersonaliseSettings, check, model, ev: pd.DataFrame,
+                 fid: dict | None, summary: dict, res) -> None:
+    means = _means(ev)
+    lines = [f"# Personalised advisor for driver {check.driver_id}", "",
+             "`python scripts/personalise.py --logs " + " ".join(st.logs)
+             + f" --out {st.out} --seed {st.seed}`", "",
+             "## Surrogate (`model.npz`)", "",
+             f"* data: {check.n_trips} trips, {check.fit_minutes:.0f} min of advisory response; "
+             f"advice differs by up to {check.advice_spread_mps:.1f} m/s between trips",
+             f"* look-ahead {model.preview_s_:g} s; advice map {model.advice_map_}",
+             f"* open-loop speed RMSE (30 s runs) {model.advice_map_rmse_:.2f} m/s "
+             f"({model.advice_map_rmse_start_:.2f} m/s with the advice as shown)",
+             f"* runaway check (constant offsets -1..+1): largest speed above the limit "
+             f"{model.fidelity_['runaway_max_over_limit_mps']:.1f} m/s "
+             f"({'passed' if model.fidelity_['runaway_ok'] else '**failed**'})",
+             f"* fit time {summary['fit_s']:.0f} s", "",
+             "## Advisors on held-out episodes", "",
+             f"Seeds {summary['seeds'][0]}-{summary['seeds'][-1]}; J in the env's cost units "
+             "(lower is better).", "",
+             "| seat | advisor | J | trip time [s] | eq. fuel [g] | red lights | stop signs "
+             "| finished |", "|---|---|---|---|---|---|---|---|"]
+    for _, r in means.iterrows():
+        lines.append(f"| {r.seat} | {r.advisor} | {r.J:.1f} | {r.trip_time_s:.0f} | "
+                     f"{r.eq_fuel_g:.1f} | {r.red_light:.2f} | {r.stop_sign:.2f} | "
+                     f"{r.finished:.0%} |")
+    for seat in means.seat.unique():
+        m = means[means.seat == seat].set_index("advisor")
+        gain = m.J.loc["dp"] - m.J.loc["personalised"]
+        lines.append("")
+        lines.append(f"On the {seat}: the personalised advisor lowers J by {gain:.1f} "
+                     f"({100 * gain / m.J.loc['dp']:.1f} %) against the DP advice.")
+    if fid is not None:
+        lines += ["", "## Surrogate against the person (closed loop)", "",
+                  f"Same sign of J(a) - J(0): {100 * fid['same_sign']:.0f} % of "
+                  f"{fid['n_cases']} cases; correlation {fid['correlation']:.2f}; DP-advice "
+                  f"cost ratio {100 * fid['dp_ratio_median']:+.1f} %."]
+    lines += ["", "## Training", "",
+              f"* {res.timesteps} PPO steps after an MPC warm start "
+              f"({res.warm_start.samples if res.warm_start else 0} cloned samples); "
+              f"{summary['train_s']:.0f} s",
+              f"* total wall time {summary['total_s']:.0f} s", "",
+              "Load the advisor with `agents.load_advisor(\"" + str(out) + "\")`."]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_jsonable) + "\n")
+
+
+def _jsonable(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    return str(x)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,83 @@
+"""Record the identification protocol for one driver and write the trips as log files.
+
+    python scripts/record_protocol.py --driver human:17 --out logs/person17
+    python scripts/record_protocol.py --driver mypkg.people:Alice --out logs/alice
+
+Drives the trips of :class:`koopenv.data.protocol.IdentificationProtocol`
+(``docs/identification_protocol.md``; its DP trip included) with the given driver in the
+seat and writes one CSV per trip in the log schema (``docs/log_schema.md``), plus
+``trips.json`` saying which advice each trip showed: the input ``scripts/personalise.py``
+expects. ``--driver`` takes ``human:<id>``, ``koopman:<id>``, a model file (``.npz``) or
+``package.module:Class`` of a driver object built without arguments (the batched driver
+interface, ``docs/driver_interface.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordSettings:
+    """What :func:`main` runs."""
+
+    driver: str = "human:17"
+    """Who drives: a seat specification or ``package.module:Class``."""
+    out: str = "logs/person17"
+    """Folder for the CSV files."""
+    driver_id: int = 1
+    """``driver_id`` written into the logs (>= 1); ``human:<id>`` uses its own id."""
+    seed: int = 0
+    """Seed of the protocol (its advice and episode seeds)."""
+
+
+def parse_args(argv=None) -> RecordSettings:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    from agents.common import field_docs
+
+    docs = field_docs(RecordSettings)
+    for f in dataclasses.fields(RecordSettings):
+        p.add_argument("--" + f.name.replace("_", "-"), dest=f.name, default=f.default,
+                       type=type(f.default), help=docs.get(f.name, " "))
+    return RecordSettings(**vars(p.parse_args(argv)))
+
+
+def main(argv=None) -> Path:
+    from agents.common import driver_from_spec
+    from koopenv.data.protocol import IdentificationProtocol
+    from koopenv.data.recording import record_rows
+
+    st = parse_args(argv)
+    try:
+        driver = driver_from_spec(st.driver)
+    except ValueError as err:
+        raise SystemExit(f"--driver: {err}") from None
+    person = int(st.driver.split(":")[1]) if st.driver.startswith("human:") else st.driver_id
+    trips = IdentificationProtocol(seed=st.seed, dp_trip=True).trips(person)
+    out = Path(st.out)
+    out.mkdir(parents=True, exist_ok=True)
+    study = record_rows(lambda n, idx: driver, trips, driver_ids=[person] * len(trips),
+                        progress=True)
+    logs = []
+    for k, key in enumerate(study.trip_keys(person), start=1):
+        advisor, seed = trips[k - 1]
+        path = out / f"trip{k:02d}.csv"
+        study[key].to_csv(path, index=False)
+        logs.append({"file": path.name, "advisor": getattr(advisor, "name", "?"),
+                     "seed": seed})
+        print(f"{path}: {logs[-1]['advisor']}, seed {seed}", flush=True)
+    (out / "trips.json").write_text(json.dumps(
+        {"driver": st.driver, "protocol": IdentificationProtocol(seed=st.seed, dp_trip=True)
+         .to_dict(), "trips": logs}, indent=2) + "\n")
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,186 @@
+"""Transfer of the shipped advisors from the surrogates to the people they stand for.
+
+    python scripts/transfer.py
+
+For the personalised policies (drivers 17 and 18: ``agents/policies/ppo_driver<id>.zip``,
+trained against ``koopman:<id>``) and the population policy, J of the DP advice and of the
+policy on the surrogate (``koopman:<id>``) and on the person (``human:<id>``), on episode
+seeds that no fit, choice or training used; every (seat, advisor) is one vector env over
+the seeds (:func:`agents.common.fidelity.rollout_rows`). The population policy is tried on
+all 18 people. Writes ``OUT/transfer.md``, ``OUT/transfer.csv`` (every episode) and
+``OUT/transfer.png``. The committed ``results/transfer/`` is this command with its defaults
+(about 2 minutes on 2 cores).
+
+Acceptance (issue "surrogates that answer changed advice"): for drivers 17 and 18 the
+personalised policy lowers the person's J below the DP advice's by at least half of what it
+gains on the surrogate, with no more violations; the population policy raises no person's J.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+@dataclasses.dataclass(frozen=True)
+class TransferSettings:
+    """What :func:`main` runs."""
+
+    drivers: str = "17,18"
+    """Study drivers with a personalised policy, comma-separated."""
+    seed: int = 3000
+    """First episode seed (seeds ``seed .. seed + episodes - 1``)."""
+    episodes: int = 20
+    """Episodes per seat and advisor [-] (red-light luck moves one trip's J by tens)."""
+    population_episodes: int = 10
+    """Episodes per person for the population policy over all 18 people [-]."""
+    out: str = "results/transfer"
+    """Output folder."""
+
+
+def parse_args(argv=None) -> TransferSettings:
+    from agents.common import field_docs
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    docs = field_docs(TransferSettings)
+    for f in dataclasses.fields(TransferSettings):
+        p.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=type(f.default),
+                       default=f.default, help=docs.get(f.name, " "))
+    return TransferSettings(**vars(p.parse_args(argv)))
+
+
+def _rows(seat_driver, seeds, policy, **labels) -> pd.DataFrame:
+    from agents.common.fidelity import rollout_rows
+
+    tab, _ = rollout_rows(seat_driver, None, seeds, advisor=policy)
+    return tab.drop(columns="action").assign(**labels)
+
+
+def main(argv=None) -> pd.DataFrame:
+    from tqdm.auto import tqdm
+
+    from agents.baselines import DPAdvisor
+    from agents.training import SHIPPED_POLICIES, PolicyAdvisor
+    from koopenv.drivers.human import HumanDriver
+    from koopenv.envs import models
+
+    st = parse_args(argv)
+    ids = [int(x) for x in st.drivers.split(",") if x.strip()]
+    seeds = list(range(st.seed, st.seed + st.episodes))
+    out = Path(st.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"held-out episode seeds {seeds[0]}-{seeds[-1]}")
+    parts = []
+    jobs = [(i, seat) for i in ids for seat in ("surrogate", "person")]
+    for i, seat in tqdm(jobs, desc="personalised (seat x driver)"):
+        spec = f"koopman:{i}" if seat == "surrogate" else f"human:{i}"
+        advisors = {"dp": DPAdvisor(),
+                    "personalised": PolicyAdvisor(SHIPPED_POLICIES[f"personalised_{i}"]),
+                    "population": PolicyAdvisor(SHIPPED_POLICIES["population"])}
+        for name, adv in advisors.items():
+            parts.append(_rows(spec, seeds, adv, driver=i, seat=seat, advisor=name))
+    pop_seeds = list(range(st.seed, st.seed + st.population_episodes))
+    people = [(i, s) for i in models.study_driver_ids() for s in pop_seeds]
+    crowd = HumanDriver([models.human_params(i) for i, _ in people])
+    for name, adv in (("dp", DPAdvisor()),
+                      ("population", PolicyAdvisor(SHIPPED_POLICIES["population"]))):
+        tab = _rows(crowd, [s for _, s in people], adv, seat="person", advisor=name)
+        tab["driver"] = [i for i, _ in people]
+        parts.append(tab.assign(study="population"))
+    table = pd.concat(parts, ignore_index=True)
+    table["study"] = table["study"].fillna("personalised")
+    table.to_csv(out / "transfer.csv", index=False)
+    write_markdown(table, out / "transfer.md", st)
+    plot(table, out / "transfer.png")
+    print((out / "transfer.md").read_text())
+    return table
+
+
+def _gains(table: pd.DataFrame) -> pd.DataFrame:
+    sub = table[table.study == "personalised"]
+    means = sub.groupby(["driver", "seat", "advisor"])[["J", "trip_time_s", "eq_fuel_g",
+                                                        "red_light", "stop_sign"]].mean()
+    return means.reset_index()
+
+
+def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings) -> None:
+    m = _gains(table)
+    lines = ["# Transfer: advisors trained on surrogates, tried on the people", "",
+             f"`python scripts/transfer.py --drivers {st.drivers} --seed {st.seed} --episodes "
+             f"{st.episodes} --population-episodes {st.population_episodes}`", "",
+             f"Seeds {st.seed}-{st.seed + st.episodes - 1}: used by no fit, model choice or "
+             "training. J in the env's cost units (lower is better); means over the seeds.",
+             "", "## Personalised policies", "",
+             "| driver | seat | advisor | J | trip time [s] | eq. fuel [g] | red lights | "
+             "stop signs |", "|---|---|---|---|---|---|---|---|"]
+    for _, r in m.iterrows():
+        lines.append(f"| {r.driver} | {r.seat} | {r.advisor} | {r.J:.1f} | {r.trip_time_s:.0f} "
+                     f"| {r.eq_fuel_g:.1f} | {r.red_light:.2f} | {r.stop_sign:.2f} |")
+    lines += ["", "| driver | advisor | gain on the surrogate | gain on the person | share "
+              "transferred | violations (person, vs DP) | target met |",
+              "|---|---|---|---|---|---|---|"]
+    for i in sorted(m.driver.unique()):
+        for adv in ("personalised", "population"):
+            def val(seat, name, col="J", i=i):
+                row = m[(m.driver == i) & (m.seat == seat) & (m.advisor == name)]
+                return float(row[col].iloc[0])
+            g_s = val("surrogate", "dp") - val("surrogate", adv)
+            g_p = val("person", "dp") - val("person", adv)
+            viol = (val("person", adv, "red_light") + val("person", adv, "stop_sign"),
+                    val("person", "dp", "red_light") + val("person", "dp", "stop_sign"))
+            share = g_p / g_s if g_s > 0 else float("nan")
+            ok = g_s > 0 and g_p >= 0.5 * g_s and viol[0] <= viol[1]
+            lines.append(f"| {i} | {adv} | {g_s:+.1f} | {g_p:+.1f} | "
+                         f"{'' if np.isnan(share) else f'{100 * share:.0f} %'} | "
+                         f"{viol[0]:.2f} vs {viol[1]:.2f} | {'yes' if ok else '**no**'} |")
+    pop = table[table.study == "population"].groupby(["driver", "advisor"]).J.mean().unstack()
+    change = pop["population"] - pop["dp"]
+    lines += ["", "## Population policy on all 18 people", "",
+              f"J(population policy) - J(DP advice) per person, {st.population_episodes} "
+              f"seeds each: mean {change.mean():+.1f}, raised for {int((change > 0).sum())} "
+              f"of {len(change)} people (largest {change.max():+.1f}, driver "
+              f"{int(change.idxmax())}).", "",
+              "| driver | " + " | ".join(str(i) for i in change.index) + " |",
+              "|---|" + "---|" * len(change),
+              "| change of J | " + " | ".join(f"{x:+.1f}" for x in change) + " |"]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def plot(table: pd.DataFrame, path: Path) -> None:
+    """Per driver: the J gain against DP advice on the surrogate and on the person."""
+    m = _gains(table)
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    labels, surr, pers = [], [], []
+    for i in sorted(m.driver.unique()):
+        for adv in ("personalised", "population"):
+            j = m[m.driver == i].set_index(["seat", "advisor"]).J
+            labels.append(f"{adv}\ndriver {i}")
+            surr.append(j[("surrogate", "dp")] - j[("surrogate", adv)])
+            pers.append(j[("person", "dp")] - j[("person", adv)])
+    x = np.arange(len(labels))
+    ax.bar(x - 0.2, surr, 0.4, label="on the surrogate (koopman:<id>)")
+    ax.bar(x + 0.2, pers, 0.4, label="on the person (human:<id>)")
+    ax.axhline(0.0, color="0.5", lw=0.8)
+    ax.set_xticks(x, labels, fontsize=8)
+    ax.set_ylabel("J(DP advice) - J(advisor)  [higher is better]")
+    ax.set_title("What an advisor gains on its surrogate and on the person", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
