@@ -298,26 +298,82 @@ def evaluate(advisors: dict[str, AdvisorFactory], drivers: Sequence[str], episod
     if perfect:
         jobs += [("perfect", drv) for drv in drivers]
     rows, traces = [], {}
+    seeds = [seed + e for e in range(episodes)]
     bar = tqdm(total=len(jobs) * episodes, desc="rollouts", disable=not progress)
     for name, drv in jobs:
+        bar.set_postfix_str(f"{name} @ {drv}")
         if name == "perfect":
             from agents.baselines import DPAdvisor
 
-            advisor, env = DPAdvisor(), make_env(DPAdvisor(), PerfectFollower(), **config)
+            advisor, seat = DPAdvisor(), PerfectFollower()
         else:
-            advisor = advisors[name](drv)
-            env = make_env(advisor, drv, **config)
-        for e in range(episodes):
-            bar.set_postfix_str(f"{name} @ {drv}")
-            ep = run_episode(advisor, env, seed + e, record=(drv == record_driver and e == 0))
-            rows.append({"advisor": name, "driver": drv, "episode": e, "seed": seed + e,
+            advisor, seat = advisors[name](drv), drv
+        eps = run_episodes(advisor, seat, seeds, record=drv == record_driver, **config)
+        for e, ep in enumerate(eps):
+            rows.append({"advisor": name, "driver": drv, "episode": e, "seed": seeds[e],
                          **ep.metrics})
-            if ep.trace is not None:
-                traces[name] = ep.trace
-            bar.update()
-        env.close()
+        if eps[0].trace is not None:
+            traces[name] = eps[0].trace
+        bar.update(episodes)
     bar.close()
     return pd.DataFrame(rows), traces
+
+
+def run_episodes(advisor: Any, driver: Any, seeds: Sequence[int], *, record: bool = False,
+                 **config: Any) -> list[Episode]:
+    """:func:`run_episode` for every seed at once: one vector env, a row per seed (the same
+    episodes, step for step: the vector env equals N single envs).
+
+    :param advisor: object with SB3's ``predict`` on a batch of observations (and optionally
+        ``action_mode``, ``online_model``, ``bind``, as for :func:`make_env`)
+    :param driver: seat specification or driver object
+    :param seeds: episode seeds
+    :param record: keep the first episode's trace
+    :param config: further env configuration
+    """
+    from koopenv.envs.vector import SpeedAdvisoryVectorEnv
+
+    kw = {"action_mode": getattr(advisor, "action_mode", "offset")}
+    if getattr(advisor, "online_model", False):
+        kw["online_model"] = True
+    kw.update(config)
+    n = len(seeds)
+    env = SpeedAdvisoryVectorEnv(num_envs=n, driver=driver, **kw)
+    fleet = env.fleet
+    if hasattr(advisor, "bind"):
+        advisor.bind(env)
+    obs, _ = env.reset(seed=[int(s) for s in seeds])
+    done = np.zeros(n, dtype=bool)
+    ret = np.zeros(n)
+    gaps: list[list[float]] = [[] for _ in range(n)]
+    rows = [(float(fleet.t[0]), float(fleet.s[0]), float(fleet.v[0]), float(fleet.v_adv[0]))]
+    out: list[Episode | None] = [None] * n
+    try:
+        while not done.all():
+            action, _ = advisor.predict(obs, deterministic=True)
+            obs, reward, term, trunc, _ = env.step(np.asarray(action, dtype=np.float32)
+                                                   .reshape(n, -1))
+            live = np.flatnonzero(~done)
+            ret[live] += reward[live]
+            for i in live:
+                gaps[i].append(float(fleet.v[i] - fleet.v_adv[i]))
+                if term[i] or trunc[i]:
+                    out[i] = Episode(episode_metrics(fleet.info(i), np.asarray(gaps[i]),
+                                                     float(ret[i]), finished=bool(term[i])))
+            if record and not done[0]:
+                rows.append((float(fleet.t[0]), float(fleet.s[0]), float(fleet.v[0]),
+                             float(fleet.v_adv[0])))
+            done |= term | trunc
+    finally:
+        env.close()
+    if record:
+        arr = np.asarray(rows)
+        route = fleet.route
+        out[0].trace = {"t_s": arr[:, 0], "s_m": arr[:, 1], "v_mps": arr[:, 2],
+                        "v_adv_mps": arr[:, 3],
+                        "limit_mps": np.asarray(route.speed_limit_at(
+                            np.minimum(arr[:, 1], route.length_m)))}
+    return out
 
 
 def summarise(per_episode: pd.DataFrame) -> pd.DataFrame:

@@ -99,3 +99,26 @@ def test_personalise_end_to_end_on_a_recorded_person(tmp_path):
     env = make_env(adv, str(out / "model.npz"), max_time_s=20.0)
     obs, _ = env.reset(seed=1)
     env.step(adv.predict(obs)[0])
+
+
+GLANCE = ROOT.parent / "shared" / "people" / "glance_person.py"
+
+
+@pytest.mark.skipif(not GLANCE.is_file(), reason="the outside person (../shared/people) is absent")
+def test_a_person_built_outside_the_project_records_and_fits(tmp_path, monkeypatch):
+    """The workflow's first two steps on somebody the project did not design."""
+    from agents.common import driver_from_spec
+    from koopenv.data.identification import check_identification
+
+    monkeypatch.syspath_prepend(str(GLANCE.parent))
+    person = driver_from_spec("glance_person:GlancePerson")
+    logs = _load("record_protocol").main(["--driver", "glance_person:GlancePerson",
+                                          "--out", str(tmp_path / "logs")])
+    from koopenv.data import load_logs
+
+    study = load_logs(sorted(logs.glob("trip*.csv")), route=models.resolve_route(None))
+    check = check_identification(study, models.resolve_route(None))
+    model = models.fit_seated_model(study, [check.driver_id], route=models.resolve_route(None))
+    assert model.advice_map_ is not None
+    assert model.advice_map_rmse_ <= model.advice_map_rmse_start_
+    assert type(person).__name__ == "GlancePerson"
