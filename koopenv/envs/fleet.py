@@ -25,8 +25,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from koopenv.advisory import DP_EQUIVALENCE_FACTOR
+from koopenv.drivers.advice_map import (
+    CAP_LOOKAHEAD_MIN_SPEED_MPS,
+    CAP_LOOKAHEAD_S,
+    perceived_cap,
+    take_advice,
+)
 from koopenv.drivers.advice_map import PARAM_NAMES as ADVICE_PARAMS
-from koopenv.drivers.advice_map import perceived_cap, take_advice
 from koopenv.envs import kernel, models
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.physics import DT_S, PeriodEnergy, SpeedStepper, period_energy
@@ -405,7 +410,12 @@ class Fleet:
             base = float(self.profile.speed_at(np.array([look]))[0])
             v_adv = min(max(base + a * cfg.offset_range_mps, 0.0), cap)
         self.v_adv[0] = v_adv
-        u = self._taken(self.v_adv) if self.mapped[0] else self.v_adv
+        u = self.v_adv
+        if self.mapped[0]:  # perceived_cap on Python floats (the same comparisons)
+            ahead = s + (v if v > CAP_LOOKAHEAD_MIN_SPEED_MPS
+                         else CAP_LOOKAHEAD_MIN_SPEED_MPS) * CAP_LOOKAHEAD_S
+            seen = min(cap, self._cap_at(ahead))
+            u = np.array([take_advice(v_adv, seen, self.advice_params[0])])
         vs, fs, trace_dt, sums = self._period_kernel(u, self.v_adv, self._mask_one)
         self.last_period = (vs, fs, trace_dt)
         fuel, batt, eqf, dsoc, ice, red, stop, speeding, dt_used, gap = sums[0].tolist()
