@@ -21,16 +21,17 @@ import numpy as np
 class ConstantActionAdvisor:
     """An advisor that always takes one action (the shared machinery of the baselines).
 
-    :param action: the action in [-1, 1]
+    :param action: the action in [-1, 1], or one action per env of a vector env
     :param action_mode: the env ``action_mode`` the action is meant for
     """
 
     name = "constant"
 
-    def __init__(self, action: float, action_mode: str) -> None:
-        if not -1.0 <= action <= 1.0:
-            raise ValueError(f"action must be in [-1, 1], got {action!r}")
-        self.action = float(action)
+    def __init__(self, action: float | Any, action_mode: str) -> None:
+        values = np.asarray(action, dtype=float)
+        if values.ndim > 1 or not np.all((values >= -1.0) & (values <= 1.0)):
+            raise ValueError(f"action must be in [-1, 1] (one, or one per env), got {action!r}")
+        self.action = float(values) if values.ndim == 0 else values
         self.action_mode = action_mode
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
@@ -41,10 +42,15 @@ class ConstantActionAdvisor:
         :param state: recurrent state (unused, returned as is)
         :param episode_start: episode-start flags (unused)
         :param deterministic: unused (the advisor is deterministic)
+        :raises ValueError: per-env actions for another number of envs
         """
         obs = np.asarray(observation)
         shape = (obs.shape[0], 1) if obs.ndim == 2 else (1,)
-        return np.full(shape, self.action, dtype=np.float32), state
+        if np.ndim(self.action) and np.size(self.action) != shape[0]:
+            raise ValueError(f"{np.size(self.action)} per-env actions for {shape[0]} envs")
+        return np.broadcast_to(np.asarray(self.action, dtype=np.float32).reshape(-1, 1)
+                               if np.ndim(self.action) else np.float32(self.action),
+                               shape).copy(), state
 
 
 class DPAdvisor(ConstantActionAdvisor):

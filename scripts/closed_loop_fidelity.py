@@ -84,14 +84,11 @@ def parse_floats(text: str, name: str) -> list[float]:
 
 
 def parse_args(argv=None) -> FidelitySettings:
+    from agents.common import add_settings_arguments
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    from agents.common import field_docs
-
-    docs = field_docs(FidelitySettings)
-    for f in dataclasses.fields(FidelitySettings):
-        p.add_argument("--" + f.name.replace("_", "-"), dest=f.name, default=f.default,
-                       help=docs.get(f.name, " "))
+    add_settings_arguments(p, FidelitySettings)
     return FidelitySettings(**vars(p.parse_args(argv)))
 
 
@@ -205,7 +202,7 @@ def plot_speed(traces: dict, driver: int, seed: int, path: Path) -> None:
         sur, per = traces[key]
         ax.plot(per["s_m"], per["v_mps"] / MPS_PER_MPH, "-", lw=1.0, label=f"human:{driver}")
         ax.plot(sur["s_m"], sur["v_mps"] / MPS_PER_MPH, "--", lw=1.0, label=f"koopman:{driver}")
-        ax.plot(per["s_m"][1:], per["v_adv_mps"] / MPS_PER_MPH, color="0.6", lw=0.8,
+        ax.plot(per["s_m"][1:], per["v_adv_mps"][1:] / MPS_PER_MPH, color="0.6", lw=0.8,
                 label="advice shown to the person")
         ax.set_ylabel("speed [mph]")
         ax.set_title(f"offset {key[1]:+.2f}, seed {seed}", fontsize=9)

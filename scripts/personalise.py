@@ -73,20 +73,14 @@ class PersonaliseSettings:
 
 
 def parse_args(argv=None) -> PersonaliseSettings:
+    from agents.common import add_settings_arguments
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--logs", nargs="+", required=True, help="the person's log files")
     p.add_argument("--out", required=True, help="output folder")
-    defaults = PersonaliseSettings()
-    from agents.common import field_docs
-
-    docs = field_docs(PersonaliseSettings)
-    for f in dataclasses.fields(PersonaliseSettings):
-        if f.name in ("logs", "out"):
-            continue
-        kind = {bool: _bool, int: int}.get(type(getattr(defaults, f.name)), str)
-        p.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=kind,
-                       default=getattr(defaults, f.name), help=docs.get(f.name, " "))
+    add_settings_arguments(p, PersonaliseSettings, skip=("logs", "out"),
+                           types={"progress": _bool})
     ns = vars(p.parse_args(argv))
     ns["logs"] = tuple(ns["logs"])
     return PersonaliseSettings(**ns)

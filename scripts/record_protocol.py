@@ -38,14 +38,11 @@ class RecordSettings:
 
 
 def parse_args(argv=None) -> RecordSettings:
+    from agents.common import add_settings_arguments
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    from agents.common import field_docs
-
-    docs = field_docs(RecordSettings)
-    for f in dataclasses.fields(RecordSettings):
-        p.add_argument("--" + f.name.replace("_", "-"), dest=f.name, default=f.default,
-                       type=type(f.default), help=docs.get(f.name, " "))
+    add_settings_arguments(p, RecordSettings)
     return RecordSettings(**vars(p.parse_args(argv)))
 
 

@@ -19,41 +19,17 @@ An interrupted run continues with the same command plus ``--resume``.
 from __future__ import annotations
 
 import argparse
-import ast
-import dataclasses
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from agents.common import add_settings_arguments  # noqa: E402
 from agents.training import TrainSettings, train  # noqa: E402
-
-
-def field_docs() -> dict[str, str]:
-    """Attribute docstrings of :class:`TrainSettings`, for ``--help``."""
-    import inspect
-
-    tree = ast.parse(inspect.getsource(TrainSettings))
-    body = tree.body[0].body
-    docs = {}
-    for node, nxt in zip(body, body[1:], strict=False):
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr):
-            docs[node.target.id] = " ".join(str(nxt.value.value).split())
-    return docs
 
 
 def parse_args(argv=None) -> TrainSettings:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    docs = field_docs()
-    for f in dataclasses.fields(TrainSettings):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in (bool, "bool"):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
-                           help=docs.get(f.name, ""))
-        else:
-            kind = {"int": int, "float": float, "str": str}.get(str(f.type), str)
-            p.add_argument(flag, type=kind, default=f.default, help=docs.get(f.name, ""))
-    ns = p.parse_args(argv)
-    return TrainSettings(**vars(ns))
+    return TrainSettings(**vars(add_settings_arguments(p, TrainSettings).parse_args(argv)))
 
 
 def main(argv=None) -> None:

@@ -50,14 +50,11 @@ class TransferSettings:
 
 
 def parse_args(argv=None) -> TransferSettings:
-    from agents.common import field_docs
+    from agents.common import add_settings_arguments
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    docs = field_docs(TransferSettings)
-    for f in dataclasses.fields(TransferSettings):
-        p.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=type(f.default),
-                       default=f.default, help=docs.get(f.name, " "))
+    add_settings_arguments(p, TransferSettings)
     return TransferSettings(**vars(p.parse_args(argv)))
 
 

@@ -114,6 +114,35 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
+def add_settings_arguments(parser: Any, cls: type, *, skip: Sequence[str] = (),
+                           types: dict[str, Callable[[str], Any]] | None = None) -> Any:
+    """One option per field of the settings dataclass ``cls`` (``--field-name``), its default
+    the field's, its help the field's docstring (:func:`field_docs`). Booleans become
+    ``--flag/--no-flag``; the others parse as the type of their default.
+
+    :param parser: an :class:`argparse.ArgumentParser`
+    :param cls: the settings dataclass
+    :param skip: fields the caller adds itself
+    :param types: parsers for particular fields, instead of the above
+    :return: the parser
+    """
+    import argparse
+
+    docs = field_docs(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        kw = {"dest": f.name, "default": f.default, "help": docs.get(f.name, " ")}
+        if types and f.name in types:
+            parser.add_argument(flag, type=types[f.name], **kw)
+        elif isinstance(f.default, bool):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
+        else:
+            parser.add_argument(flag, type=type(f.default), **kw)
+    return parser
+
+
 def driver_from_spec(spec: str) -> Any:
     """What a script's ``--driver``/``--person`` names, for ``driver=`` of the env: a seat
     specification (``koopman:<id>``, ``human:<id>``, ``idm``, a ``.npz`` model file) as is,
@@ -162,6 +191,8 @@ class Episode:
     """Per-episode metrics (see the module docstring)."""
     trace: dict[str, np.ndarray] | None = None
     """``t_s, s_m, v_mps, v_adv_mps, limit_mps`` at each decision (when recorded)."""
+    max_over_limit_mps: float = float("nan")
+    """Largest speed above the posted limit within the trip [m/s] (:func:`run_episodes`)."""
 
 
 def run_episode(advisor: Any, env: gym.Env, seed: int, *, record: bool = False) -> Episode:
@@ -322,13 +353,15 @@ def evaluate(advisors: dict[str, AdvisorFactory], drivers: Sequence[str], episod
 def run_episodes(advisor: Any, driver: Any, seeds: Sequence[int], *, record: bool = False,
                  **config: Any) -> list[Episode]:
     """:func:`run_episode` for every seed at once: one vector env, a row per seed (the same
-    episodes, step for step: the vector env equals N single envs).
+    episodes, step for step: the vector env equals N single envs). Each episode also gets its
+    largest speed above the posted limit (``max_over_limit_mps``: every sample of a period
+    against the larger limit at its two ends).
 
     :param advisor: object with SB3's ``predict`` on a batch of observations (and optionally
         ``action_mode``, ``online_model``, ``bind``, as for :func:`make_env`)
     :param driver: seat specification or driver object
     :param seeds: episode seeds
-    :param record: keep the first episode's trace
+    :param record: keep every episode's trace
     :param config: further env configuration
     """
     from koopenv.envs.vector import SpeedAdvisoryVectorEnv
@@ -340,36 +373,45 @@ def run_episodes(advisor: Any, driver: Any, seeds: Sequence[int], *, record: boo
     n = len(seeds)
     env = SpeedAdvisoryVectorEnv(num_envs=n, driver=driver, **kw)
     fleet = env.fleet
+    route = fleet.route
     if hasattr(advisor, "bind"):
         advisor.bind(env)
     obs, _ = env.reset(seed=[int(s) for s in seeds])
     done = np.zeros(n, dtype=bool)
     ret = np.zeros(n)
+    over = np.full(n, -np.inf)
     gaps: list[list[float]] = [[] for _ in range(n)]
-    rows = [(float(fleet.t[0]), float(fleet.s[0]), float(fleet.v[0]), float(fleet.v_adv[0]))]
+    rows = [[(float(fleet.t[i]), float(fleet.s[i]), float(fleet.v[i]), float(fleet.v_adv[i]))]
+            for i in range(n)]
     out: list[Episode | None] = [None] * n
     try:
         while not done.all():
             action, _ = advisor.predict(obs, deterministic=True)
+            s_before = fleet.s.copy()
             obs, reward, term, trunc, _ = env.step(np.asarray(action, dtype=np.float32)
                                                    .reshape(n, -1))
+            limit = np.maximum(np.asarray(route.speed_limit_at(s_before), dtype=float),
+                               np.asarray(route.speed_limit_at(fleet.s), dtype=float))
+            over = np.where(done, over, np.maximum(over, fleet.last_period[0].max(axis=1)
+                                                   - limit))
             live = np.flatnonzero(~done)
             ret[live] += reward[live]
             for i in live:
                 gaps[i].append(float(fleet.v[i] - fleet.v_adv[i]))
+                if record:
+                    rows[i].append((float(fleet.t[i]), float(fleet.s[i]), float(fleet.v[i]),
+                                    float(fleet.v_adv[i])))
                 if term[i] or trunc[i]:
                     out[i] = Episode(episode_metrics(fleet.info(i), np.asarray(gaps[i]),
                                                      float(ret[i]), finished=bool(term[i])))
-            if record and not done[0]:
-                rows.append((float(fleet.t[0]), float(fleet.s[0]), float(fleet.v[0]),
-                             float(fleet.v_adv[0])))
             done |= term | trunc
     finally:
         env.close()
-    if record:
-        arr = np.asarray(rows)
-        route = fleet.route
-        out[0].trace = {"t_s": arr[:, 0], "s_m": arr[:, 1], "v_mps": arr[:, 2],
+    for i, ep in enumerate(out):
+        ep.max_over_limit_mps = float(over[i])
+        if record:
+            arr = np.asarray(rows[i])
+            ep.trace = {"t_s": arr[:, 0], "s_m": arr[:, 1], "v_mps": arr[:, 2],
                         "v_adv_mps": arr[:, 3],
                         "limit_mps": np.asarray(route.speed_limit_at(
                             np.minimum(arr[:, 1], route.length_m)))}

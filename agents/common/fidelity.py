@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from agents.common import MPS_PER_MPH
+from agents.baselines import ConstantActionAdvisor
+from agents.common import MPS_PER_MPH, run_episodes
 
 GRID_STEP_M = 5.0
 """Distance step of the grid on which two speed traces are compared [m]."""
@@ -92,73 +93,35 @@ def _speed_on_grid(trace: dict[str, np.ndarray], grid: np.ndarray) -> np.ndarray
 def rollout_rows(driver: Any, actions: Sequence[float] | None, seeds: Sequence[int], *,
                  advisor: Any = None, action_mode: str = "offset", **config: Any
                  ) -> tuple[pd.DataFrame, list[dict]]:
-    """One episode per row, all in one vector env of seat ``driver``: a constant action per
-    row, or an advisor's actions for every row.
+    """One episode per row, all in one vector env of seat ``driver``
+    (:func:`agents.common.run_episodes`): a constant action per row, or an advisor's actions
+    for every row.
 
     :param driver: any ``driver=`` of the env (a seat string, a model, a driver object)
     :param actions: constant action of each row, in [-1, 1] (None with ``advisor``)
     :param seeds: episode seed of each row
     :param advisor: an object with SB3's ``predict`` (and ``action_mode``; bound with ``bind``
         if it has one) that acts in every row instead of ``actions``
-    :param action_mode: the env's action mode (the advisor's, if given)
+    :param action_mode: the env's action mode of the constant actions
     :param config: further env configuration
     :return: one row of metrics per episode (``J``, ``trip_time_s``, ``eq_fuel_g``,
         ``finished``, ``red_light``, ``stop_sign``, ``over_limit_mps``) and each episode's
-        trace (``s_m``, ``v_mps`` at the decision instants, ``v_adv_mps``)
+        trace (``s_m``, ``v_mps``, ``v_adv_mps`` at the reset and every decision instant)
     """
-    from koopenv.envs.vector import SpeedAdvisoryVectorEnv
-
     if advisor is None and (actions is None or len(actions) != len(seeds)) or not len(seeds):
         raise ValueError(f"rollout_rows: {0 if actions is None else len(actions)} actions for "
                          f"{len(seeds)} seeds")
-    n = len(seeds)
-    if advisor is not None:
-        action_mode = getattr(advisor, "action_mode", action_mode)
-        if getattr(advisor, "online_model", False):
-            config = {**config, "online_model": True}
-    env = SpeedAdvisoryVectorEnv(num_envs=n, driver=driver, action_mode=action_mode, **config)
-    try:
-        fleet = env.fleet
-        if hasattr(advisor, "bind"):
-            advisor.bind(env)
-        obs, _ = env.reset(seed=[int(s) for s in seeds])
-        act = None if advisor is None else np.zeros((n, 1), dtype=np.float32)
-        if act is None:
-            act = np.asarray(actions, dtype=np.float32)[:, None]
-        done = np.zeros(n, dtype=bool)
-        out = {k: np.zeros(n) for k in ("J", "trip_time_s", "eq_fuel_g", "red_light",
-                                         "stop_sign")}
-        finished = np.zeros(n, dtype=bool)
-        over = np.full(n, -np.inf)
-        traces = [{"s_m": [0.0], "v_mps": [0.0], "v_adv_mps": []} for _ in range(n)]
-        while not done.all():
-            s_before = fleet.s.copy()
-            if advisor is not None:
-                act = np.asarray(advisor.predict(obs, deterministic=True)[0],
-                                 dtype=np.float32).reshape(n, 1)
-            obs, _, term, trunc, _ = env.step(act)
-            vs = fleet.last_period[0]
-            limit = np.maximum(np.asarray(fleet.route.speed_limit_at(s_before), dtype=float),
-                               np.asarray(fleet.route.speed_limit_at(fleet.s), dtype=float))
-            over = np.where(done, over, np.maximum(over, vs.max(axis=1) - limit))
-            for i in np.flatnonzero(~done):
-                traces[i]["s_m"].append(float(fleet.s[i]))
-                traces[i]["v_mps"].append(float(fleet.v[i]))
-                traces[i]["v_adv_mps"].append(float(fleet.v_adv[i]))
-            end = ~done & (term | trunc)
-            for key, arr in (("J", fleet.cost), ("trip_time_s", fleet.t),
-                             ("eq_fuel_g", fleet.eqf_g), ("red_light", fleet.n_red),
-                             ("stop_sign", fleet.n_stop)):
-                out[key] = np.where(end, arr, out[key])
-            finished = np.where(end, term, finished)
-            done |= term | trunc
-    finally:
-        env.close()
-    table = pd.DataFrame({"action": np.asarray(actions if advisor is None else [np.nan] * n,
-                                               dtype=float),
-                          "seed": np.asarray(seeds, dtype=int), **out,
-                          "finished": finished, "over_limit_mps": over})
-    return table, [{k: np.asarray(v) for k, v in tr.items()} for tr in traces]
+    acting = advisor if advisor is not None else ConstantActionAdvisor(actions, action_mode)
+    eps = run_episodes(acting, driver, seeds, record=True, **config)
+    keys = ("J", "trip_time_s", "eq_fuel_g", "red_light", "stop_sign")
+    table = pd.DataFrame({
+        "action": np.asarray(actions if advisor is None else [np.nan] * len(seeds),
+                             dtype=float),
+        "seed": np.asarray(seeds, dtype=int),
+        **{k: [ep.metrics[k] for ep in eps] for k in keys},
+        "finished": [bool(ep.metrics["finished"]) for ep in eps],
+        "over_limit_mps": [ep.max_over_limit_mps for ep in eps]})
+    return table, [ep.trace for ep in eps]
 
 
 def compare_seats(driver_ids: Sequence[int], offsets: Sequence[float], seeds: Sequence[int],
