@@ -133,9 +133,8 @@ def main(argv=None) -> dict:
     model = models.fit_seated_model(logs, [check.driver_id], route=route)
     fit_s = time.perf_counter() - t0
     model_path = out / "model.npz"
-    model.save(model_path)  # the runaway check seats the file
     runaway = runaway_check([check.driver_id], [-1.0, -0.5, 0.0, 0.5, 1.0], [st.eval_seed],
-                            surrogate=lambda i: str(model_path), **config)
+                            surrogate=lambda i: model, **config)
     model.fidelity_ = {
         "open_loop_rmse_mps": model.advice_map_rmse_,
         "open_loop_rmse_without_map_mps": model.advice_map_rmse_start_,

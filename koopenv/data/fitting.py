@@ -75,17 +75,15 @@ def advisory_segments(df: pd.DataFrame, route: Route | None, *, exclude_signal_s
     return [x[a:b] for a, b in pieces], [u[a:b] for a, b in pieces]
 
 
-def segment_roads(df: pd.DataFrame, route: Route, *, exclude_signal_stops: bool = True,
-                  keep_departures: bool = False, min_segment_s: float = MIN_SEGMENT_S,
-                  dt_s: float = 0.025) -> list[np.ndarray]:
-    """The road along the pieces of :func:`advisory_segments` (same arguments, same pieces):
-    ``(T_i, 2)`` columns perceived cap [m/s]
-    (:func:`koopenv.drivers.advice_map.perceived_cap`) and grade [-]."""
+def segment_caps(df: pd.DataFrame, route: Route, *, exclude_signal_stops: bool = True,
+                 keep_departures: bool = False, min_segment_s: float = MIN_SEGMENT_S,
+                 dt_s: float = 0.025) -> list[np.ndarray]:
+    """The perceived cap [m/s] (:func:`koopenv.drivers.advice_map.perceived_cap`) along the
+    pieces of :func:`advisory_segments` (same arguments, same pieces)."""
     cap = perceived_cap(route, df["s_m"].to_numpy(dtype=float), df["v_mps"].to_numpy(dtype=float))
-    road = np.column_stack([cap, df["grade"].to_numpy(dtype=float)])
     pieces = _advisory_pieces(df, route, exclude_signal_stops, keep_departures, min_segment_s,
                               dt_s)
-    return [road[a:b] for a, b in pieces]
+    return [cap[a:b] for a, b in pieces]
 
 
 def _advisory_pieces(df: pd.DataFrame, route: Route | None, exclude_signal_stops: bool,
@@ -127,20 +125,20 @@ def study_trajectories(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[i
     return xs, us
 
 
-def study_roads(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int], *,
-                route: Route | None = None, exclude_signal_stops: bool = True,
-                keep_departures: bool = False, include_protocol: bool = True
-                ) -> list[np.ndarray]:
-    """The road (:func:`segment_roads`) along the pieces of :func:`study_trajectories` (same
-    arguments)."""
+def study_caps(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int], *,
+               route: Route | None = None, exclude_signal_stops: bool = True,
+               keep_departures: bool = False, include_protocol: bool = True
+               ) -> list[np.ndarray]:
+    """The perceived caps (:func:`segment_caps`) along the pieces of
+    :func:`study_trajectories` (same arguments)."""
     route = route if route is not None else getattr(study, "route", None)
     if route is None:
         raise ValueError("the perceived cap needs the route the logs were driven on")
-    roads: list[np.ndarray] = []
+    caps: list[np.ndarray] = []
     for df in _study_logs(study, driver_ids, include_protocol):
-        roads += segment_roads(df, route, exclude_signal_stops=exclude_signal_stops,
-                               keep_departures=keep_departures)
-    return roads
+        caps += segment_caps(df, route, exclude_signal_stops=exclude_signal_stops,
+                             keep_departures=keep_departures)
+    return caps
 
 
 def _study_logs(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int],
@@ -246,8 +244,8 @@ def fit_study_model(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int]
                         xs, us, stabilize)
     if not advice_map:
         return model
-    roads = study_roads(study, driver_ids, **cut)
-    return fit_advice_map(xs, us, roads, template=model, stabilize=stabilize)
+    caps = study_caps(study, driver_ids, **cut)
+    return fit_advice_map(xs, us, caps, template=model, stabilize=stabilize)
 
 
 def _fit_stable(model: KoopmanDriverModel, xs, us, stabilize: bool) -> KoopmanDriverModel:
@@ -273,7 +271,7 @@ MAP_MAX_EVALS = 120
 for one person's 1.3 h of trips on one core)."""
 
 
-def fit_advice_map(xs: list[np.ndarray], us: list[np.ndarray], roads: list[np.ndarray], *,
+def fit_advice_map(xs: list[np.ndarray], us: list[np.ndarray], caps: list[np.ndarray], *,
                    template: KoopmanDriverModel, stabilize: bool = True,
                    horizon_s: float = MAP_HORIZON_S, max_evals: int = MAP_MAX_EVALS
                    ) -> KoopmanDriverModel:
@@ -295,7 +293,7 @@ def fit_advice_map(xs: list[np.ndarray], us: list[np.ndarray], roads: list[np.nd
 
     :param xs: states of the pieces (:func:`study_trajectories`)
     :param us: displayed advice of the pieces
-    :param roads: perceived cap and grade along the pieces (:func:`study_roads`)
+    :param caps: perceived caps along the pieces (:func:`study_caps`)
     :param template: a fitted model whose hyper-parameters and look-ahead are kept
     :param stabilize: stabilise the operator (:func:`fit_study_model`)
     :param horizon_s: see :data:`MAP_HORIZON_S`
@@ -305,10 +303,9 @@ def fit_advice_map(xs: list[np.ndarray], us: list[np.ndarray], roads: list[np.nd
     """
     from scipy.optimize import minimize
 
-    if not (len(xs) == len(us) == len(roads)) or any(
-            len(x) != len(u) or len(x) != len(r) for x, u, r in zip(xs, us, roads, strict=True)):
-        raise ValueError("fit_advice_map: xs, us and roads must be aligned pieces")
-    caps = [r[:, 0] for r in roads]
+    if not (len(xs) == len(us) == len(caps)) or any(
+            len(x) != len(u) or len(x) != len(c) for x, u, c in zip(xs, us, caps, strict=True)):
+        raise ValueError("fit_advice_map: xs, us and caps must be aligned pieces")
     objective = _MapObjective(xs, us, caps, template, horizon_s, stabilize)
     res = minimize(objective, MAP_START.as_array(), method="Nelder-Mead",
                    bounds=PARAM_BOUNDS,

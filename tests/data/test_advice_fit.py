@@ -39,10 +39,10 @@ def _follower(seed: int, minutes: float = 12.0):
 @pytest.mark.filterwarnings("ignore::koopenv.drivers.koopman.KoopmanFitWarning")
 def test_fit_advice_map_recovers_how_much_of_the_advice_is_taken():
     x, u = _follower(0)
-    road = np.column_stack([np.full(len(u), CAP), np.zeros(len(u))])
+    cap = np.full(len(u), CAP)
     # the force at k + 1 answers the advice taken at k + 1: a look-ahead of one sample
     template = KoopmanDriverModel(degree=1, preview_s=DT).fit([x], [u])
-    model = fit_advice_map([x], [u], [road], template=template, max_evals=200)
+    model = fit_advice_map([x], [u], [cap], template=template, max_evals=200)
     assert model.advice_map_rmse_ < 0.5 * model.advice_map_rmse_start_
     # the fitted operator with its map answers held advice like the follower (steady state)
     grid = np.linspace(5.0, 0.95 * CAP, 13)  # advice at the cap itself is rare in the data
@@ -56,7 +56,7 @@ def test_fit_advice_map_rejects_misaligned_pieces():
     x, u = _follower(1, minutes=1.0)
     template = KoopmanDriverModel(degree=1, preview_s=DT).fit([x], [u])
     with pytest.raises(ValueError, match="aligned"):
-        fit_advice_map([x], [u], [np.zeros((3, 2))], template=template)
+        fit_advice_map([x], [u], [np.zeros(3)], template=template)
 
 
 def test_keep_departures_unmarks_the_pull_away_only(route):
