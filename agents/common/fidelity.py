@@ -34,13 +34,10 @@ import pandas as pd
 
 from agents.baselines import ConstantActionAdvisor
 from agents.common import MPS_PER_MPH, run_episodes
+from koopenv.envs.fleet import RUNAWAY_MARGIN_MPS
 
 GRID_STEP_M = 5.0
 """Distance step of the grid on which two speed traces are compared [m]."""
-
-RUNAWAY_MARGIN_MPS = 15.0 * MPS_PER_MPH
-"""A seated model must stay within the speed limit plus this [m/s] (15 mph) under any constant
-offset."""
 
 MIN_EFFECT = 5.0
 """Smallest ``|J(a) - J(0)|`` of the person that counts for the sign agreement [-]: below it

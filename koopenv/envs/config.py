@@ -88,7 +88,7 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.action_mode: {self.action_mode!r} is not one of "
                              f"{ACTION_MODES}")
         k = self.decision_period_s / 0.025
-        if not (k >= 1 and abs(k - round(k)) < 1e-9):
+        if not (math.isfinite(k) and k >= 1 and abs(k - round(k)) < 1e-9):
             raise ValueError("EnvConfig.decision_period_s: must be a whole number >= 1 of "
                              f"0.025 s samples, got {self.decision_period_s!r}")
         for name in ("offset_range_mps", "max_time_s", "preview_s", "speeding_tolerance_mps",
@@ -108,10 +108,16 @@ class EnvConfig:
                              f"{self.rls_forgetting!r}")
         for name in ("drift_duration_s", "drift_start_s"):
             lo, hi = getattr(self, name)
-            if not 0 <= lo <= hi:
-                raise ValueError(f"EnvConfig.{name}: need 0 <= low <= high, got {(lo, hi)!r}")
-        if self.mdot_norm_gps is not None and not self.mdot_norm_gps > 0:
-            raise ValueError(f"EnvConfig.mdot_norm_gps: must be > 0, got {self.mdot_norm_gps!r}")
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
+                raise ValueError(f"EnvConfig.{name}: need finite 0 <= low <= high, got "
+                                 f"{(lo, hi)!r}")
+        for name in ("study_seed", "seed"):
+            value = getattr(self, name)
+            if value is not None and not 0 <= value < 2 ** 63:
+                raise ValueError(f"EnvConfig.{name}: must be in [0, 2**63), got {value!r}")
+        if self.mdot_norm_gps is not None and not 0 < self.mdot_norm_gps < math.inf:
+            raise ValueError(f"EnvConfig.mdot_norm_gps: must be finite and > 0, got "
+                             f"{self.mdot_norm_gps!r}")
 
     @property
     def substeps(self) -> int:

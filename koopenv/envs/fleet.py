@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,6 +50,7 @@ from koopenv.envs.seats import (
     road_sensor,
 )
 from koopenv.route.route import TURN_ZONE_HALF_M
+from koopenv.units import MPS_PER_MPH
 from koopenv.vehicle import PACIFICA_HYBRID, grade_force_n
 
 FloatArray = NDArray[np.float64]
@@ -72,6 +74,18 @@ ERROR_MEMORY_STEPS = 10.0
 FINISH_ZONE_M = 5.0
 """A car at rest within this distance of the route's end has arrived [m] (the route ends at
 a stop line; :data:`koopenv.data.study.FINISH_ZONE_M`)."""
+RUNAWAY_MARGIN_MPS = 15.0 * MPS_PER_MPH
+"""Speed above the posted speed limit beyond which a seated driver has left its domain [m/s]
+(15 mph). No person in the study comes near it under any advice (people do not take advice
+above the limit); a fitted model driven outside the states it was fitted on can. The episode is
+then truncated and flagged (``info["runaway"]``, :class:`RunawayWarning`), never continued as a
+silent 150 mph trip. The limit is the highest one posted over the last
+:data:`RUNAWAY_LOOKBACK_M`, so a car still slowing after a lower limit began is not a
+runaway."""
+RUNAWAY_LOOKBACK_M = 250.0
+"""How far back a higher posted limit still counts for the runaway guard [m]: about what a car
+coasting at 0.6 m/s^2 needs to come down from 45 to 25 mph ((20.1^2 - 11.2^2) / 1.2 = 232 m).
+Design choice."""
 DRIFT_SPEED_RATIO = (1.05, 1.25)
 """Range of the own speed an inattentive driver drifts to, as a fraction of the speed cap
 [-] (the paper's driver 18 drifts to a higher speed)."""
@@ -81,6 +95,11 @@ OBS_NAMES = ("position", "speed", "tractive_force", "soc", "limit", "next_limit"
              "light_yellow", "light_red", "light_time_to_change", "dp_0m", "dp_50m", "dp_100m",
              "dp_200m", "dp_400m", "last_advisory", "elapsed")
 ONLINE_OBS_NAMES = ("model_speed_prediction", "model_force_prediction", "model_recent_error")
+
+
+class RunawayWarning(RuntimeWarning):
+    """A seated driver went faster than the limit plus :data:`RUNAWAY_MARGIN_MPS`; its episode
+    was truncated (once per fleet)."""
 
 
 @dataclass
@@ -140,6 +159,10 @@ class Fleet:
         self._grade_list = self._grade_tab.tolist()
         self._slope_list = self._grade_slope.tolist()
         self._limit_list = self._grid_limit.tolist()
+        self._recent_limit = self._trailing_max_limit(RUNAWAY_LOOKBACK_M)
+        """The highest limit over the last :data:`RUNAWAY_LOOKBACK_M` on the 1 m table [m/s]
+        (the runaway guard's yardstick; a metre's rounding is nothing against 15 mph)."""
+        self._recent_limit_list = self._recent_limit.tolist()
         self._mg = self.vehicle.mass_kg * self.vehicle.gravity_mps2
         hill = np.flatnonzero((self._grade_tab != 0.0) | (self._grade_slope != 0.0))
         self._hill_span = ((float(hill[0]) - 1.0, float(hill[-1]) + 2.0) if hill.size
@@ -251,6 +274,9 @@ class Fleet:
         self.compliance = z(n)
         self.ice_s = z(n)
         self.arrived = np.zeros(n, dtype=bool)
+        self.runaway = np.zeros(n, dtype=bool)
+        """Whose episode was truncated by the runaway guard (:data:`RUNAWAY_MARGIN_MPS`)."""
+        self._warned_runaway = False
         self.pred_v = z(n)
         self.pred_f = z(n)
         self.err2 = z(n)
@@ -294,6 +320,7 @@ class Fleet:
         self.n_red[i] = self.n_stop[i] = 0
         self.speeding_s[i] = self.cost[i] = self.compliance[i] = self.ice_s[i] = 0.0
         self.arrived[i] = False
+        self.runaway[i] = False
         mask = np.zeros(self.n, dtype=bool)
         mask[i] = True
         self.guard.reset(mask)
@@ -391,9 +418,36 @@ class Fleet:
         if self.online:
             self._update_online(vs, fs, v_adv, dt_used, mask)
         terminated = mask & self.arrived
-        truncated = mask & ~terminated & (self.t >= cfg.max_time_s - 1e-9)
+        over = vs.max(axis=1) - self._recent_limit[np.minimum(
+            self.s.astype(np.int64), self._recent_limit.size - 1)]
+        self._flag_runaway(mask & ~terminated & (over > RUNAWAY_MARGIN_MPS))
+        truncated = mask & ~terminated & ((self.t >= cfg.max_time_s - 1e-9) | self.runaway)
         return StepResult(reward=reward, terminated=terminated, truncated=truncated,
                           terms=terms)
+
+    def _trailing_max_limit(self, lookback_m: float) -> FloatArray:
+        """Per whole metre ``m`` of the route, the highest posted limit on ``[m - lookback_m,
+        m + 1)`` [m/s]."""
+        out = self._grid_limit.copy()
+        starts = [seg.start_m for seg in self.route.speed_limits] + [self.length]
+        for seg, end in zip(self.route.speed_limits, starts[1:], strict=True):
+            lo, hi = int(math.floor(seg.start_m)), int(math.ceil(end + lookback_m))
+            out[lo:hi + 1] = np.maximum(out[lo:hi + 1], seg.limit_mps)
+        return out
+
+    def _flag_runaway(self, rows: NDArray[np.bool_]) -> None:
+        """Flag the rows whose driver ran away this period; warn once per fleet."""
+        if not rows.any():
+            return
+        self.runaway |= rows
+        if not self._warned_runaway:
+            self._warned_runaway = True
+            i = int(np.flatnonzero(rows)[0])
+            warnings.warn(f"seated driver {self.info(i)['driver']!r} reached "
+                          f"{self.v[i]:.1f} m/s, more than the limit + "
+                          f"{RUNAWAY_MARGIN_MPS:.1f} m/s (15 mph), at {self.s[i]:.0f} m: a "
+                          "model outside the states it was fitted on; the episode is "
+                          "truncated (info['runaway'])", RunawayWarning, stacklevel=4)
 
     def _step_single(self, action: float) -> StepResult:
         """:meth:`step` of a fleet of one Koopman seat (no drift, no online model): the period
@@ -435,7 +489,12 @@ class Fleet:
         self.cost[0] += stage
         self.compliance[0] = gap / (dt_used if dt_used > 1e-9 else 1e-9)
         terminated = bool(self.arrived[0])
-        truncated = not terminated and float(self.t[0]) >= cfg.max_time_s - 1e-9
+        recent = self._recent_limit_list
+        over = float(vs[0].max()) - recent[min(int(self.s[0]), len(recent) - 1)]
+        if not terminated and over > RUNAWAY_MARGIN_MPS:
+            self._flag_runaway(self._mask_one)
+        truncated = not terminated and (float(self.t[0]) >= cfg.max_time_s - 1e-9
+                                        or bool(self.runaway[0]))
         keys = ("stage_cost", "red_light", "stop_sign", "speeding")
         return StepResult(reward=np.array([reward]), terminated=np.array([terminated]),
                           truncated=np.array([truncated]),
@@ -885,6 +944,7 @@ class Fleet:
             "cost": float(self.cost[i]),
             "violations": {"red_light": int(self.n_red[i]), "stop_sign": int(self.n_stop[i]),
                            "speeding_excess_m": float(self.speeding_s[i])},
+            "runaway": bool(self.runaway[i]),
             "driver": getattr(self.seats[i], "name", "custom") if not isinstance(
                 self.seats[i], PopulationSeat) else self.seats[i].current.name,
         }

@@ -12,8 +12,6 @@ import gymnasium as gym
 
 ENV_ID = "koopenv/SpeedAdvisory-v0"
 """The environment id."""
-MAX_EPISODE_STEPS = 1500
-"""Time limit in decision periods (1500 s at the default 1 s period; ``max_time_s``)."""
 
 
 def register_envs() -> None:
@@ -24,5 +22,4 @@ def register_envs() -> None:
         id=ENV_ID,
         entry_point="koopenv.envs.speed_advisory:SpeedAdvisoryEnv",
         vector_entry_point="koopenv.envs.vector:SpeedAdvisoryVectorEnv",
-        max_episode_steps=MAX_EPISODE_STEPS,
-    )
+    )  # no max_episode_steps: the env owns its time limit, max_time_s, whatever the period

@@ -22,6 +22,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from koopenv.envs.actions import check_actions
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import Fleet
 
@@ -80,7 +81,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         return self._seeds
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=float).reshape(self.num_envs, -1)[:, 0]
+        self._actions = check_actions(actions, self.num_envs)
 
     def step_wait(self):
         res = self.fleet.step(self._actions, np.ones(self.num_envs, dtype=bool))

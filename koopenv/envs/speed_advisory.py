@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from koopenv.envs.actions import check_actions
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import OBS_NAMES, ONLINE_OBS_NAMES, Fleet
 from koopenv.envs.render import record_history
@@ -94,7 +95,15 @@ class SpeedAdvisoryEnv(gym.Env):
     ## Episode End
 
     Terminates when the car reaches the end of the route; truncates at ``max_time_s``
-    (1500 s; the registration's ``max_episode_steps`` is 1500 periods).
+    (1500 s by default, whatever the decision period: the env owns its time limit, so
+    the registration sets no ``max_episode_steps``). A seated driver that goes faster than
+    the limit plus 15 mph has left the states its model was fitted on: the episode is then
+    truncated with ``info["runaway"] = True`` and a ``RunawayWarning``
+    (:data:`koopenv.envs.fleet.RUNAWAY_MARGIN_MPS`).
+
+    An action that is not a finite number (``nan``, ``inf``, ``None``, a string) or has a
+    wrong shape raises :class:`koopenv.envs.actions.InvalidActionError` (a ``ValueError``)
+    before anything changes, so the episode can go on with a good action.
 
     ## Arguments
 
@@ -158,9 +167,7 @@ class SpeedAdvisoryEnv(gym.Env):
     def step(self, action):
         if not self._started:
             raise RuntimeError("SpeedAdvisoryEnv.step: call reset() first")
-        a = np.asarray(action, dtype=float).reshape(-1)
-        if a.shape != (1,):
-            raise ValueError(f"action must have shape (1,), got {np.shape(action)}")
+        a = check_actions(action, 1)
         res = self.fleet.step(a, self._mask)
         record_history(self._history, self.fleet)
         obs = self.fleet.observe()[0]

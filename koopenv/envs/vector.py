@@ -28,12 +28,13 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from koopenv.envs.actions import check_actions
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import OBS_NAMES, ONLINE_OBS_NAMES, Fleet
 from koopenv.envs.render import record_history
 
 INFO_KEYS = ("fuel_g", "battery_kwh", "eqf_g", "elapsed_s", "position_m", "speed_mps", "soc",
-             "advisory_mps", "compliance_mps", "cost")
+             "advisory_mps", "compliance_mps", "cost", "runaway")
 """Scalar info entries, as arrays in the vector env's ``infos``."""
 
 
@@ -113,7 +114,7 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
         """Step every env; envs that ended last step are reset instead (next-step autoreset)."""
         if not self._started:
             raise RuntimeError("SpeedAdvisoryVectorEnv.step: call reset() first")
-        a = np.asarray(actions, dtype=float).reshape(self.num_envs, -1)[:, 0]
+        a = check_actions(actions, self.num_envs)
         to_reset = self._autoreset.copy()
         for i in np.flatnonzero(to_reset):
             self.fleet.reset(i, self.fleet.rngs[i])
@@ -134,6 +135,7 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
             "elapsed_s": f.t.copy(), "position_m": f.s.copy(), "speed_mps": f.v.copy(),
             "soc": f.soc.copy(), "advisory_mps": f.v_adv.copy(),
             "compliance_mps": f.compliance.copy(), "cost": f.cost.copy(),
+            "runaway": f.runaway.copy(),
         }
         rewards = {k: (zero.copy() if terms is None else np.where(mask, terms[k], 0.0))
                    for k in ("stage_cost", "red_light", "stop_sign", "speeding")}

@@ -210,7 +210,7 @@ def test_prefixed_id_works_in_a_fresh_spawned_process():
     if result[0] == "unregistered":
         pytest.skip("koopenv/__init__.py does not call register_envs() yet")
     assert result[0] == "ok", result
-    assert result[1] == (20,) and result[2] == 1500
+    assert result[1] == (20,) and result[2] is None  # the env owns its time limit
 
 
 @pytest.mark.parametrize(("driver", "expect_runs"), [("human:18", False), ("human:9", True)])

@@ -1,0 +1,53 @@
+"""Checking the advisor's actions before they touch an episode.
+
+An action that is not a finite number is a bug in the advisor, and letting it through corrupts
+the episode silently: a NaN offset makes a NaN advisory, the seated driver's commands and every
+later reward NaN, while the observation stays finite (it is clipped) so the agent never sees
+it. Both envs therefore check the whole batch first and raise :class:`InvalidActionError`
+naming what is wrong; nothing of the episode has changed when it is raised, so the env can be
+stepped again with a good action.
+
+Accepted: real numbers of any numeric dtype (integers and bools are cast), of shape ``()``,
+``(1,)`` or ``(1, 1)`` in the single env and ``(N,)`` or ``(N, 1)`` in a vector env of N;
+values outside ``[-1, 1]`` are clipped (the action space's bounds), ``nan`` and ``+-inf`` are
+errors.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class InvalidActionError(ValueError):
+    """An action that is not a finite real number, or a batch of the wrong shape."""
+
+
+def check_actions(action: Any, n: int) -> NDArray[np.float64]:
+    """The actions of ``n`` envs as a float array of shape ``(n,)``, or an error.
+
+    :param action: what the advisor passed to ``step``
+    :param n: number of envs (1 for the single env)
+    :raises InvalidActionError: on ``None``, a non-numeric dtype, a shape other than the
+        accepted ones (module docstring), or a non-finite value
+    """
+    if action is None:
+        raise InvalidActionError("action is None; expected a number in [-1, 1] per env")
+    arr = np.asarray(action)
+    if arr.dtype.kind not in "biuf":
+        raise InvalidActionError(f"action must be real numbers, got dtype {arr.dtype} "
+                                 f"({type(action).__name__})")
+    accepted = [(n,), (n, 1)] + ([(), (1, 1)] if n == 1 else [])
+    if arr.shape not in accepted:
+        raise InvalidActionError(f"action has shape {arr.shape}; expected one of "
+                                 f"{', '.join(str(s) for s in accepted)} for {n} env(s)")
+    out = arr.astype(np.float64).reshape(n)
+    bad = ~np.isfinite(out)
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        where = "" if n == 1 else f" in env(s) {rows[:10].tolist()}" + \
+            (" ..." if rows.size > 10 else "")
+        raise InvalidActionError(f"action must be finite, got {out[rows[0]]!r}{where}")
+    return out
