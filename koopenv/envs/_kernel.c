@@ -42,9 +42,16 @@ enum { CONSTANT_LIST(AS_ENUM) N_CONSTANTS };
 static const char *constant_names[] = { CONSTANT_LIST(AS_NAME) };
 
 /* Batches at least this large are split over OpenMP threads (when built with OpenMP; the
-   results do not depend on it: every car is computed alone). Below it, waking threads costs
-   more than it saves. */
-#define PARALLEL_MIN_CARS 64
+   results do not depend on it: every car is computed alone). Below it one thread does them
+   all: on 2 cores with another process busy on one of them, two threads made N = 64 cars
+   3x and N = 512 2x slower than one thread (a thread that loses its core stalls the others
+   at the end of every period), while their gain on an idle machine was at most 1.4x; at
+   N = 1024 two threads ran at 0.6-0.8x of one under the same load (1.0x with
+   OMP_WAIT_POLICY=PASSIVE) and 1.45x of one on an idle machine. The cars are handed out
+   in chunks of PARALLEL_CHUNK_CARS as threads come free (not in equal shares up front), so
+   a thread that loses its core delays only its chunk, not half the batch. */
+#define PARALLEL_MIN_CARS 1024
+#define PARALLEL_CHUNK_CARS 16
 
 enum { SUM_FUEL, SUM_BATT, SUM_EQF, SUM_DSOC, SUM_ICE, SUM_RED, SUM_STOP, SUM_SPEEDING,
        SUM_DT, SUM_GAP, N_SUMS };
@@ -631,7 +638,7 @@ static PyObject *Road_step(RoadObject *self, PyObject *const *args, Py_ssize_t n
 #pragma omp atomic write
             no_memory = 1;
         }
-#pragma omp for schedule(static)
+#pragma omp for schedule(dynamic, PARALLEL_CHUNK_CARS)
         for (Py_ssize_t i = 0; i < n; i++)
             if (work != NULL)
                 crossed += step_car(self, &A, i, work);

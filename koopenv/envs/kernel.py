@@ -11,8 +11,12 @@ specification and runs every other seat (people, IDM, custom drivers).
 
 The extension is built by ``pip install`` (``setup.py``); where it could not be built the env
 falls back to the numpy path with a warning, slower but the same. Built with OpenMP, a batch
-of 64 or more cars (a vector env) is split over ``OMP_NUM_THREADS`` threads; every car is
-computed alone, so the results do not depend on the thread count.
+of 1024 or more cars (a vector env) is split over ``OMP_NUM_THREADS`` threads, in chunks as
+threads come free; smaller batches run on one thread, because on a machine where another
+process holds a core two threads made them 2-3x slower than one (``_kernel.c``,
+``PARALLEL_MIN_CARS``). On a shared machine set ``OMP_WAIT_POLICY=PASSIVE`` (threads sleep
+instead of spinning while they wait) or ``OMP_NUM_THREADS=1``. Every car is computed alone,
+so the results do not depend on the thread count.
 """
 
 from __future__ import annotations
