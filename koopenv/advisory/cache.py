@@ -11,7 +11,10 @@ is never stale.
   sharing them is safe). A hit returns the very same object.
 * On disk: ``<cache dir>/<key>.npz`` written by :meth:`EcoProfile.save` (atomic). The folder is
   ``$KOOPENV_CACHE_DIR/dp`` if the variable is set, else ``~/.cache/koopenv/dp``. A file that
-  cannot be read or has another format version is treated as a miss and overwritten.
+  cannot be read (truncated, emptied, bit-flipped, another format version) is a miss: a
+  :class:`DamagedCacheWarning` names it and the error, the profile is solved again and the
+  file replaced. Saves are atomic (temporary file, then ``os.replace``), so two processes
+  writing the same entry at once leave one complete file, never a mix.
 
 :func:`cache_info` counts memory hits, disk hits and misses (solves) for this process.
 """
@@ -28,6 +31,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from koopenv.advisory.profile import FORMAT_VERSION, EcoProfile
+from koopenv.fileio import load_or_miss
 
 SOLVER_VERSION = 1
 """Bumped whenever the solver's numerics change, so stale disk entries are not reused."""
@@ -85,6 +89,9 @@ def cached_solve(key: str, solve: Callable[[], EcoProfile], *, use_disk: bool = 
                  cache_dir: str | os.PathLike[str] | None = None) -> EcoProfile:
     """Return the profile for ``key`` from memory, then disk, else ``solve()`` and store it.
 
+    A disk file that cannot be read is a miss (:func:`load_or_miss`: warned, solved again and
+    replaced).
+
     :param key: from :func:`cache_key`
     :param solve: computes the profile on a miss
     :param use_disk: read and write the on-disk cache
@@ -95,18 +102,16 @@ def cached_solve(key: str, solve: Callable[[], EcoProfile], *, use_disk: bool = 
         _stats["memory_hits"] += 1
         return _memory[key]
     path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / f"{key}.npz"
-    profile = None
-    if use_disk and path.is_file():
-        try:
-            profile = EcoProfile.load(path)
-            _stats["disk_hits"] += 1
-        except ValueError:
-            profile = None
-    if profile is None:
+    profile = load_or_miss(path, EcoProfile.load) if use_disk else None
+    if profile is not None:
+        _stats["disk_hits"] += 1
+    else:
         _stats["misses"] += 1
         profile = solve()
         if use_disk:
             try:
+                # atomic: replaces a damaged file, and a concurrent writer of the same key
+                # leaves one complete file
                 profile.save(path)
             except OSError:
                 pass  # a read-only home must not stop the solve; the memory cache still works

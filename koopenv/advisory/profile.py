@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from koopenv.atomic import write_atomic
+from koopenv.fileio import read_npz
 from koopenv.units import METRES_PER_MILE
 from koopenv.vehicle.params import (
     J_PER_KWH,
@@ -131,29 +132,36 @@ class EcoProfile:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> EcoProfile:
-        """Read a profile written by :meth:`save`.
+        """Read a profile written by :meth:`save` (never unpickles).
 
         :param path: ``.npz`` file
-        :raises ValueError: if the file is not a profile or has another format version
+        :raises FileNotFoundError: no such file
+        :raises ValueError: naming the file: not a profile (empty, text, ``.npy``, truncated
+            or damaged: :func:`koopenv.fileio.read_npz`), unreadable metadata, missing
+            arrays, arrays of inconsistent shapes, or another format version
         """
         path = Path(path)
+        data = read_npz(path, "EcoProfile", required=("meta_json",))
         try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as e:
-            raise ValueError(f"{path}: not a readable EcoProfile .npz ({e})") from e
-        if "meta_json" not in data:
-            raise ValueError(f"{path}: no meta_json entry; not an EcoProfile file")
-        meta = json.loads(str(data.pop("meta_json")))
+            meta = json.loads(str(data.pop("meta_json")))
+        except ValueError as e:
+            raise ValueError(f"{path}: EcoProfile meta_json is not valid JSON ({e})") from e
+        if not isinstance(meta, dict):
+            raise ValueError(f"{path}: EcoProfile meta_json is not a JSON object")
         version = meta.get("format_version")
         if version != FORMAT_VERSION:
             raise ValueError(f"{path}: EcoProfile format_version {version!r} is not supported "
                              f"(this koopenv reads version {FORMAT_VERSION}); re-run the solver")
-        missing = sorted(set(POINT_FIELDS + STEP_FIELDS) - set(data))
-        if missing:
-            raise ValueError(f"{path}: EcoProfile arrays missing: {missing}")
-        return cls(J=meta["J"], meta=meta["meta"],
-                   **{k: data[k] for k in POINT_FIELDS + STEP_FIELDS})
+        gaps = [f"{what} missing: {names}" for what, names in
+                (("arrays", sorted(set(POINT_FIELDS + STEP_FIELDS) - set(data))),
+                 ("metadata keys", sorted({"J", "meta"} - set(meta)))) if names]
+        if gaps:
+            raise ValueError(f"{path}: EcoProfile {'; '.join(gaps)}")
+        try:
+            return cls(J=meta["J"], meta=meta["meta"],
+                       **{k: data[k] for k in POINT_FIELDS + STEP_FIELDS})
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{path}: not a consistent EcoProfile ({e})") from e
 
 
 def profile_summary(profile: EcoProfile, vehicle: PHEVParams = PACIFICA_HYBRID) -> dict[str, float]:

@@ -15,10 +15,11 @@ complete files. Loading checks the format, the schema version, every file's row 
 checksum, and validates every log.
 
 **Real logs** (:func:`load_logs`): CSV or Parquet files in the log schema, one driver per file.
-A log at another constant sample rate is resampled to 40 Hz with a warning; NaN, missing
-columns, non-monotonic time, gaps and irregular sampling raise
-:class:`~koopenv.data.schema.LogValidationError` (a ``ValueError``) naming the file, the column
-and the (0-based data) row.
+A log at another constant sample rate (1 Hz to 1.6 kHz) is resampled to 40 Hz with a warning;
+an empty or unparsable file, NaN, dates instead of numbers, missing columns, non-monotonic
+time, gaps, irregular sampling, times not in seconds and implausible values (the bounds of
+:mod:`koopenv.data.schema`) raise :class:`~koopenv.data.schema.LogValidationError` (a
+``ValueError``) naming the file, the column and the (0-based data) row.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from koopenv.data.schema import (
     COLUMN_NAMES,
     SAMPLE_RATE_HZ,
     SCHEMA_VERSION,
+    LogValidationError,
     conform_log,
     validate_log,
 )
@@ -199,16 +201,27 @@ def read_log(path: PathLike) -> pd.DataFrame:
     :param path: the file
     :raises ValueError: unknown file type
     :raises FileNotFoundError: no such file
+    :raises LogValidationError: the file is empty or cannot be parsed as its type
     """
     path = Path(path)
     suffix = path.suffix.lower()
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such log file")
-    if suffix == ".csv":
-        return pd.read_csv(path)
-    if suffix in (".parquet", ".pq"):
+    if suffix not in (".csv", ".parquet", ".pq"):
+        raise ValueError(f"{path}: unknown log file type {suffix!r} (use .csv or .parquet)")
+    try:
+        if suffix == ".csv":
+            return pd.read_csv(path)
         return pd.read_parquet(path, engine="pyarrow")
-    raise ValueError(f"{path}: unknown log file type {suffix!r} (use .csv or .parquet)")
+    except pd.errors.EmptyDataError as e:
+        raise LogValidationError(str(path), None, None, "empty file: no header and no rows "
+                                 f"(required columns: {', '.join(COLUMN_NAMES)})") from e
+    except (ValueError, OSError) as e:
+        # pandas' parser errors and pyarrow's ArrowInvalid are ValueErrors, its I/O errors
+        # OSErrors: a damaged or mislabelled file, reported like any other bad log
+        kind = "CSV" if suffix == ".csv" else "Parquet"
+        raise LogValidationError(str(path), None, None, f"not a readable {kind} file "
+                                 f"({type(e).__name__}: {e})") from e
 
 
 def load_logs(paths: PathLike | Iterable[PathLike], *, route: Route | None = None) -> Study:
@@ -222,7 +235,9 @@ def load_logs(paths: PathLike | Iterable[PathLike], *, route: Route | None = Non
 
     :param paths: one file or several (CSV or Parquet)
     :param route: the route they were driven on, if known (signal-aware summaries need it)
-    :raises LogValidationError: (a ``ValueError``) naming the file, the column and the row
+    :raises LogValidationError: (a ``ValueError``) naming the file, the column and the row:
+        an empty or unparsable file, or a log that breaks a rule of
+        :mod:`koopenv.data.schema` (including its plausibility bounds)
     :raises ValueError: unknown file type, or no files
     """
     if isinstance(paths, str | os.PathLike):

@@ -33,9 +33,14 @@ row; :func:`conform_log` additionally resamples a log of another *constant* rate
   (the Koopman fit needs uniform samples; interpolating across a gap would invent data);
 * median interval other than 0.025 s: resampled to 40 Hz on ``t_0 + k dt`` within the log's
   span: linear interpolation for continuous columns, previous value (zero-order hold) for
-  ``ice_on``, the constant for ``driver_id``;
-* ``v_mps`` and ``v_ref_mps`` >= 0, ``soc`` in [0, 1], ``driver_id`` a constant integer >= 1,
-  ``ice_on`` boolean (or 0/1).
+  ``ice_on``, the constant for ``driver_id``; only within :data:`RESAMPLE_FACTOR_MAX` of
+  0.025 s either way (1 Hz to 1.6 kHz): further out the times are almost surely not seconds;
+* numbers, not dates or durations, in every required column;
+* plausible values (:data:`RANGES`, with their reasons at the constants):
+  ``v_mps`` and ``v_ref_mps`` in [0, :data:`SPEED_MAX_MPS`], ``|grade|`` <=
+  :data:`GRADE_MAX`, ``soc`` in [0, 1]; ``fuel_g`` non-decreasing within the trip (one log)
+  up to :data:`FUEL_DECREASE_TOL_G`;
+* ``driver_id`` a constant integer >= 1, ``ice_on`` boolean (or 0/1).
 """
 
 from __future__ import annotations
@@ -64,6 +69,40 @@ other off-interval steps as irregular sampling [-]."""
 
 RATE_RTOL = 1e-6
 """Relative difference of the median interval from ``DT_S`` above which a log is resampled."""
+
+# ------------------------------------------------------------------ plausibility bounds
+# A value outside these is not driving but a unit mistake or a broken channel; loading it
+# would fit a driver model to it silently, so it is an error naming the file and the column.
+RESAMPLE_FACTOR_MAX = 40.0
+"""Largest ratio [-] of a log's median sample interval to ``DT_S``, either way, that is
+resampled: logs from 1 Hz to 1.6 kHz. Slower than 1 Hz cannot show a driver's response (about
+1 s reaction time) and interpolating would invent it; beyond both ends are mostly times in
+another unit (milliseconds read as seconds: 1000x, a 30k-row log "resampled" to 30M rows;
+minutes: 1/60x)."""
+
+SPEED_MAX_MPS = 70.0
+"""Highest plausible ``v_mps`` and ``v_ref_mps`` [m/s] (252 km/h, 157 mph): above any car in
+a driving study on public roads; a larger value is a unit mistake (km/h, mm/s) or a sensor
+fault."""
+
+GRADE_MAX = 0.3
+"""Largest plausible ``|grade|`` [-] (rise/run, 30 %): steeper than the steepest streets
+(design limits are about 0.10-0.15); a larger value is mostly percent given for a fraction
+(5 for 5 %)."""
+
+FUEL_DECREASE_TOL_G = 1e-3
+"""How far cumulative ``fuel_g`` [g] may step back from one row to the next as rounding (1 mg,
+far below a fuel meter's resolution). Fuel used only grows within a trip (one log): a larger
+decrease is a reset, two trips merged, or fuel *remaining* given for fuel used."""
+
+RANGES: dict[str, tuple[float, float, str]] = {
+    "v_mps": (0.0, SPEED_MAX_MPS, "a speed in m/s, >= 0"),
+    "v_ref_mps": (0.0, SPEED_MAX_MPS, "a speed in m/s, >= 0"),
+    "grade": (-GRADE_MAX, GRADE_MAX, "a fraction, rise/run, not percent"),
+    "soc": (0.0, 1.0, "a fraction, not percent"),
+}
+"""Plausible closed range ``(low, high, hint)`` of columns, in the columns' units (the
+schema's table); the hint goes into the error."""
 
 
 @dataclass(frozen=True)
@@ -134,9 +173,15 @@ def _check_columns(df: pd.DataFrame, source: str) -> None:
 
 
 def _check_values(df: pd.DataFrame, source: str) -> None:
-    """NaN/inf, dtypes and physical ranges of the required columns."""
+    """NaN/inf, dtypes and plausible ranges of the required columns."""
     for name in COLUMN_NAMES:
         col = df[name]
+        if pd.api.types.is_datetime64_any_dtype(col) or pd.api.types.is_timedelta64_dtype(col):
+            # a Parquet date column would pass the number test below as nanoseconds since
+            # 1970 and fail later with a TypeError: refuse it here, by name
+            expect = "seconds since the start of the drive" if name == "t_s" else "numbers"
+            _fail(source, name, None, f"holds {col.dtype} values (dates or durations); give "
+                  f"{expect} as plain numbers")
         if col.isna().any():
             _fail(source, name, _first(col.isna().to_numpy()), "NaN / missing value")
         if _DTYPES[name] == "float64":
@@ -144,23 +189,29 @@ def _check_values(df: pd.DataFrame, source: str) -> None:
             bad = ~np.isfinite(values)
             if bad.any():
                 _fail(source, name, _first(bad), f"not a finite number: {col.iloc[_first(bad)]!r}")
-    for name in ("v_mps", "v_ref_mps"):
-        bad = df[name].to_numpy(dtype=float) < 0.0
+    for name, (lo, hi, hint) in RANGES.items():
+        values = df[name].to_numpy(dtype=float)
+        bad = (values < lo) | (values > hi)
         if bad.any():
-            _fail(source, name, _first(bad), f"negative speed {df[name].iloc[_first(bad)]!r}")
-    soc = df["soc"].to_numpy(dtype=float)
-    bad = (soc < 0.0) | (soc > 1.0)
+            k = _first(bad)
+            _fail(source, name, k, f"{values[k]:.6g} outside the plausible [{lo:g}, {hi:g}] "
+                  f"({hint})")
+    fuel_steps = np.diff(df["fuel_g"].to_numpy(dtype=float))
+    bad = fuel_steps < -FUEL_DECREASE_TOL_G
     if bad.any():
-        _fail(source, "soc", _first(bad), f"{soc[_first(bad)]!r} outside [0, 1] (a fraction, "
-              "not percent)")
+        k = _first(bad) + 1
+        _fail(source, "fuel_g", k, f"cumulative fuel decreases by {-fuel_steps[k - 1]:.6g} g "
+              f"from row {k - 1} to {k}; fuel used since the start never decreases within a "
+              f"trip (tolerance {FUEL_DECREASE_TOL_G:g} g)")
     ice = df["ice_on"].to_numpy()
     if ice.dtype != bool:
         bad = ~np.isin(ice, (0, 1))
         if bad.any():
             _fail(source, "ice_on", _first(bad), f"{ice[_first(bad)]!r} is not boolean / 0 / 1")
     ids = df["driver_id"].to_numpy()
-    as_float = np.asarray(ids, dtype=float)
-    bad = (as_float != np.round(as_float)) | (as_float < 1)
+    # text such as "abc" becomes NaN here and fails the integer test below
+    as_float = pd.to_numeric(df["driver_id"], errors="coerce").to_numpy(dtype=float)
+    bad = ~np.isfinite(as_float) | (as_float != np.round(as_float)) | (as_float < 1)
     if bad.any():
         _fail(source, "driver_id", _first(bad), f"{ids[_first(bad)]!r} is not an integer >= 1")
     bad = as_float != as_float[0]
@@ -174,7 +225,9 @@ def sample_interval_s(df: pd.DataFrame, source: str = "<log>") -> float:
 
     :param df: a log with a ``t_s`` column
     :param source: name used in errors (the file)
-    :raises LogValidationError: non-monotonic time, a gap or irregular sampling
+    :raises LogValidationError: non-monotonic time, a median interval beyond
+        :data:`RESAMPLE_FACTOR_MAX` of ``DT_S`` (times not in seconds), a gap or irregular
+        sampling
     """
     t = df["t_s"].to_numpy(dtype=float)
     steps = np.diff(t)
@@ -183,6 +236,14 @@ def sample_interval_s(df: pd.DataFrame, source: str = "<log>") -> float:
         k = _first(bad) + 1
         _fail(source, "t_s", k, f"time not strictly increasing ({t[k - 1]!r} s then {t[k]!r} s)")
     median = float(np.median(steps))
+    factor = median / DT_S
+    if not 1.0 / RESAMPLE_FACTOR_MAX <= factor <= RESAMPLE_FACTOR_MAX:
+        ms = 1.0 / RESAMPLE_FACTOR_MAX <= factor / 1000.0 <= RESAMPLE_FACTOR_MAX
+        _fail(source, "t_s", None, f"median sample interval {median:.6g} s ({1.0 / median:.6g} "
+              f"Hz) is {factor:.6g} x the schema's {DT_S} s, beyond the resampled range "
+              f"({1.0 / (RESAMPLE_FACTOR_MAX * DT_S):g} to "
+              f"{RESAMPLE_FACTOR_MAX / DT_S:g} Hz): times must be seconds since the start"
+              + ("; if they are milliseconds, divide t_s by 1000" if ms else ""))
     off = np.abs(steps - median) > INTERVAL_RTOL * median
     if off.any():
         k = _first(off) + 1

@@ -79,6 +79,7 @@ from koopenv.drivers.lifting import (
     DEFAULT_SPEED_SCALE_MPS,
     PolynomialLifting,
 )
+from koopenv.fileio import read_npz
 
 __all__ = ["KoopmanDriverModel", "KoopmanFitWarning", "clip_spectrum", "FORMAT_NAME",
            "FORMAT_VERSION", "DEFAULT_PREVIEW_GRID_S", "spectral_radius", "preview_input",
@@ -654,31 +655,70 @@ class KoopmanDriverModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> KoopmanDriverModel:
-        """Read a model written by :meth:`save`.
+        """Read a model written by :meth:`save` (never unpickles).
 
         :param path: the ``.npz`` file.
-        :raises ValueError: not a model file, or written in another format version.
+        :raises FileNotFoundError: no such file.
+        :raises ValueError: naming the file and what is wrong: not an ``.npz`` archive (an
+            ``.npy`` array, text, empty, truncated or damaged:
+            :func:`koopenv.fileio.read_npz`), missing arrays or metadata keys (named),
+            unreadable metadata, another format or format version, non-finite arrays or
+            parameters (a NaN operator would drive NaN steps), or metadata that do not make a
+            model (e.g. an operator of the wrong shape for its degree).
         """
-        with np.load(path, allow_pickle=False) as data:
-            if "metadata_json" not in data.files:
-                raise ValueError(f"{path}: not a {FORMAT_NAME} file (no metadata)")
+        data = read_npz(path, FORMAT_NAME, required=("metadata_json",))
+        try:
             meta = json.loads(str(data["metadata_json"]))
-            theta = data["theta_scaled"]
-        if meta.get("format") != FORMAT_NAME:
-            raise ValueError(f"{path}: format {meta.get('format')!r} is not {FORMAT_NAME!r}")
+        except ValueError as e:
+            raise ValueError(f"{path}: {FORMAT_NAME} metadata_json is not valid JSON "
+                             f"({e})") from e
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
+            found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+            raise ValueError(f"{path}: format {found!r} is not {FORMAT_NAME!r}")
         if meta.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{path}: {FORMAT_NAME} format version "
                              f"{meta.get('format_version')!r} is not supported "
                              f"(this koopenv reads version {FORMAT_VERSION})")
-        params = meta["params"]
-        params["preview_grid_s"] = tuple(params["preview_grid_s"])
-        model = cls.from_operator(theta, meta["preview_steps"], **params)
-        if meta.get("advice_map") is not None:
-            model.advice_map_ = AdviceMap.from_dict(meta["advice_map"])
-        for k, v in meta.get("diagnostics", {}).items():
-            if k == "one_step_rmse_":
-                v = np.asarray(v)
-            elif k == "preview_scores_":
-                v = {float(s): sc for s, sc in v.items()}
-            setattr(model, k, v)
+        params = meta.get("params")
+        params = dict(params) if isinstance(params, dict) else {}
+        missing = [k for k in _MODEL_ARRAYS if k not in data]
+        missing_meta = [k for k in _MODEL_META_KEYS
+                        if k not in meta or (k == "params" and not params)]
+        missing_params = [k for k in _MODEL_PARAM_KEYS if params and k not in params]
+        gaps = [f"{what} missing: {names}" for what, names in
+                (("arrays", missing), ("metadata keys", missing_meta),
+                 ("params", missing_params)) if names]
+        if gaps:
+            raise ValueError(f"{path}: {FORMAT_NAME} file incomplete: {'; '.join(gaps)}")
+        bad = sorted(k for k, v in data.items()
+                     if v.dtype.kind in "biufc" and not np.all(np.isfinite(v)))
+        bad += [f"params.{k}" for k, v in params.items()
+                if isinstance(v, float) and not np.isfinite(v)]
+        if bad:
+            raise ValueError(f"{path}: non-finite values (NaN or inf) in {bad}; the file is "
+                             "damaged or was saved from a diverged fit")
+        try:
+            params["preview_grid_s"] = tuple(params["preview_grid_s"])
+            model = cls.from_operator(data["theta_scaled"], meta["preview_steps"], **params)
+            if meta.get("advice_map") is not None:
+                model.advice_map_ = AdviceMap.from_dict(meta["advice_map"])
+            for k, v in meta.get("diagnostics", {}).items():
+                if k == "one_step_rmse_":
+                    v = np.asarray(v)
+                elif k == "preview_scores_":
+                    v = {float(s): sc for s, sc in v.items()}
+                setattr(model, k, v)
+        except (TypeError, ValueError, KeyError, AttributeError) as e:
+            raise ValueError(f"{path}: {FORMAT_NAME} metadata do not make a model "
+                             f"({type(e).__name__}: {e})") from e
         return model
+
+
+_MODEL_ARRAYS = ("metadata_json", "theta_scaled")
+"""Arrays :meth:`KoopmanDriverModel.load` reads (``A``, ``B``, ``C`` are saved for other
+readers and recomputed from ``theta_scaled``)."""
+_MODEL_META_KEYS = ("format", "format_version", "params", "preview_steps")
+"""Metadata keys :meth:`KoopmanDriverModel.load` needs."""
+_MODEL_PARAM_KEYS = ("degree", "preview_grid_s")
+"""Constructor parameters a saved model must name: the degree fixes the operator's shape (a
+default would misread it), the grid is read as it is; the others have defaults."""

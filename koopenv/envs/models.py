@@ -11,8 +11,8 @@ takes seconds, once per machine (on disk), never per episode:
   the per-driver models with their advice maps, :data:`ADVICE_MAP`) and stored as ``.npz`` + JSON
   metadata (:meth:`KoopmanDriverModel.save`) under :func:`cache_root` ``/envs``, keyed by the
   route's fingerprint, the study seed, the fit's hyper-parameters and the source of the
-  modules behind the study and the fit (:data:`FIT_MODULES`). A file of another
-  format version is refitted.
+  modules behind the study and the fit (:data:`FIT_MODULES`). A file that does not read
+  (damaged, or another format version) is refitted with a warning and replaced.
 
 ``KOOPENV_CACHE_DIR`` moves the whole cache (tests and ``SubprocVecEnv`` workers share it).
 """
@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import functools
 import os
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -174,15 +173,27 @@ def fit_seated_model(study: Any, driver_ids: Any, *, route: Route, personal: boo
 
 
 def _cached_fit(route: Route, seed: int, key: str, ids: tuple[int, ...]) -> Any:
+    """The disk-cached fit of ``ids``: loaded if its file reads, else fitted and saved.
+
+    A file that does not read (truncated, emptied, bit-flipped, another format version) is a
+    miss (:func:`koopenv.fileio.load_or_miss`: a ``DamagedCacheWarning`` names it and
+    the error) and is replaced by the new fit.
+
+    :param route: the study's route
+    :param seed: study seed
+    :param key: the entry's name in the file name (``driver<i>`` or ``population``)
+    :param ids: the study drivers whose trips are fitted
+    """
     from koopenv.drivers.koopman import KoopmanDriverModel
+    from koopenv.fileio import load_or_miss
 
     path = _model_path(route, seed, key)
-    if path.exists():
-        try:
-            return KoopmanDriverModel.load(path)
-        except (ValueError, OSError, KeyError) as err:
-            warnings.warn(f"refitting {path.name}: {err}", stacklevel=3)
+    model = load_or_miss(path, KoopmanDriverModel.load)
+    if model is not None:
+        return model
     model = fit_seated_model(study(route, seed), ids, route=route, personal=len(ids) == 1)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # save is atomic (koopenv.atomic.write_atomic): it replaces a damaged file whole, and two
+    # processes fitting the same entry at once leave one complete file
     model.save(path)
     return model

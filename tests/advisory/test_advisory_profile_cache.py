@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import io
 import json
+import threading
+import warnings
 
 import numpy as np
 import pytest
@@ -16,7 +18,9 @@ from koopenv.advisory import (
     default_cache_dir,
     solve_eco_driving,
 )
+from koopenv.advisory.cache import cached_solve
 from koopenv.advisory.profile import POINT_FIELDS, STEP_FIELDS
+from koopenv.fileio import DamagedCacheWarning
 
 FAST = {"dv2_m2ps2": 2.0}
 
@@ -117,10 +121,101 @@ def test_any_parameter_change_is_a_new_entry(small_route):
     assert cache_info()["misses"] == 3 and cache_info()["memory_hits"] == 0
 
 
-def test_unreadable_disk_entry_is_a_miss(small_route, tmp_path, monkeypatch):
-    solve_eco_driving(small_route, **FAST)
+def _damage(path, how):
+    raw = path.read_bytes()
+    if how == "truncated":
+        path.write_bytes(raw[: len(raw) // 2])
+    elif how == "empty":
+        path.write_bytes(b"")
+    elif how == "bit-flipped":  # the middle of the file is array data: the CRC-32 fails
+        flipped = bytearray(raw)
+        flipped[len(raw) // 2] ^= 0x08
+        path.write_bytes(bytes(flipped))
+    elif how == "text":
+        path.write_text("corrupt")
+    elif how == ".npy":
+        np.save(path.with_suffix(".tmp.npy"), np.arange(3.0))
+        path.with_suffix(".tmp.npy").replace(path)
+    else:
+        raise AssertionError(how)
+
+
+@pytest.mark.parametrize("how", ["truncated", "empty", "bit-flipped", "text", ".npy"])
+def test_damaged_file_is_refused_naming_it(small_profile, tmp_path, how):
+    path = small_profile.save(tmp_path / "prof.npz")
+    _damage(path, how)
+    with pytest.raises(ValueError, match="not a readable .npz file for EcoProfile") as info:
+        EcoProfile.load(path)
+    assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize("how", ["truncated", "empty", "bit-flipped", "text"])
+def test_damaged_disk_entry_is_a_warned_miss_and_replaced(small_route, how):
+    first = solve_eco_driving(small_route, **FAST)
     clear_memory_cache()
-    for f in (tmp_path / "dp-cache" / "dp").glob("*.npz"):
-        f.write_text("corrupt")
-    again = solve_eco_driving(small_route, **FAST)
-    assert cache_info()["misses"] == 1 and np.isfinite(again.J)
+    (path,) = default_cache_dir().glob("*.npz")
+    _damage(path, how)
+    with pytest.warns(DamagedCacheWarning, match=f"{path.name}.*recomputing and replacing"):
+        again = solve_eco_driving(small_route, **FAST)
+    assert cache_info()["misses"] == 1 and cache_info()["disk_hits"] == 0
+    for name in POINT_FIELDS + STEP_FIELDS:
+        np.testing.assert_array_equal(getattr(again, name), getattr(first, name))
+    assert sorted(p.name for p in path.parent.iterdir()) == [path.name]  # no temporary left
+    _assert_same(EcoProfile.load(path), again)  # the damaged file was replaced
+    clear_memory_cache()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        solve_eco_driving(small_route, **FAST)
+    assert cache_info()["disk_hits"] == 1 and cache_info()["misses"] == 0
+
+
+def _run_threads(targets):
+    """Run the callables at once in threads; re-raise the first error any of them raised."""
+    errors = []
+
+    def guarded(f):
+        try:
+            f()
+        except BaseException as e:  # handed to the test thread below
+            errors.append(e)
+
+    threads = [threading.Thread(target=guarded, args=(f,)) for f in targets]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+
+
+def test_two_writers_of_one_entry_leave_one_good_file(small_profile):
+    both_missed = threading.Barrier(2)
+
+    def solve():
+        both_missed.wait(timeout=30)  # each thread found no file and is about to write it
+        return small_profile
+
+    key = "0" * 64
+    _run_threads([lambda: cached_solve(key, solve)] * 2)
+    assert cache_info()["misses"] == 2
+    path = default_cache_dir() / f"{key}.npz"
+    _assert_same(EcoProfile.load(path), small_profile)
+    assert sorted(p.name for p in path.parent.iterdir()) == [path.name]
+
+
+def test_readers_never_see_a_half_written_entry(small_profile, tmp_path):
+    path = small_profile.save(tmp_path / "entry.npz")
+    start = threading.Barrier(3)
+
+    def write():
+        start.wait(timeout=30)
+        for _ in range(15):
+            small_profile.save(path)
+
+    def read():
+        start.wait(timeout=30)
+        for _ in range(30):
+            _assert_same(EcoProfile.load(path), small_profile)
+
+    _run_threads([write, write, read])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["entry.npz"]

@@ -165,15 +165,36 @@ def _bad(log, case):
         return df, "t_s", 700, "irregular"
     if case == "negative speed":
         df.loc[50, "v_mps"] = -1.0
-        return df, "v_mps", 50, "negative"
+        return df, "v_mps", 50, r"-1 outside the plausible \[0, 70\]"
     if case == "soc percent":
         df["soc"] = df["soc"] * 100
         return df, "soc", 0, "outside"
+    if case == "speed 2000 m/s":
+        df.loc[60, "v_mps"] = 2000.0
+        return df, "v_mps", 60, r"2000 outside the plausible \[0, 70\] \(a speed in m/s"
+    if case == "advisory in km/h":
+        df["v_ref_mps"] = df["v_ref_mps"] * 3.6 + 75.0
+        return df, "v_ref_mps", 0, "outside the plausible"
+    if case == "grade 5":
+        df.loc[77, "grade"] = 5.0
+        return df, "grade", 77, r"5 outside the plausible \[-0.3, 0.3\].*not percent"
+    if case == "fuel decreasing":
+        df.loc[900:, "fuel_g"] -= 1.0
+        return df, "fuel_g", 900, "cumulative fuel decreases by 1 g from row 899 to 900"
+    if case == "driver_id text":
+        df["driver_id"] = "abc"
+        return df, "driver_id", 0, "'abc' is not an integer >= 1"
+    if case == "milliseconds":
+        df["t_s"] = df["t_s"] * 1000.0
+        return df, "t_s", None, (r"median sample interval 25 s .*times must be seconds.*"
+                                 "milliseconds")
     raise AssertionError(case)
 
 
 @pytest.mark.parametrize("case", ["nan", "missing", "non-monotonic", "gap", "irregular",
-                                  "negative speed", "soc percent"])
+                                  "negative speed", "soc percent", "speed 2000 m/s",
+                                  "advisory in km/h", "grade 5", "fuel decreasing",
+                                  "driver_id text", "milliseconds"])
 @pytest.mark.parametrize("suffix", [".csv", ".parquet"])
 def test_bad_logs_name_file_column_and_row(log, tmp_path, case, suffix):
     df, column, row, words = _bad(log, case)
@@ -202,3 +223,44 @@ def test_several_trips_of_one_driver_and_unknown_type(log, tmp_path):
     (tmp_path / "c.xlsx").write_bytes(b"")
     with pytest.raises(ValueError, match="unknown log file type"):
         load_logs(tmp_path / "c.xlsx")
+
+
+def test_parquet_dates_are_refused_by_name(log, tmp_path):
+    df = log.copy()
+    df["t_s"] = pd.to_datetime(df["t_s"], unit="s")
+    path = tmp_path / "dates.parquet"
+    df.to_parquet(path, index=False)
+    with pytest.raises(LogValidationError, match="datetime64.*seconds since the start") as info:
+        load_logs(path)
+    assert str(path) in str(info.value) and info.value.column == "t_s"
+
+
+def test_rates_beyond_the_resampling_range_are_refused(log, tmp_path):
+    path = tmp_path / "half_hz.csv"
+    log.iloc[::80].to_csv(path, index=False)  # 2 s interval: 0.5 Hz
+    with pytest.raises(LogValidationError, match="interval 2 s .*1 to 1600 Hz.*must be "
+                       "seconds") as info:
+        load_logs(path)
+    assert info.value.column == "t_s"
+    minutes = log.assign(t_s=log["t_s"] / 60.0)
+    minutes.to_csv(path, index=False)
+    with pytest.raises(LogValidationError, match="must be seconds") as info:
+        load_logs(path)
+    assert "milliseconds" not in str(info.value)  # dividing by 1000 would not help here
+    log.iloc[::40].to_csv(path, index=False)  # 1 Hz: the slowest resampled rate
+    with pytest.warns(ResampleWarning, match="resampled to 40 Hz"):
+        assert len(load_logs(path)[5]) == 40 * (len(log.iloc[::40]) - 1) + 1
+
+
+@pytest.mark.parametrize(("name", "content", "words"), [
+    ("empty.csv", b"", "empty file"),
+    ("binary.csv", b"\xff\xfe\x00\x81" * 10, "not a readable CSV"),
+    ("text.parquet", b"t_s,v_mps\n0,1\n", "not a readable Parquet"),
+    ("empty.parquet", b"", "not a readable Parquet"),
+])
+def test_empty_or_unparsable_files_name_the_file(tmp_path, name, content, words):
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(LogValidationError, match=words) as info:
+        load_logs(path)
+    assert str(info.value).startswith(f"{path}: table: ")
