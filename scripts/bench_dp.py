@@ -6,9 +6,16 @@ then the cost ``J`` of the DP profile against hand-made profiles priced with the
 (written to ``results/dp_vs_handmade.{md,csv}``), then a gamma sweep (trip time and
 equivalent fuel for gamma = 0.9, 0.5, 0.1).
 
+With ``--tile-km KM`` it instead solves the default route repeated end to end and cut to
+``KM`` kilometres (a long-route memory check), once, and prints the grid, the solve time, the
+policy storage and the process's peak resident set size (no tracemalloc: it would slow the
+solve several-fold and its own bookkeeping would count). Run it in a fresh process so that
+the peak RSS is that of this one solve.
+
 Usage::
 
     .venv/bin/python scripts/bench_dp.py [--runs 3] [--no-sweep]
+    .venv/bin/python scripts/bench_dp.py --tile-km 200
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import statistics
 import sys
 import time
 import tracemalloc
+from dataclasses import replace
 from pathlib import Path
 
 from koopenv.advisory import (
@@ -28,8 +36,43 @@ from koopenv.advisory import (
     profile_summary,
     solve_eco_driving,
 )
-from koopenv.route import Route
+from koopenv.route import GradePoint, Route, SpeedLimit
 from koopenv.units import MPS_PER_MPH
+
+
+def tiled_route(route: Route, length_m: float) -> Route:
+    """``route`` repeated end to end and cut at ``length_m``.
+
+    Copy ``c`` has every position shifted by ``c * route.length_m``; an element of a later copy
+    that falls on the previous copy's last element of the same kind (a stop at both ends, a
+    grade point at 0 and at the end) is dropped, because positions must increase strictly.
+    Elements beyond ``length_m`` are dropped and the last speed-limit segment is cut there.
+
+    :param route: the route to repeat
+    :param length_m: length of the result [m]
+    """
+    copies = max(1, int(-(-length_m // route.length_m)))   # ceil
+    out: dict[str, list] = {"speed_limits": [], "stop_signs": [], "traffic_lights": [],
+                            "turns": [], "grade": []}
+    for c in range(copies):
+        off = c * route.length_m
+        for seg in route.speed_limits:
+            if seg.start_m + off < length_m:
+                out["speed_limits"].append(SpeedLimit(seg.start_m + off,
+                                                      min(seg.end_m + off, length_m),
+                                                      seg.limit_mps))
+        for key in ("stop_signs", "traffic_lights", "turns", "grade"):
+            items = out[key]
+            for x in getattr(route, key):
+                pos = x.position_m + off
+                if pos > length_m or (items and pos <= items[-1].position_m):
+                    continue
+                items.append(replace(x, position_m=pos))
+    if not out["grade"]:
+        out["grade"] = [GradePoint(0.0, 0.0)]
+    return Route(f"{route.name} tiled to {length_m / 1000:g} km", length_m,
+                 description=f"{route.name} repeated {copies} times, cut at {length_m:g} m",
+                 **{k: tuple(v) for k, v in out.items()})
 
 
 def time_solves(route, runs: int) -> tuple[list[float], object]:
@@ -87,22 +130,46 @@ def write_table(rows: list[dict[str, object]], stem: Path) -> None:
     stem.with_suffix(".md").write_text("\n".join(lines) + "\n")
 
 
-def main() -> None:
-    """Command-line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--runs", type=int, default=3)
-    parser.add_argument("--no-sweep", action="store_true")
-    parser.add_argument("--out", type=Path, default=Path("results/dp_vs_handmade"))
-    args = parser.parse_args()
-    route = Route.default()
-    times, prof = time_solves(route, args.runs)
+def print_grid(route: Route, prof) -> None:
+    """The route, its grid and the policy storage of the solve that gave ``prof``."""
     g = prof.meta["grid"]
     print(f"route: {route.name}, {route.length_m:.0f} m")
     print(f"grid: {g['n_steps']} distance steps of {g['ds_m']:g} m, {g['n_v']} speed nodes "
           f"(dE = {g['dE_m2ps2']:.4f} m^2/s^2, acceleration quantum "
           f"{g['a_quantum_mps2']:.3f} m/s^2, {len(g['shifts'])} shifts), {g['n_soc']} SoC "
           f"nodes [{g['soc_lo']:.3f}, {g['soc_hi']:.3f}], {g['n_grades']} distinct grades")
-    print(f"policy storage: {g['policy_bytes'] / 1e6:.1f} MB")
+    print(f"policy storage: {g['policy_bytes'] / 1e6:.1f} MB, "
+          f"{g['recomputed_steps']} of {g['n_steps']} steps recomputed")
+
+
+def bench_tiled(tile_km: float) -> None:
+    """Solve the default route tiled to ``tile_km`` once; print time and peak RSS."""
+    route = tiled_route(Route.default(), tile_km * 1000.0)
+    rss_before = max_rss_mb()
+    t0 = time.perf_counter()
+    prof = solve_eco_driving(route, cache=False)
+    elapsed = time.perf_counter() - t0
+    print_grid(route, prof)
+    print(f"cold solve time: {elapsed:.1f} s")
+    print(f"process peak RSS: {max_rss_mb():.0f} MB (before the solve: {rss_before:.0f} MB)")
+    print(f"trip: {prof.t[-1]:.0f} s, J = {prof.J:.2f}, final SoC {100 * prof.soc[-1]:.2f} %")
+
+
+def main() -> None:
+    """Command-line entry point."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--no-sweep", action="store_true")
+    parser.add_argument("--tile-km", type=float, default=None,
+                        help="solve the default route tiled to this length [km] instead")
+    parser.add_argument("--out", type=Path, default=Path("results/dp_vs_handmade"))
+    args = parser.parse_args()
+    if args.tile_km is not None:
+        bench_tiled(args.tile_km)
+        return
+    route = Route.default()
+    times, prof = time_solves(route, args.runs)
+    print_grid(route, prof)
     print(f"cold solve time: median {statistics.median(times):.2f} s over {len(times)} runs "
           f"({', '.join(f'{t:.2f}' for t in times)})")
     print(f"peak traced memory of one solve: {peak_traced_mb(route):.0f} MB; "

@@ -52,8 +52,16 @@ Terminal constraint
 
 Backward recursion and forward pass
     The recursion keeps one cost-to-go array of (speed nodes, SoC nodes) at a time and stores
-    the arg-min as one small unsigned integer per (step, speed node, SoC node) (the candidate
-    code ``ICE * n_shifts + shift_index``). The forward pass starts at rest with ``soc0`` and
+    the arg-min as one small unsigned integer per (step, feasible speed node, SoC node) (the
+    candidate code ``ICE * n_shifts + shift_index``; only the rows ``0 .. top_k`` of each step
+    exist, so the policy is stored as one flat array of these bands). The policy of a long
+    route would not fit in memory (1.7 GB for 200 km), so only the steps from the start of the
+    route that fit in ``POLICY_BUDGET_BYTES`` keep theirs from the backward pass; beyond, the
+    pass stores the cost-to-go at every ``POLICY_BLOCK_STEPS``-th step instead, and the
+    forward pass re-runs the backward steps of one block at a time from its checkpoint into a
+    reused buffer. The recomputed steps see the very same arrays, so the policy and the
+    solution are bit-identical to a dense one; the price is one more backward step for each
+    step beyond the budget. The forward pass starts at rest with ``soc0`` and
     follows the stored policy of the SoC node at or just *below* the SoC predicted by the
     DP's own tables: acting as if the battery held slightly less keeps a binding final-SoC
     constraint met (the nearest node undershot it by ~0.05 node in tests). The profile is
@@ -66,8 +74,13 @@ Resolution (defaults) and what it costs
     ``ds = 2 m``; ``dE ~ 1 m^2/s^2`` (406 speed nodes up to 45 mph, acceleration quantum
     0.25 m/s^2, shifts -10..+6 for ``a`` in [-2.5, 1.5] m/s^2: the reachable bounds are
     -2.498 and +1.499 m/s^2); SoC spacing 0.005 over ``[soc_final_min - 0.01, soc0 + 0.05]``
-    (41 nodes). On the 7.4 km default route: 3,700 steps, a ~62 MB policy, ~110 MB peak
-    traced memory and a few seconds on one core (``scripts/bench_dp.py`` prints the figures).
+    (41 nodes). On the 7.4 km default route: 3,700 steps, a 42 MB policy (the bands; 62 MB
+    dense), ~90 MB peak traced memory, ~150 MB peak resident and ~3 s on one core, no step
+    recomputed. The default route tiled to 200 km (100,000 steps, 21 grades): a 143 MB policy
+    store (the first 12,268 steps kept, one 8.5 MB block buffer, 171 checkpoints of < 70 kB),
+    ~250 MB peak resident, and about 1.7 times the CPU time of one pass (~2 min on one core)
+    since 88 % of the steps are recomputed; the dense policy took 1.66 GB and 1.7 GB resident.
+    ``scripts/bench_dp.py`` (``--tile-km 200``) prints the figures.
     Feasibility of a transition (power limits) is checked at the representative SoC
     ``(soc0 + soc_final_min) / 2``; the stage cost does not depend on SoC.
 
@@ -104,6 +117,14 @@ INFEASIBLE_COST = np.float32(1.0e9)
 SOC_WALL_PENALTY = 1.0e5
 """Cost per SoC grid node below the grid or below ``soc_final_min`` at the end [cost units].
 Large against any trip cost (~1e3) so the soft wall acts as a constraint."""
+POLICY_BUDGET_BYTES = 128 * 2**20
+"""Most memory the stored policy may take before the solver recomputes instead [bytes].
+128 MiB holds the policy of ~24 km of the default route's mix (the 7.4 km default route needs
+42 MB, so it is solved in one backward pass) and keeps a 200 km solve at ~250 MB resident."""
+POLICY_BLOCK_STEPS = 512
+"""Distance steps per recomputed block of the policy [steps]. One block's policy (~8 MB at 406
+speed and 41 SoC nodes) is held at a time; the checkpointed cost-to-go is one (speed, SoC)
+array per block, so shorter blocks cost more checkpoints and longer ones a larger buffer."""
 
 
 @dataclass(frozen=True)
@@ -397,7 +418,17 @@ def _exact_shift(jn: np.ndarray, d: np.ndarray) -> np.ndarray:
 
 
 def _backward_step(jn, tab, grid, top_k, top_next, policy_k):
-    """One Bellman update ``J_k = min_c stage_c + J_{k+1}(next)``; fills ``policy_k``."""
+    """One Bellman update ``J_k = min_c stage_c + J_{k+1}(next)``.
+
+    :param jn: cost-to-go ``J_{k+1}``, (top_next + 1, n_soc) float32
+    :param tab: transition table of step ``k``'s grade
+    :param grid: the discretisation
+    :param top_k: highest feasible speed node at step ``k``
+    :param top_next: highest feasible speed node at step ``k + 1``
+    :param policy_k: (top_k + 1, n_soc) array that receives the arg-min codes, or ``None``
+        where the decisions are not kept (they are recomputed later)
+    :return: ``J_k``, (top_k + 1, n_soc) float32
+    """
     n_soc = jn.shape[1]
     jk = np.full((top_k + 1, n_soc), INFEASIBLE_COST, dtype=np.float32)
     down, up = _slopes(jn)
@@ -422,7 +453,8 @@ def _backward_step(jn, tab, grid, top_k, top_next, policy_k):
             m = better[: hi - lo + 1]
             np.less(t, jk[lo:hi + 1], out=m)
             np.copyto(jk[lo:hi + 1], t, where=m)
-            np.copyto(policy_k[lo:hi + 1], c, where=m)
+            if policy_k is not None:
+                np.copyto(policy_k[lo:hi + 1], c, where=m)
     return jk
 
 
@@ -441,19 +473,35 @@ class DPSolution:
     mdot_norm_gps: float
     """Normalising fuel rate used [g/s]."""
     policy_bytes: int
-    """Memory of the stored policy [bytes]."""
+    """Memory of the stored policy: the kept bands plus the block buffer [bytes]."""
+    recomputed_steps: int = 0
+    """Distance steps whose backward step was run a second time (the policy beyond
+    ``POLICY_BUDGET_BYTES``)."""
 
 
 def solve_dp(route, config: DPConfig = DPConfig(), vehicle: PHEVParams = PACIFICA_HYBRID, *,
-             progress: bool = False) -> DPSolution:
+             progress: bool = False, policy_budget_bytes: int = POLICY_BUDGET_BYTES,
+             block_steps: int = POLICY_BLOCK_STEPS) -> DPSolution:
     """Run the backward recursion and the forward pass (no caching, no pricing).
+
+    The solution does not depend on ``policy_budget_bytes`` or ``block_steps``: they only
+    trade memory for recomputation (see the module docstring).
 
     :param route: a :class:`koopenv.route.Route`
     :param config: programme parameters
     :param vehicle: vehicle parameters
     :param progress: show a tqdm bar over the distance steps
-    :raises ValueError: if no admissible profile exists on the grid
+    :param policy_budget_bytes: most memory for the policy kept from the backward pass
+        [bytes]; the steps beyond it are recomputed block by block in the forward pass
+    :param block_steps: distance steps per recomputed block
+    :raises ValueError: if no admissible profile exists on the grid, or on a negative budget
+        or a block of fewer than one step
     """
+    if not (isinstance(policy_budget_bytes, numbers.Integral) and policy_budget_bytes >= 0):
+        raise ValueError(f"policy_budget_bytes must be an integer >= 0, got "
+                         f"{policy_budget_bytes!r}")
+    if not (isinstance(block_steps, numbers.Integral) and block_steps >= 1):
+        raise ValueError(f"block_steps must be an integer >= 1, got {block_steps!r}")
     grid = build_grid(route, config, vehicle)
     mdot_norm = config.mdot_norm_gps
     if mdot_norm is None:
@@ -461,26 +509,113 @@ def solve_dp(route, config: DPConfig = DPConfig(), vehicle: PHEVParams = PACIFIC
                                         config.equivalence_factor)
     tables = [build_table(float(g), grid, config, vehicle, mdot_norm) for g in grid.grades]
     n_cand = 2 * grid.shifts.size
-    code_dtype = np.uint8 if n_cand <= 255 else np.uint16
+    code_dtype = np.dtype(np.uint8 if n_cand <= 255 else np.uint16)
+    store = _PolicyStore(grid, tables, code_dtype, int(policy_budget_bytes), int(block_steps))
+    jn = _terminal_cost(grid)
     n = grid.n_steps
-    policy = np.zeros((n, grid.n_v, grid.soc.size), dtype=code_dtype)
-    jn = (SOC_WALL_PENALTY * np.maximum(grid.i_req - np.arange(grid.soc.size), 0))
-    jn = jn.astype(np.float32)[None, :]
     for k in tqdm(range(n - 1, -1, -1), total=n, disable=not progress, desc="eco-driving DP",
                   unit="step", leave=False):
+        if k + 1 in store.checkpoints:
+            store.checkpoints[k + 1] = jn.copy()
         jn = _backward_step(jn, tables[grid.grade_index[k]], grid, int(grid.top[k]),
-                            int(grid.top[k + 1]), policy[k])
+                            int(grid.top[k + 1]), store.kept_rows(k))
     j_start = float(np.interp(config.soc0, grid.soc, jn[0].astype(float)))
     if j_start >= 0.5 * INFEASIBLE_COST:
         raise ValueError("no admissible speed profile on this grid: check stop spacing against "
                          "the acceleration bounds and the speed caps")
-    nodes, ice = _forward(policy, tables, grid, config)
+    nodes, ice = _forward(store.rows, tables, grid, config)
     return DPSolution(grid=grid, nodes=nodes, ice_on=ice, j_dp=j_start, mdot_norm_gps=mdot_norm,
-                      policy_bytes=policy.nbytes)
+                      policy_bytes=store.nbytes, recomputed_steps=store.recomputed_steps)
 
 
-def _forward(policy, tables, grid: DPGrid, config: DPConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Follow the policy from rest at ``soc0``, tracking SoC with the DP's own tables."""
+def _terminal_cost(grid: DPGrid) -> np.ndarray:
+    """``J_N`` at rest, (1, n_soc) float32: the wall below ``soc_final_min``, 0 above."""
+    jn = SOC_WALL_PENALTY * np.maximum(grid.i_req - np.arange(grid.soc.size), 0)
+    return jn.astype(np.float32)[None, :]
+
+
+class _PolicyStore:
+    """The policy as flat per-step bands, kept up to a memory budget, recomputed beyond.
+
+    Step ``k`` owns the rows ``0 .. top_k`` (its feasible speed nodes) times all SoC nodes,
+    at ``offsets[k]`` of a flat array. Steps ``0 .. k_keep - 1`` (from the start of the route,
+    whose bands fit in the budget) keep the policy written by the backward pass. The steps
+    from ``k_keep`` on are cut into blocks at ``bounds``; the backward pass records the
+    cost-to-go at each block's upper end in ``checkpoints`` (the terminal one is rebuilt), and
+    :meth:`rows` re-runs a block's backward steps into ``buffer`` when the forward pass enters
+    it. Blocks are entered in increasing order, so each is recomputed once.
+    """
+
+    def __init__(self, grid: DPGrid, tables, dtype: np.dtype, budget_bytes: int,
+                 block_steps: int) -> None:
+        self.grid = grid
+        self.tables = tables
+        n = grid.n_steps
+        n_soc = grid.soc.size
+        sizes = (grid.top[:-1].astype(np.int64) + 1) * n_soc
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)])
+        # the largest k whose bands [0, k) fit in the budget
+        self.k_keep = int(np.searchsorted(self.offsets, budget_bytes // dtype.itemsize,
+                                          side="right")) - 1
+        self.k_keep = min(max(self.k_keep, 0), n)
+        self.kept = np.zeros(int(self.offsets[self.k_keep]), dtype=dtype)
+        self.bounds = (list(range(self.k_keep, n, block_steps)) + [n]) if self.k_keep < n else []
+        # J_{b} at each block's upper end b; filled during the backward pass (not J_n: rebuilt)
+        self.checkpoints: dict[int, np.ndarray | None] = {b: None for b in self.bounds[1:-1]}
+        biggest = max((int(self.offsets[b1] - self.offsets[b0])
+                       for b0, b1 in zip(self.bounds[:-1], self.bounds[1:], strict=True)),
+                      default=0)
+        self.buffer = np.zeros(biggest, dtype=dtype)
+        self.block = -1            # index of the block now in ``buffer``
+        self.recomputed_steps = 0
+
+    @property
+    def nbytes(self) -> int:
+        """Memory of the kept bands and the block buffer [bytes]."""
+        return int(self.kept.nbytes + self.buffer.nbytes)
+
+    def _band(self, flat: np.ndarray, k: int, base: int) -> np.ndarray:
+        lo = int(self.offsets[k]) - base
+        hi = int(self.offsets[k + 1]) - base
+        return flat[lo:hi].reshape(int(self.grid.top[k]) + 1, self.grid.soc.size)
+
+    def kept_rows(self, k: int) -> np.ndarray | None:
+        """Where the backward pass writes step ``k``'s policy; ``None`` beyond the budget."""
+        return self._band(self.kept, k, 0) if k < self.k_keep else None
+
+    def rows(self, k: int) -> np.ndarray:
+        """Step ``k``'s policy, (top_k + 1, n_soc); recomputes its block when entered."""
+        if k < self.k_keep:
+            return self._band(self.kept, k, 0)
+        b = int(np.searchsorted(self.bounds, k, side="right")) - 1
+        lo, hi = self.bounds[b], self.bounds[b + 1]
+        if b != self.block:
+            self._recompute(lo, hi)
+            self.block = b
+        return self._band(self.buffer, k, int(self.offsets[lo]))
+
+    def _recompute(self, lo: int, hi: int) -> None:
+        grid = self.grid
+        base = int(self.offsets[lo])
+        # codes of states no candidate reaches stay 0, as in a freshly zeroed dense policy
+        self.buffer[: int(self.offsets[hi]) - base] = 0
+        jn = _terminal_cost(grid) if hi == grid.n_steps else self.checkpoints.pop(hi)
+        for k in range(hi - 1, lo - 1, -1):
+            jn = _backward_step(jn, self.tables[grid.grade_index[k]], grid, int(grid.top[k]),
+                                int(grid.top[k + 1]), self._band(self.buffer, k, base))
+        self.recomputed_steps += hi - lo
+
+
+def _forward(policy_rows, tables, grid: DPGrid, config: DPConfig
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Follow the policy from rest at ``soc0``, tracking SoC with the DP's own tables.
+
+    :param policy_rows: ``k -> (top_k + 1, n_soc)`` policy codes of step ``k``, asked for in
+        increasing ``k``
+    :param tables: transition tables, one per distinct grade
+    :param grid: the discretisation
+    :param config: programme parameters
+    """
     n = grid.n_steps
     ns = grid.shifts.size
     nodes = np.zeros(n + 1, dtype=np.int64)
@@ -490,7 +625,7 @@ def _forward(policy, tables, grid: DPGrid, config: DPConfig) -> tuple[np.ndarray
     n_soc = grid.soc.size
     for k in range(n):
         j = min(max(int(math.floor(x + 1e-6)), 0), n_soc - 1)
-        c = int(policy[k, i, j])
+        c = int(policy_rows(k)[i, j])
         tab = tables[grid.grade_index[k]]
         if tab.stage[c, i] >= 0.5 * INFEASIBLE_COST:
             raise RuntimeError(f"DP policy leads to an inadmissible step at s = {grid.s_m[k]} m")
@@ -531,7 +666,8 @@ def solve_eco_driving_uncached(route, config: DPConfig = DPConfig(),
                  "soc_lo": float(grid.soc[0]), "soc_hi": float(grid.soc[-1]),
                  "shifts": [int(x) for x in grid.shifts], "n_grades": int(grid.grades.size),
                  "a_quantum_mps2": grid.de / (2.0 * grid.ds_m),
-                 "policy_bytes": sol.policy_bytes},
+                 "policy_bytes": sol.policy_bytes,
+                 "recomputed_steps": sol.recomputed_steps},
         "solve_time_s": time.perf_counter() - t0,
     }
     return EcoProfile(s=grid.s_m, v=v, soc=priced.soc, t=priced.t_s, a=priced.a_mps2,

@@ -50,6 +50,7 @@ from koopenv.route.elements import (
     StopSign,
     TrafficLight,
     Turn,
+    mph_to_mps,
     mps_to_mph,
 )
 from koopenv.route.schema import route_kwargs_from_dict, route_to_dict
@@ -64,6 +65,17 @@ MAX_ABS_GRADE = 0.3
 """Largest plausible road grade magnitude [rise/run]; steeper is taken as a units mistake
 (percent written as a fraction). Steepest public streets are ~0.3 (e.g. Baldwin St., NZ: 0.35
 is the record; US highway design maxima are <= 0.12, AASHTO Green Book)."""
+
+MAX_SPEED_MPS = mph_to_mps(100.0)
+"""Highest plausible speed limit or turn cap [m/s] (100 mph = 44.704 m/s = 161 km/h). Above
+every posted limit in use (US: 85 mph on Texas SH 130; Europe: 140 km/h = 87 mph), so a larger
+value is a slip such as km/h written as mph; the DP's speed grid grows with the cap squared
+(1000 mph would need ~200,000 speed nodes and many GB)."""
+
+MAX_LENGTH_M = 1.0e6
+"""Longest plausible route [m] (1,000 km, a long day's drive: 10 h at 100 km/h). The DP's
+time and the env's grids grow linearly with length (500,000 DP steps at the 2 m default);
+a larger value is taken as a units slip (mm for m) or a placeholder such as 1e308."""
 
 DEFAULT_ROUTE_FILE = "columbus_commute.json"
 """Name of the shipped default route in ``koopenv/route/data/``."""
@@ -151,6 +163,9 @@ class Route:
         _check_finite("length_m", self.length_m)
         if self.length_m <= 0.0:
             _fail("length_m", f"must be > 0, got {self.length_m!r}")
+        if self.length_m > MAX_LENGTH_M:
+            _fail("length_m", f"{self.length_m!r} m is implausible; must be in "
+                  f"(0, {MAX_LENGTH_M:.0f}] m (MAX_LENGTH_M, {MAX_LENGTH_M / 1000:.0f} km)")
         self._validate_speed_limits()
         for key in ("stop_signs", "traffic_lights", "turns", "grade"):
             items = getattr(self, key)
@@ -479,6 +494,9 @@ def _check_speed(where: str, v_mps: float) -> None:
     _check_finite(where, v_mps)
     if v_mps <= 0.0:
         _fail(where, f"must be > 0, got {mps_to_mph(v_mps)!r} mph")
+    if v_mps > MAX_SPEED_MPS:
+        _fail(where, f"{mps_to_mph(v_mps)!r} mph is implausible; must be in "
+              f"(0, {mps_to_mph(MAX_SPEED_MPS):g}] mph (MAX_SPEED_MPS, {MAX_SPEED_MPS:g} m/s)")
 
 
 @functools.lru_cache(maxsize=1)

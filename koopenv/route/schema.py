@@ -16,8 +16,11 @@ Format (units in the key names; speeds in mph, everything else SI)::
 Every object must carry exactly its keys: an unknown key is an error listing the valid ones,
 a missing key is an error naming it. Numbers must be finite JSON numbers (not booleans or
 strings). This module checks the *shape* of the document; what the numbers must satisfy
-(tiling, ordering, lying on the route, ...) is checked by ``Route`` itself, so that a route
-built in Python gets the same checks.
+(tiling, ordering, lying on the route, plausible bounds, ...) is checked by ``Route`` itself,
+so that a route built in Python gets the same checks. The bounds, with their reasons, are the
+constants of :mod:`koopenv.route.route`: ``0 < length_m <= 1,000,000`` (``MAX_LENGTH_M``),
+``0 < limit_mph, max_speed_mph <= 100`` (``MAX_SPEED_MPS``) and ``|grade| <= 0.3``
+(``MAX_ABS_GRADE``).
 """
 
 from __future__ import annotations

@@ -238,3 +238,75 @@ def test_fine_soc_grid_uses_multi_node_shifts_and_stays_consistent():
     assert_admissible(prof, route, cfg)
     assert prof.ice_on.any()
     assert prof.J_dp == pytest.approx(prof.J, rel=2e-3)
+
+
+def _dense_policy_solve(route, cfg):
+    """Node path, engine modes and value of the recursion with the whole policy held densely,
+    (n_steps, n_v, n_soc), as the solver stored it before it kept bands and recomputed."""
+    from koopenv.advisory import dp
+
+    grid = build_grid(route, cfg)
+    norm = reference_mdot_norm(PACIFICA_HYBRID, cfg.v_norm_mps, cfg.soc0, cfg.equivalence_factor)
+    tables = [dp.build_table(float(g), grid, cfg, PACIFICA_HYBRID, norm) for g in grid.grades]
+    policy = np.zeros((grid.n_steps, grid.n_v, grid.soc.size), dtype=np.uint8)
+    jn = dp.SOC_WALL_PENALTY * np.maximum(grid.i_req - np.arange(grid.soc.size), 0)
+    jn = jn.astype(np.float32)[None, :]
+    for k in range(grid.n_steps - 1, -1, -1):
+        jn = dp._backward_step(jn, tables[grid.grade_index[k]], grid, int(grid.top[k]),
+                               int(grid.top[k + 1]), policy[k])
+    j_dp = float(np.interp(cfg.soc0, grid.soc, jn[0].astype(float)))
+    nodes, ice = dp._forward(lambda k: policy[k], tables, grid, cfg)
+    return nodes, ice, j_dp, policy.nbytes
+
+
+@pytest.fixture(scope="module")
+def mixed_dense(mixed_route):
+    return _dense_policy_solve(mixed_route, DPConfig())
+
+
+@pytest.mark.parametrize("budget, block", [(None, None), (0, 64), (100_000, 37)],
+                         ids=["all kept", "all recomputed", "kept then recomputed"])
+def test_compact_policy_gives_the_dense_solution_bit_for_bit(mixed_route, mixed_dense, budget,
+                                                             block):
+    cfg = DPConfig()
+    nodes, ice, j_dp, dense_bytes = mixed_dense
+    kwargs = {} if budget is None else {"policy_budget_bytes": budget, "block_steps": block}
+    sol = solve_dp(mixed_route, cfg, **kwargs)
+    np.testing.assert_array_equal(sol.nodes, nodes)
+    np.testing.assert_array_equal(sol.ice_on, ice)
+    assert sol.j_dp == j_dp
+    n = sol.grid.n_steps
+    if budget is None:
+        assert sol.recomputed_steps == 0
+        # only the feasible band 0..top_k of each step is stored
+        band = int((sol.grid.top[:-1] + 1).sum()) * sol.grid.soc.size
+        assert sol.policy_bytes == band < dense_bytes
+    elif budget == 0:
+        assert sol.recomputed_steps == n
+    else:
+        assert 0 < sol.recomputed_steps < n
+
+
+def test_policy_memory_stays_within_budget_as_the_route_grows():
+    budget, block = 200_000, 50
+    sols = [solve_dp(make_route(length, [(0, length, 25)]), DPConfig(dv2_m2ps2=2.0),
+                     policy_budget_bytes=budget, block_steps=block)
+            for length in (600.0, 1200.0)]
+    short, long = sols
+    # a dense policy doubles with the route; the stored one stays at the budget plus a block
+    row = short.grid.n_v * short.grid.soc.size
+    for sol in sols:
+        assert sol.policy_bytes <= budget + block * row
+    assert long.policy_bytes == short.policy_bytes
+    # the same steps from the start are kept; every further step is recomputed once
+    assert long.recomputed_steps - short.recomputed_steps == long.grid.n_steps - short.grid.n_steps
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"policy_budget_bytes": -1}, "policy_budget_bytes"),
+    ({"policy_budget_bytes": 1.5e6}, "policy_budget_bytes"),
+    ({"block_steps": 0}, "block_steps"),
+])
+def test_bad_memory_settings_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        solve_dp(make_route(100.0, [(0, 100, 25)]), **kwargs)

@@ -179,6 +179,16 @@ BAD_CASES = [
      r"grade\[1\]\.position_m: duplicate position"),
     ("absurd grade", ("grade", 1, "grade"), 2.0, r"grade\[1\]\.grade: 2\.0 is absurd"),
     ("absurd downhill", ("grade", 0, "grade"), -0.31, r"grade\[0\]\.grade: -0\.31 is absurd"),
+    ("1000 mph limit", ("speed_limits", 1, "limit_mph"), 1000,
+     r"speed_limits\[1\]\.limit_mph: 1000\.0 mph is implausible; must be in \(0, 100\] mph"),
+    ("km/h as mph", ("speed_limits", 2, "limit_mph"), 130,
+     r"speed_limits\[2\]\.limit_mph: 130\.0 mph is implausible"),
+    ("1000 mph turn", ("turns", 0, "max_speed_mph"), 1000,
+     r"turns\[0\]\.max_speed_mph: 1000\.0 mph is implausible; must be in \(0, 100\] mph"),
+    ("absurd length", ("length_m",), 1e308,
+     r"length_m: 1e\+308 m is implausible; must be in \(0, 1000000\] m"),
+    ("length just past the bound", ("length_m",), 1_000_001,
+     r"length_m: 1000001\.0 m is implausible; must be in \(0, 1000000\] m \(MAX_LENGTH_M"),
 ]
 
 
@@ -204,6 +214,23 @@ def test_boundary_values_are_accepted(hand_doc):
     hand_doc["traffic_lights"][1]["position_m"] = 1000
     r = Route.from_dict(hand_doc)
     assert r.traffic_lights[0].red_s == 0.0
+
+
+def test_plausibility_bounds_are_inclusive_and_apply_to_python_routes(hand_doc):
+    from koopenv.route.route import MAX_LENGTH_M, MAX_SPEED_MPS
+
+    assert MAX_SPEED_MPS == mph_to_mps(100.0) and MAX_LENGTH_M == 1.0e6
+    hand_doc["length_m"] = hand_doc["speed_limits"][2]["end_m"] = MAX_LENGTH_M
+    hand_doc["speed_limits"][2]["limit_mph"] = 100
+    hand_doc["turns"][2]["max_speed_mph"] = 100
+    r = Route.from_dict(hand_doc)
+    assert r.length_m == MAX_LENGTH_M and r.speed_limits[2].limit_mps == MAX_SPEED_MPS
+    # a route built in SI gets the same checks (50 m/s = 112 mph)
+    with pytest.raises(ValueError, match=r"speed_limits\[0\]\.limit_mph: 111\.8.* mph is "
+                                         r"implausible"):
+        Route("x", 100, (SpeedLimit(0, 100, 50.0),))
+    with pytest.raises(ValueError, match=r"length_m: .* m is implausible"):
+        Route("x", 2e6, (SpeedLimit(0, 2e6, 10.0),))
 
 
 def test_file_errors_name_the_file(tmp_path, hand_doc):
