@@ -49,30 +49,56 @@ statistics have to travel with the policy: the shipped zip is the whole advisor.
 start is saved as ``<out>/bc_init.zip`` (with ``warm_start.json``) so that its share of the
 gain can be reported beside PPO's.
 
-Runs are resumable: :class:`~stable_baselines3.common.callbacks.CheckpointCallback` writes
-``<out>/checkpoints/<algo>_<steps>_steps.zip`` every ``checkpoint_every`` timesteps (with the
-replay buffer for SAC), and ``resume=True`` continues from the newest one, so an interrupted
-run loses at most one interval. Logs: CSV under ``<out>/logs`` always, TensorBoard event files
-under ``<out>/tb`` when the ``tensorboard`` package is installed. Progress: a tqdm bar
-(:class:`TqdmCallback`; SB3's own bar needs ``rich``). Artefacts are SB3 zips (SB3's format:
-PyTorch weights plus a JSON description) and ``<out>/settings.json``.
+Outputs, all under ``out``:
+
+- ``checkpoints/<algo>_<steps>_steps.zip`` every ``checkpoint_every`` timesteps (SAC: with
+  ``checkpoints/<algo>_replay_buffer_<steps>_steps.pkl``), each file written whole or not at
+  all (:class:`AtomicCheckpointCallback`; the buffer before the zip, so a readable zip has
+  its buffer beside it);
+- ``logs/progress.csv``: one row per SB3 log dump (``time/total_timesteps`` and the rollout
+  and training statistics), one header; a resumed run appends to it (:func:`train`);
+- ``tb/``: TensorBoard event files of the same records, when the ``tensorboard`` package is
+  installed (one event file per run);
+- ``settings.json`` (this run's settings), ``<algo>_final.zip`` (the policy), and with the
+  MPC warm start ``bc_init.zip`` and ``warm_start.json``.
+
+Policies are SB3 zips (SB3's format: PyTorch weights plus a JSON description).
+
+Resuming (``resume=True``) continues from the newest *readable* checkpoint, so an interrupted
+run loses at most one interval. A checkpoint whose zip is damaged (a kill during an in-place
+write, as SB3's own ``CheckpointCallback`` does) or whose SAC replay buffer is missing or
+unreadable is skipped with a :class:`ResumeWarning` naming the file and the reason, and the
+next older one is tried; with none readable the run starts fresh, says so, and moves the old
+``logs/progress.csv`` aside (``logs/progress.old-<n>.csv``) instead of overwriting it. The
+resumed run's rows continue the CSV: rows of the interrupted run logged *after* the
+checkpoint are dropped (that stretch of training is redone), so ``time/total_timesteps``
+increases down the file. (A run begun when the CSV rows went to ``tb/progress.csv`` continues
+from that file's rows.) Progress: a tqdm bar (:class:`TqdmCallback`; SB3's own bar needs
+``rich``).
 """
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import io
 import json
+import pickle
 import re
 import time
+import warnings
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.logger import CSVOutputFormat, Logger, make_output_format
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
 from agents.common import ADVICE_CHANGE_COST
+from koopenv.atomic import write_atomic
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.sb3 import ArrayVecEnv, SB3SpeedAdvisoryVecEnv
 
@@ -394,15 +420,195 @@ class TqdmCallback(BaseCallback):
         self.bar.close()
 
 
-def latest_checkpoint(out: str | Path, algo: str) -> Path | None:
-    """Newest ``<algo>_<steps>_steps.zip`` under ``out/checkpoints`` (None if there is none)."""
-    folder = Path(out) / "checkpoints"
-    best, best_steps = None, -1
-    for path in folder.glob(f"{algo}_*_steps.zip"):
+class ResumeWarning(UserWarning):
+    """A resumed run could not use what it found (a damaged checkpoint, no checkpoint)."""
+
+
+CHECKPOINT_MEMBERS = ("data", "policy.pth")
+"""Members every SB3 checkpoint zip holds (a truncated zip whose tail is the torch archive
+of one of its ``.pth`` members opens as a zip without them)."""
+
+
+def checkpoints(out: str | Path, algo: str) -> list[Path]:
+    """All ``<algo>_<steps>_steps.zip`` under ``out/checkpoints``, newest (most steps) first.
+
+    :param out: the run's output folder
+    :param algo: ``"ppo"`` or ``"sac"``
+    """
+    found = []
+    for path in (Path(out) / "checkpoints").glob(f"{algo}_*_steps.zip"):
         m = re.fullmatch(rf"{algo}_(\d+)_steps\.zip", path.name)
-        if m and int(m.group(1)) > best_steps:
-            best, best_steps = path, int(m.group(1))
-    return best
+        if m:
+            found.append((int(m.group(1)), path))
+    return [path for _, path in sorted(found, reverse=True)]
+
+
+def checkpoint_problem(path: str | Path) -> str | None:
+    """Why the SB3 zip ``path`` cannot be loaded, or None if it is whole.
+
+    Checks the archive's structure and every member's CRC, and that it holds
+    :data:`CHECKPOINT_MEMBERS` with a JSON ``data``; reads the file once, loads nothing.
+
+    :param path: a checkpoint zip
+    """
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = set(z.namelist())
+            missing = [m for m in CHECKPOINT_MEMBERS if m not in names]
+            if missing:
+                return f"missing member(s) {', '.join(missing)}: truncated, or not an SB3 zip"
+            bad = z.testzip()
+            if bad is not None:
+                return f"member {bad} fails its CRC check"
+            json.loads(z.read("data"))
+    except zipfile.BadZipFile as e:
+        return f"not a readable zip ({e})"
+    except (OSError, EOFError, ValueError) as e:  # short reads, bad JSON, bad compression
+        return f"unreadable ({type(e).__name__}: {e})"
+    return None
+
+
+def latest_checkpoint(out: str | Path, algo: str) -> Path | None:
+    """Newest checkpoint zip under ``out/checkpoints`` that is whole (None if there is none).
+
+    Each newer damaged one is skipped with a :class:`ResumeWarning` naming it and why
+    (:func:`checkpoint_problem`). A SAC checkpoint's replay buffer is not checked here
+    (:func:`train` does, by loading it).
+
+    :param out: the run's output folder
+    :param algo: ``"ppo"`` or ``"sac"``
+    """
+    for path in checkpoints(out, algo):
+        problem = checkpoint_problem(path)
+        if problem is None:
+            return path
+        _warn_skipped(path, problem, stacklevel=3)
+    return None
+
+
+def replay_buffer_path(checkpoint: Path, algo: str) -> Path:
+    """The replay buffer file SB3's checkpoint callback writes beside ``checkpoint``."""
+    return checkpoint.with_name(checkpoint.name.replace(f"{algo}_", f"{algo}_replay_buffer_", 1)
+                                .replace("_steps.zip", "_steps.pkl"))
+
+
+def _warn_skipped(path: Path, problem: str, *, stacklevel: int) -> None:
+    """Warn that ``path`` is passed over; ``stacklevel`` counts from the caller."""
+    warnings.warn(f"resume: skipping checkpoint {path}: {problem}; trying an older one",
+                  ResumeWarning, stacklevel=stacklevel + 1)
+
+
+class AtomicCheckpointCallback(CheckpointCallback):
+    """SB3's :class:`CheckpointCallback` with every file written whole or not at all.
+
+    SB3 writes the zip in place, so a kill mid-write leaves a truncated zip under the final
+    name. Here each file is serialised in memory and written by
+    :func:`koopenv.atomic.write_atomic` (temporary file, fsync, ``os.replace``). The replay
+    buffer is written before the zip: a kill between the two leaves an orphan buffer (harmless,
+    overwritten next time), never a readable zip without its buffer. VecNormalize statistics
+    are not saved (training uses no ``VecNormalize``).
+    """
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.save_freq == 0:
+            if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
+                buf = io.BytesIO()
+                self.model.save_replay_buffer(buf)
+                write_atomic(self._checkpoint_path("replay_buffer_", extension="pkl"),
+                             buf.getvalue())
+            save_atomic(self.model, Path(self._checkpoint_path(extension="zip")))
+        return True
+
+
+def save_atomic(model: Any, path: Path) -> Path:
+    """``model.save(path)``, written whole or not at all (see :class:`AtomicCheckpointCallback`).
+
+    :param model: an SB3 model
+    :param path: destination zip; its folder is created if needed
+    :return: the path written
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    model.save(buf)
+    return write_atomic(path, buf.getvalue())
+
+
+class ContinuedCSVOutputFormat(CSVOutputFormat):
+    """SB3's CSV output, optionally continuing an existing file.
+
+    SB3's :class:`CSVOutputFormat` opens with ``"w+"`` and so empties the file. With
+    ``append=True`` an existing non-empty file is opened for update at its end and its header
+    becomes the column list, so new rows line up under it; a key the file has not seen yet
+    widens the header and pads the old rows (SB3's own handling, which rewrites from the top:
+    safe in ``"r+"`` because the content only grows).
+
+    :param filename: the CSV file
+    :param append: continue the file rather than start it afresh
+    """
+
+    def __init__(self, filename: str | Path, *, append: bool = False) -> None:
+        path = Path(filename)
+        header = _csv_header(path) if append else None
+        # SB3's own attributes, set here since its __init__ would truncate the file.
+        self.file = open(path, "r+" if header else "w+")
+        self.file.seek(0, io.SEEK_END)
+        self.keys: list[str] = list(header or [])
+        self.separator = ","
+        self.quotechar = '"'
+
+
+def _csv_header(path: Path) -> list[str] | None:
+    """The first row of a CSV file, None if the file is missing or empty."""
+    if not path.is_file():
+        return None
+    with path.open(newline="") as f:
+        return next(csv.reader(f), None) or None
+
+
+def continue_progress_csv(path: Path, *, upto: int, legacy: Path | None = None) -> int:
+    """Prepare ``path`` for a run resumed at ``upto`` timesteps; return the rows dropped.
+
+    Keeps the header and every row with ``time/total_timesteps <= upto`` (rows logged after the
+    checkpoint describe training the resumed run redoes) and rewrites the file atomically. When
+    ``path`` is missing or empty and ``legacy`` holds rows, those rows are the history.
+
+    :param path: the run's ``logs/progress.csv``
+    :param upto: the checkpoint's timesteps
+    :param legacy: an older location of the same CSV (``tb/progress.csv``)
+    """
+    source = path
+    if _csv_header(path) is None:
+        if legacy is None or _csv_header(legacy) is None:
+            return 0
+        source = legacy
+    with source.open(newline="") as f:
+        header, *rows = list(csv.reader(f))
+    col = header.index("time/total_timesteps") if "time/total_timesteps" in header else None
+
+    def keep(row: list[str]) -> bool:
+        if not row:
+            return False
+        try:
+            return col is None or float(row[col]) <= upto
+        except (IndexError, ValueError):  # no step recorded: nothing says it is too late
+            return True
+
+    kept = [r for r in rows if keep(r)]
+    text = io.StringIO()
+    csv.writer(text, lineterminator="\n").writerows([header, *kept])
+    write_atomic(path, text.getvalue())
+    return sum(1 for r in rows if r) - len(kept)
+
+
+def _move_aside(path: Path) -> Path | None:
+    """Rename a non-empty ``path`` to the first free ``<stem>.old-<n><suffix>``; its new name."""
+    if _csv_header(path) is None:
+        return None
+    n = 1
+    while (dest := path.with_name(f"{path.stem}.old-{n}{path.suffix}")).exists():
+        n += 1
+    path.replace(dest)
+    return dest
 
 
 def tensorboard_available() -> bool:
@@ -447,24 +653,28 @@ class TrainResult:
     """The checkpoint this run continued from."""
     warm_start: Any = None
     """:class:`agents.warmstart.WarmStartResult` of this run (None without one)."""
+    skipped_checkpoints: tuple[tuple[Path, str], ...] = ()
+    """Checkpoints a resume passed over, newest first, each with the reason."""
 
 
 def train(st: TrainSettings, **env_config: Any) -> TrainResult:
-    """Train (or resume) one advisor policy; see the module docstring.
+    """Train (or resume) one advisor policy; see the module docstring for the outputs.
+
+    With ``st.resume`` the run continues from the newest readable checkpoint (damaged ones are
+    skipped with a :class:`ResumeWarning`; with none readable it starts fresh and warns so)
+    and appends to ``<out>/logs/progress.csv``.
 
     :param st: settings
     :param env_config: further env configuration (e.g. ``max_time_s`` in tests)
     """
     import torch
-    from stable_baselines3.common.logger import configure
 
     torch.set_num_threads(st.torch_threads)
     out = Path(st.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "settings.json").write_text(json.dumps(
+    write_atomic(out / "settings.json", json.dumps(
         {"format_version": 1, "settings": dataclasses.asdict(st), "env_config": env_config},
         indent=2, default=str))
-    ckpt = latest_checkpoint(out, st.algo) if st.resume else None
     venv = make_vec_env(st.driver, st.n_envs, st.seed, **env_config)
     if st.shaping:
         venv = DPProgressShaping(venv, **{k: env_config[k] for k in ("route", "soc0", "gamma")
@@ -472,24 +682,37 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
     if st.change_cost > 0:
         venv = AdviceChangeCost(venv, st.change_cost,
                                 EnvConfig(**env_config).offset_range_mps)
+    csv_path = out / "logs" / "progress.csv"
+    csv_path.parent.mkdir(exist_ok=True)
+    model, ckpt, skipped = _load_checkpoint(st, venv, out) if st.resume else (None, None, [])
     if ckpt is not None:
-        model = _algo_class(st.algo).load(ckpt, env=venv, device="cpu")
-        buffer = ckpt.with_name(ckpt.name.replace("_steps.zip", "_steps_replay_buffer.pkl")
-                                .replace(f"{st.algo}_", f"{st.algo}_replay_buffer_", 1))
-        if st.algo == "sac" and buffer.exists():
-            model.load_replay_buffer(buffer)
         venv.seed(st.seed + model.num_timesteps)  # fresh episodes, not a replay of the first
         warm = None
+        dropped = continue_progress_csv(csv_path, upto=model.num_timesteps,
+                                        legacy=out / "tb" / "progress.csv")
+        if dropped:
+            warnings.warn(f"resume: dropped {dropped} row(s) of {csv_path} logged after "
+                          f"{ckpt.name} (that training is redone)", ResumeWarning, stacklevel=2)
     else:
+        if st.resume:
+            aside = _move_aside(csv_path)
+            warnings.warn(
+                f"resume: no readable checkpoint in {out / 'checkpoints'}"
+                + (f" ({len(skipped)} damaged, skipped)" if skipped else "")
+                + "; starting a fresh run"
+                + (f"; the earlier {csv_path.name} is kept as {aside}" if aside else ""),
+                ResumeWarning, stacklevel=2)
         model = _new_model(st, venv)
         warm = _warm_start(st, model, venv, out, env_config)
-    formats = ["csv"] + (["tensorboard"] if tensorboard_available() else [])
-    logger = configure(str(out / "logs"), formats)
-    if "tensorboard" in formats:
-        logger = configure(str(out / "tb"), formats)
+    # One logger: the CSV in logs/, TensorBoard (if installed) in tb/. SB3's configure() takes
+    # one folder for all formats, and its CSV output would empty the file on a resume.
+    formats = [ContinuedCSVOutputFormat(csv_path, append=ckpt is not None)]
+    if tensorboard_available():
+        formats.append(make_output_format("tensorboard", str(out / "tb")))
+    logger = Logger(str(csv_path.parent), formats)
     model.set_logger(logger)
     every = max(st.checkpoint_every // venv.num_envs, 1)
-    callbacks: list[BaseCallback] = [CheckpointCallback(
+    callbacks: list[BaseCallback] = [AtomicCheckpointCallback(
         every, str(out / "checkpoints"), name_prefix=st.algo,
         save_replay_buffer=st.algo == "sac")]
     if st.progress:
@@ -497,16 +720,54 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
     remaining = max(st.timesteps - model.num_timesteps, 0)
     t0 = time.perf_counter()
     done0 = model.num_timesteps
-    if remaining > 0:
-        model.learn(remaining, callback=CallbackList(callbacks),
-                    reset_num_timesteps=ckpt is None)
-    wall = time.perf_counter() - t0
-    path = out / f"{st.algo}_final.zip"
-    model.save(path)
-    venv.close()
+    try:
+        if remaining > 0:
+            model.learn(remaining, callback=CallbackList(callbacks),
+                        reset_num_timesteps=ckpt is None)
+        wall = time.perf_counter() - t0
+        path = save_atomic(model, out / f"{st.algo}_final.zip")
+    finally:
+        logger.close()
+        venv.close()
     trained = model.num_timesteps - done0
     return TrainResult(path, int(model.num_timesteps), wall,
-                       trained / wall if wall > 0 else float("nan"), ckpt, warm)
+                       trained / wall if wall > 0 else float("nan"), ckpt, warm,
+                       tuple(skipped))
+
+
+def _load_checkpoint(st: TrainSettings, venv: VecEnv,
+                     out: Path) -> tuple[Any, Path | None, list[tuple[Path, str]]]:
+    """Load the newest checkpoint of ``st.algo`` in ``out`` that loads whole.
+
+    A zip that fails :func:`checkpoint_problem`, or (SAC) whose replay buffer is missing or
+    does not unpickle, is skipped with a :class:`ResumeWarning`. A whole zip that SB3 still
+    cannot load (e.g. another observation space) raises: that is no damage, and an older
+    checkpoint of the same run would fail alike.
+
+    :param st: settings (``algo`` picks the checkpoints and the class that loads them)
+    :param venv: the training env the model is loaded onto
+    :param out: the run's output folder
+    :return: ``(model, checkpoint, skipped)``; ``(None, None, skipped)`` if none loads
+    """
+    skipped: list[tuple[Path, str]] = []
+    for path in checkpoints(out, st.algo):
+        problem = checkpoint_problem(path)
+        if problem is None:
+            model = _algo_class(st.algo).load(path, env=venv, device="cpu")
+            if st.algo != "sac":
+                return model, path, skipped
+            buffer = replay_buffer_path(path, st.algo)
+            if not buffer.is_file():
+                problem = f"its replay buffer {buffer.name} is missing"
+            else:
+                try:
+                    model.load_replay_buffer(buffer)
+                    return model, path, skipped
+                except (EOFError, pickle.UnpicklingError, ValueError, OSError) as e:
+                    problem = f"its replay buffer {buffer.name} is unreadable ({e})"
+        skipped.append((path, problem))
+        _warn_skipped(path, problem, stacklevel=3)  # the caller of train()
+    return None, None, skipped
 
 
 def _warm_start(st: TrainSettings, model: Any, venv: VecEnv, out: Path,
@@ -522,8 +783,8 @@ def _warm_start(st: TrainSettings, model: Any, venv: VecEnv, out: Path,
                             seed=st.seed, progress=st.progress,
                             teacher_model=seat_model(st.driver, env_config),
                             change_cost=st.change_cost)
-    model.save(out / "bc_init.zip")
-    (out / "warm_start.json").write_text(json.dumps(
+    save_atomic(model, out / "bc_init.zip")
+    write_atomic(out / "warm_start.json", json.dumps(
         {"format_version": 1, **dataclasses.asdict(res)}, indent=2))
     venv.seed(st.seed + res.samples)  # PPO starts on fresh episodes
     return res

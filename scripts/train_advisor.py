@@ -13,7 +13,10 @@ advisor, then PPO fine-tuning; see :mod:`agents.training`), which are retrained 
 
 ``--warm-start none`` trains PPO from a random policy instead (and SAC needs it).
 
-An interrupted run continues with the same command plus ``--resume``.
+An interrupted run continues with the same command plus ``--resume``: from the newest
+readable checkpoint (a damaged one, e.g. cut short by a kill, is skipped with a warning naming
+it), appending to ``<out>/logs/progress.csv``; with no readable checkpoint it starts afresh and
+says so. The outputs under ``--out`` are listed in :mod:`agents.training`.
 """
 
 from __future__ import annotations
@@ -27,12 +30,17 @@ from agents.common import add_settings_arguments  # noqa: E402
 from agents.training import TrainSettings, train  # noqa: E402
 
 
-def parse_args(argv=None) -> TrainSettings:
+def parse_args(argv: list[str] | None = None) -> TrainSettings:
+    """The settings from the command line (``sys.argv`` when ``argv`` is None)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     return TrainSettings(**vars(add_settings_arguments(p, TrainSettings).parse_args(argv)))
 
 
-def main(argv=None) -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Train as the command line says and print a summary.
+
+    :param argv: arguments (``sys.argv[1:]`` when None)
+    """
     st = parse_args(argv)
     res = train(st)
     if res.warm_start is not None:
@@ -43,6 +51,11 @@ def main(argv=None) -> None:
     print(f"timesteps: {res.timesteps}  wall: {res.wall_s:.1f} s  "
           f"throughput: {res.timesteps_per_s:.0f} steps/s"
           + (f"  (resumed from {res.resumed_from.name})" if res.resumed_from else ""))
+    for path, why in res.skipped_checkpoints:
+        print(f"skipped damaged checkpoint {path.name}: {why}")
+    if st.resume and res.resumed_from is None:
+        print("no readable checkpoint to resume from: this was a fresh run")
+    print(f"log: {Path(st.out) / 'logs' / 'progress.csv'}")
 
 
 if __name__ == "__main__":
