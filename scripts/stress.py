@@ -1,0 +1,110 @@
+"""Stress run: over 10,000 episodes of every seat kind under random and adversarial advice.
+
+Every seat kind the env takes -- ``koopman:<id>`` for all 18 study drivers,
+``koopman:population``, the absolute action mode, ``drift=True``, ``online_model=True``,
+``human:<id>`` for all 18, ``idm``, a driver object of one's own (batched and per row) -- in
+a vector env, its rows under uniform, slowest, fastest, bang-bang and random-walk advice, with
+an invalid (``nan``) action batch tried every 97 steps (:mod:`koopenv.envs.stress`). Prints
+and writes (``OUT/stress.md``, ``OUT/stress.csv``) per job: episodes, env steps, episodes with
+a non-finite reward or observation, runaway truncations, episodes above the cap + 15 mph,
+time-limit truncations, rejected invalid actions, wall time. Exit status 1 if any bad kind
+(non-finite, runaway, an invalid action accepted) is not zero. The committed
+``results/stress/`` is::
+
+    python scripts/stress.py
+
+(seed 0, scale 1: 10,032 episodes; about 25 minutes on 2 cores). ``--scale 0.05`` is a
+two-minute smoke run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+from tqdm.auto import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from agents.common import add_settings_arguments  # noqa: E402
+from koopenv.envs.stress import ADVICE_KINDS, default_jobs, run_job  # noqa: E402
+
+
+@dataclass(frozen=True)
+class StressSettings:
+    """Settings of a stress run."""
+
+    scale: float = 1.0
+    """Multiplies every job's episode count (1: the full run, over 10,000 episodes)."""
+    seed: int = 0
+    """Seed of the envs and of the advice."""
+    out: str = "results/stress"
+    """Folder of ``stress.md`` and ``stress.csv``."""
+
+
+COLUMNS = ("name", "episodes", "steps", "nonfinite", "runaway", "over_cap", "time_limit",
+           "invalid_rejected", "max_over_cap_mps", "wall_s", "env_steps_per_s", "failures")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    st = StressSettings(**vars(add_settings_arguments(parser, StressSettings)
+                                .parse_args(argv)))
+    jobs = default_jobs(st.scale)
+    total = sum(j.episodes for j in jobs)
+    rows = []
+    with tqdm(total=total, unit="episode", desc="stress", mininterval=2.0) as bar:
+        for job in jobs:
+            bar.set_postfix_str(job.name)
+            res = run_job(job, seed=st.seed, on_episodes=bar.update)
+            rows.append(res.row())
+    table = pd.DataFrame(rows, columns=list(COLUMNS))
+    bad = int(table[["nonfinite", "runaway"]].to_numpy().sum() + (table.failures != "").sum())
+    out = Path(st.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "stress.csv", index=False)
+    (out / "stress.md").write_text(_report(table, st, bad))
+    print(_report(table, st, bad))
+    return 1 if bad else 0
+
+
+def _report(table: pd.DataFrame, st: StressSettings, bad: int) -> str:
+    args = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in dataclasses.asdict(st).items()
+                    if v != getattr(StressSettings, k))
+    sums = table[["episodes", "steps", "nonfinite", "runaway", "over_cap", "time_limit",
+                  "invalid_rejected"]].sum()
+    lines = [
+        "# Stress run: every seat kind under random and adversarial advice", "",
+        f"`python scripts/stress.py{' ' + args if args else ''}` (seed {st.seed}; "
+        f"{os.cpu_count()} cpus)", "",
+        f"Advice per row, cycling: {', '.join(ADVICE_KINDS)}; an invalid (nan) action batch "
+        "every 97 steps must raise `InvalidActionError` and change nothing.", "",
+        f"**{int(sums.episodes):,} episodes, {int(sums.steps):,} env steps in "
+        f"{table.wall_s.sum():.0f} s: {int(sums.nonfinite)} with a non-finite value, "
+        f"{int(sums.runaway)} runaway truncations, {int(sums.time_limit)} time-limit "
+        "truncations, "
+        f"{int(sums.invalid_rejected)} invalid action batches rejected; "
+        f"{'no bad case' if bad == 0 else f'{bad} BAD'}.**", "",
+        f"Apart from those: {int(sums.over_cap)} episodes went above the *cap* + 15 mph, all "
+        "at turns (cap 15 mph): a turn taken at over 30 mph by a seat to which the advice "
+        "gives no preview of the turn (a fidelity error, not a runaway; the people slow down "
+        "for turns themselves).", "",
+        "| job | episodes | env steps | non-finite | runaway | above cap + 15 mph | "
+        "time limit | invalid rejected | max above cap [m/s] | wall [s] | env steps/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in table.itertuples():
+        lines.append(f"| {r.name} | {r.episodes} | {r.steps:,} | {r.nonfinite} | {r.runaway} | "
+                     f"{r.over_cap} | {r.time_limit} | {r.invalid_rejected} | "
+                     f"{r.max_over_cap_mps:.1f} | {r.wall_s:.1f} | {r.env_steps_per_s:,.0f} |"
+                     + (f" {r.failures}" if r.failures else ""))
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
