@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -41,6 +40,7 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents.training import TrainSettings  # noqa: E402
+from koopenv.atomic import write_atomic  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,8 +155,8 @@ def main(argv=None) -> dict:
                               checkpoint_every=max(st.timesteps // 4, 1),
                               out=str(out / "train"), progress=st.progress), **config)
     train_s = time.perf_counter() - t0
-    shutil.copyfile(res.policy_path, out / "advisor.zip")
-    (out / ADVISOR_META).write_text(json.dumps({
+    write_atomic(out / "advisor.zip", Path(res.policy_path).read_bytes())
+    write_atomic(out / ADVISOR_META, json.dumps({
         "format_version": 1, "name": f"ppo_{Path(st.out).name}", "action_mode": "offset",
         "algo": "ppo", "driver_model": "model.npz", "driver_id": check.driver_id,
         "logs": list(st.logs), "timesteps": res.timesteps, "seed": st.seed,
@@ -178,13 +178,13 @@ def main(argv=None) -> dict:
             tab, _ = rollout_rows(drv, None, seeds, advisor=make(), **config)
             rows.append(tab.assign(advisor=name, seat=seat))
     ev = pd.concat(rows, ignore_index=True)
-    ev.to_csv(out / "evaluation.csv", index=False)
+    write_atomic(out / "evaluation.csv", ev.to_csv(index=False))
     fid = None
     if st.person:
         table, _ = compare_seats([check.driver_id], [-0.6, -0.3, 0.3, 0.6], seeds[:4],
                                  surrogate=lambda i: str(model_path),
                                  person=lambda ids: seats["person"], **config)
-        table.to_csv(out / "fidelity.csv", index=False)
+        write_atomic(out / "fidelity.csv", table.to_csv(index=False))
         fid = acceptance(table)
         model.fidelity_["against_person"] = {k: v for k, v in fid.items() if k != "per_driver"}
         model.save(model_path)
@@ -243,8 +243,8 @@ def write_report(out: Path, st: PersonaliseSettings, check, model, ev: pd.DataFr
               f"{summary['train_s']:.0f} s",
               f"* total wall time {summary['total_s']:.0f} s", "",
               "Load the advisor with `agents.load_advisor(\"" + str(out) + "\")`."]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_jsonable) + "\n")
+    write_atomic(out / "report.md", "\n".join(lines) + "\n")
+    write_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
 
 
 def _jsonable(x):

@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from koopenv.atomic import write_atomic  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,11 +67,11 @@ def main(argv=None) -> Path:
     for k, key in enumerate(study.trip_keys(person), start=1):
         advisor, seed = trips[k - 1]
         path = out / f"trip{k:02d}.csv"
-        study[key].to_csv(path, index=False)
+        write_atomic(path, study[key].to_csv(index=False))
         logs.append({"file": path.name, "advisor": getattr(advisor, "name", "?"),
                      "seed": seed})
         print(f"{path}: {logs[-1]['advisor']}, seed {seed}", flush=True)
-    (out / "trips.json").write_text(json.dumps(
+    write_atomic(out / "trips.json", json.dumps(
         {"driver": st.driver, "protocol": IdentificationProtocol(seed=st.seed, dp_trip=True)
          .to_dict(), "trips": logs}, indent=2) + "\n")
     return out

@@ -80,11 +80,13 @@ def load_advisor(path: str | Path) -> Any:
     :param path: a folder holding ``advisor.zip`` (and :data:`ADVISOR_META`), or an SB3 zip
         (its action mode read from a ``.json`` of the same name beside it, else ``"offset"``)
     :raises FileNotFoundError: nothing loadable at ``path``
-    :raises ValueError: the description names an unknown action mode
+    :raises ValueError: naming the file: a truncated or damaged zip
+        (:func:`agents.training.checkpoint_problem`), a description that is not JSON or
+        names an unknown action mode
     """
     import json
 
-    from agents.training import PolicyAdvisor
+    from agents.training import PolicyAdvisor, checkpoint_problem
 
     path = Path(path)
     if path.is_dir():
@@ -94,7 +96,17 @@ def load_advisor(path: str | Path) -> Any:
     if not zip_path.is_file():
         raise FileNotFoundError(f"load_advisor: no advisor at {path} (expected a folder with "
                                 "advisor.zip, as scripts/personalise.py writes, or an SB3 zip)")
-    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    problem = checkpoint_problem(zip_path)
+    if problem is not None:
+        raise ValueError(f"load_advisor: {zip_path}: {problem}")
+    try:
+        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    except (ValueError, UnicodeDecodeError) as err:
+        raise ValueError(f"load_advisor: {meta_path}: not a readable advisor description "
+                         f"({err})") from err
+    if not isinstance(meta, dict):
+        raise ValueError(f"load_advisor: {meta_path}: expected a JSON object, got "
+                         f"{type(meta).__name__}")
     mode = meta.get("action_mode", "offset")
     if mode not in ("offset", "absolute"):
         raise ValueError(f"{meta_path}: action_mode {mode!r} is not 'offset' or 'absolute'")
