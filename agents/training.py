@@ -101,6 +101,7 @@ from agents.common import ADVICE_CHANGE_COST
 from koopenv.atomic import write_atomic
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.sb3 import ArrayVecEnv, SB3SpeedAdvisoryVecEnv
+from koopenv.envs.seat_specs import parse_seat
 
 ALGOS = ("ppo", "sac")
 """Supported algorithms."""
@@ -121,10 +122,13 @@ class TrainSettings:
     """Settings of one training run (``scripts/train_advisor.py`` exposes every field)."""
 
     driver: str = "koopman:18"
-    """Who sits in the seat: ``"koopman:<id>"`` or ``<id>`` (personalised), the path of a
-    fitted model (``.npz``, e.g. ``scripts/personalise.py``'s), ``"population"`` (study drivers
-    1..18 except :data:`HELD_OUT_DRIVERS`) or a comma list of ids. The warm start's MPC
-    teacher predicts with the seated model when there is one (:func:`seat_model`)."""
+    """Who sits in the seat: any seat specification (:mod:`koopenv.envs.seat_specs`:
+    ``"koopman:<id>"`` or ``<id>`` (personalised), ``"human:<id>"``, ``"idm"``, the path of a
+    fitted model, e.g. ``scripts/personalise.py``'s ``model.npz``, or
+    ``"package.module:Class"``), ``"population"`` (study drivers 1..18 except
+    :data:`HELD_OUT_DRIVERS`) or a comma list of ids. The warm start's MPC teacher predicts
+    with the seated model when there is one (:func:`seat_model`), else with the population
+    model."""
     algo: str = "ppo"
     """``"ppo"`` (default) or ``"sac"``."""
     timesteps: int = 600_000
@@ -209,7 +213,8 @@ class TrainSettings:
                      "net_arch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainSettings.{name}: must be >= 1")
-        seat_ids(self.driver)  # validates
+        if seat_ids(self.driver) is None:  # validates: a clear error before any work
+            parse_seat(self.driver, allow_bare_id=True)
 
 
 def seat_ids(driver: str) -> list[int] | None:
@@ -230,28 +235,25 @@ def seat_ids(driver: str) -> list[int] | None:
 
 
 def seat_model(driver: str, env_config: dict[str, Any] | None = None) -> Any:
-    """The fitted model in a single seat (``koopman:<id>`` or a model file), else None: what
-    the warm start's MPC teacher predicts with (the population model for the others)."""
+    """The fitted model in a single seat (``koopman:<id>``, a model file or object), else
+    None: what the warm start's MPC teacher predicts with (the population model for the
+    others)."""
     from koopenv.drivers.koopman import KoopmanDriverModel
     from koopenv.envs import models
 
-    spec = seat_spec(driver)
     if seat_ids(driver) is not None:
         return None
-    if spec.endswith(".npz"):
-        return KoopmanDriverModel.load(spec)
-    kind, _, arg = spec.partition(":")
-    if kind == "koopman" and arg.isdigit():
+    seat = parse_seat(driver, allow_bare_id=True)
+    if seat.kind == "model_file":
+        return KoopmanDriverModel.load(seat.path)
+    if seat.kind == "model":
+        return seat.obj
+    if seat.kind == "koopman":
         cfg = env_config or {}
-        return models.koopman_driver(int(arg), route=models.resolve_route(cfg.get("route")),
+        return models.koopman_driver(seat.driver_id,
+                                     route=models.resolve_route(cfg.get("route")),
                                      seed=cfg.get("study_seed", 0))
     return None
-
-
-def seat_spec(driver: str) -> str:
-    """``"18"`` -> ``"koopman:18"``; other single specifications unchanged."""
-    text = str(driver).strip()
-    return f"koopman:{text}" if text.isdigit() else text
 
 
 class MultiDriverVecEnv(ArrayVecEnv):
@@ -386,7 +388,8 @@ def make_vec_env(driver: str, n_envs: int, seed: int, **config: Any) -> VecEnv:
     """
     ids = seat_ids(driver)
     if ids is None:
-        venv: VecEnv = SB3SpeedAdvisoryVecEnv(n_envs, driver=seat_spec(driver), **config)
+        venv: VecEnv = SB3SpeedAdvisoryVecEnv(
+            n_envs, driver=parse_seat(driver, allow_bare_id=True).env_value, **config)
     else:
         counts = [len(range(j, n_envs, len(ids))) for j in range(len(ids))]
         venv = MultiDriverVecEnv([SB3SpeedAdvisoryVecEnv(c, driver=f"koopman:{i}", **config)

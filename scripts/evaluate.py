@@ -31,11 +31,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents.common import (  # noqa: E402
     MPS_PER_MPH,
     dp_reference_cost,
-    driver_id,
     evaluate,
     summarise,
 )
 from agents.common.advisors import ADVISOR_NAMES, make_advisor  # noqa: E402
+from koopenv.envs.seat_specs import parse_seat  # noqa: E402
 from koopenv.route import Route  # noqa: E402
 
 TABLE_COLUMNS = ("advisor", "driver", "episodes", "J", "gap_closed", "penalties", "fuel_g",
@@ -48,7 +48,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--advisors", default="dp,speed_limit,mpc,ppo",
                    help=f"comma list of {', '.join(ADVISOR_NAMES)}")
     p.add_argument("--drivers", default="17,18",
-                   help="comma list: study ids (Koopman seat), or specs like human:18")
+                   help="comma list of study ids (in the --seat kind) or seat specifications: "
+                        "human:18, idm, a model .npz, package.module:Class")
     p.add_argument("--seat", choices=("koopman", "human"), default="koopman",
                    help="seat for bare ids: the Koopman surrogate or the synthetic human")
     p.add_argument("--episodes", type=int, default=3, help="episodes (seeds) per pair")
@@ -61,8 +62,20 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def seat_of(text: str, seat: str) -> str:
+    """A ``--drivers`` entry as a seat specification: a bare id in the ``--seat`` kind,
+    anything else (:mod:`koopenv.envs.seat_specs`) checked as is."""
     text = text.strip()
-    return f"{seat}:{text}" if text.isdigit() else text
+    spec = f"{seat}:{text}" if text.isdigit() else text
+    try:
+        parse_seat(spec)
+    except ValueError as err:
+        raise SystemExit(f"--drivers: {err}") from None
+    return spec
+
+
+def driver_id(spec: str) -> int | None:
+    """The study driver id of a seat specification (None if it has none)."""
+    return parse_seat(spec).driver_id
 
 
 def add_gap_closed(table: pd.DataFrame) -> pd.DataFrame:

@@ -100,7 +100,6 @@ def stage(text: str) -> None:
 
 def main(argv=None) -> dict:
     from agents.baselines import DPAdvisor
-    from agents.common import driver_from_spec
     from agents.common.advisors import ADVISOR_META, load_advisor
     from agents.common.fidelity import acceptance, compare_seats, rollout_rows, runaway_check
     from agents.mpc import MPCAdvisor
@@ -108,6 +107,7 @@ def main(argv=None) -> dict:
     from koopenv.data import LogValidationError, load_logs
     from koopenv.data.identification import IdentificationError, check_identification
     from koopenv.envs import models
+    from koopenv.envs.seat_specs import parse_seat
 
     st = parse_args(argv)
     t_start = time.perf_counter()
@@ -169,7 +169,7 @@ def main(argv=None) -> dict:
     seats = {"surrogate": str(model_path)}
     if st.person:
         try:
-            seats["person"] = driver_from_spec(st.person)
+            seats["person"] = parse_seat(st.person).env_value
         except ValueError as err:
             raise SystemExit(f"--person: {err}") from None
     rows = []

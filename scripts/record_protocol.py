@@ -48,16 +48,17 @@ def parse_args(argv=None) -> RecordSettings:
 
 
 def main(argv=None) -> Path:
-    from agents.common import driver_from_spec
     from koopenv.data.protocol import IdentificationProtocol
     from koopenv.data.recording import record_rows
+    from koopenv.envs.seat_specs import parse_seat
 
     st = parse_args(argv)
     try:
-        driver = driver_from_spec(st.driver)
+        seat = parse_seat(st.driver)
     except ValueError as err:
         raise SystemExit(f"--driver: {err}") from None
-    person = int(st.driver.split(":")[1]) if st.driver.startswith("human:") else st.driver_id
+    driver = seat.env_value
+    person = seat.driver_id if seat.kind == "human" else st.driver_id
     trips = IdentificationProtocol(seed=st.seed, dp_trip=True).trips(person)
     out = Path(st.out)
     out.mkdir(parents=True, exist_ok=True)

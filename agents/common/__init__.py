@@ -92,12 +92,6 @@ def driver_spec(driver: str | int) -> str:
     return f"koopman:{text}" if text.isdigit() else text
 
 
-def driver_id(spec: str) -> int | None:
-    """Study driver id of a seat specification (None for population, IDM, objects)."""
-    tail = str(spec).rpartition(":")[2]
-    return int(tail) if tail.isdigit() else None
-
-
 def field_docs(cls: type) -> dict[str, str]:
     """The docstring under each field of a settings dataclass (for ``--help``), by field name."""
     import ast
@@ -141,27 +135,6 @@ def add_settings_arguments(parser: Any, cls: type, *, skip: Sequence[str] = (),
         else:
             parser.add_argument(flag, type=type(f.default), **kw)
     return parser
-
-
-def driver_from_spec(spec: str) -> Any:
-    """What a script's ``--driver``/``--person`` names, for ``driver=`` of the env: a seat
-    specification (``koopman:<id>``, ``human:<id>``, ``idm``, a ``.npz`` model file) as is,
-    ``package.module:Class`` imported and built without arguments (a driver object with the
-    batched driver interface, ``docs/driver_interface.md``).
-
-    :raises ValueError: naming what could not be imported
-    """
-    import importlib
-
-    text = str(spec).strip()
-    if text.endswith(".npz") or text == "idm" or text.split(":")[0] in ("koopman", "human"):
-        return text
-    module, _, name = text.partition(":")
-    try:
-        return getattr(importlib.import_module(module), name)()
-    except (ImportError, AttributeError, ValueError) as err:
-        raise ValueError(f"driver {spec!r}: not a seat specification and cannot be imported "
-                         f"as package.module:Class ({err})") from None
 
 
 def make_env(advisor: Any, driver: Any, **config: Any) -> gym.Env:

@@ -16,7 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from agents.common import driver_id
+from koopenv.envs.seat_specs import parse_seat
 
 ADVISOR_META = "advisor.json"
 """Name of the description written beside a personalised advisor (``scripts/personalise.py``):
@@ -30,7 +30,7 @@ def personalised_policy_path(spec: str, policy_dir: Path | None = None) -> Path 
     """The shipped personalised policy of the seat's study driver, if there is one."""
     from agents.training import POLICY_DIR
 
-    i = driver_id(spec)
+    i = parse_seat(spec, allow_bare_id=True).driver_id
     if i is None:
         return None
     path = (policy_dir or POLICY_DIR) / f"ppo_driver{i}.zip"

@@ -28,8 +28,9 @@ class EnvConfig:
     path to a route JSON file."""
     driver: Any = "koopman:17"
     """Who sits in the seat: ``"koopman:<id>"``, ``"koopman:population"``, ``"human:<id>"``,
-    ``"idm"``, a fitted :class:`koopenv.drivers.KoopmanDriverModel`, or an object implementing
-    the batched driver interface (:mod:`koopenv.envs.seats`). Default: the Koopman model of
+    ``"idm"``, a fitted model file (``.npz``) or :class:`koopenv.drivers.KoopmanDriverModel`,
+    ``"package.module:Class"``, or an object implementing the batched driver interface
+    (:mod:`koopenv.envs.seat_specs`). Default: the Koopman model of
     study driver 17, the study's attentive, low-noise driver who follows the advisory well (the
     paper's test driver)."""
     profile: Any = None
@@ -187,11 +188,12 @@ def _type_problem(key: str, value: Any) -> str | None:
         return None if ok else f"expected None, a Route or a path, got {type(value).__name__}"
     if key == "driver":
         from koopenv.drivers.koopman import KoopmanDriverModel
+        from koopenv.envs.seat_specs import SEAT_KINDS
 
-        ok = isinstance(value, str | KoopmanDriverModel) or (
+        ok = isinstance(value, str | os.PathLike | KoopmanDriverModel) or (
             callable(getattr(value, "reset", None)) and callable(getattr(value, "step", None)))
-        return None if ok else ("expected a seat string, a KoopmanDriverModel or an object with "
-                                f"reset()/step(), got {type(value).__name__}")
+        return None if ok else (f"expected one of {', '.join(SEAT_KINDS)}; got "
+                                f"{type(value).__name__}")
     if key == "profile":
         ok = value is None or callable(getattr(value, "speed_at", None))
         return None if ok else f"expected None or an object with speed_at(s), got " \

@@ -17,18 +17,11 @@ reset; a deterministic driver may ignore it.
 
 Seat specifications (``driver=`` of the env)
 --------------------------------------------
-=======================  ===============================================================
-``"koopman:<id>"``       Koopman EDMD model fitted to study driver ``<id>`` (cached on disk)
-``"koopman:population"`` one study driver's Koopman model per episode, drawn uniformly
-``"human:<id>"``         the synthetic person ``<id>`` of the study (its ``HumanParams``)
-``"idm"``                the Intelligent Driver Model with the advisory as desired speed
-KoopmanDriverModel       a fitted :class:`koopenv.drivers.KoopmanDriverModel` of your own
-                         (stepped in closed form, like the study's models)
-``"path/model.npz"``     the same, from a file written by ``KoopmanDriverModel.save`` (e.g.
-                         ``scripts/personalise.py``'s ``model.npz``); seat name
-                         ``koopman:<file stem>``
-object                   any object implementing the interface above
-=======================  ===============================================================
+The study's Koopman models (``"koopman:<id>"``, ``"koopman:population"``), its synthetic
+people (``"human:<id>"``), IDM (``"idm"``), a fitted model file or object, or any object
+implementing the interface above: the table and the one parser are in
+:mod:`koopenv.envs.seat_specs`. Fitted models (the study's, a file, an object) are stepped in
+closed form; the people and objects sample by sample.
 
 A Koopman seat is stepped in closed form over a decision period (the advisory is constant
 within it; a model with an advice map, :mod:`koopenv.drivers.advice_map`, takes the advice
@@ -71,15 +64,15 @@ import copy
 import dataclasses
 import inspect
 import math
-import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
+from koopenv.drivers.koopman import KoopmanDriverModel
 from koopenv.drivers.road import RoadAhead, RoadSensor
+from koopenv.envs.seat_specs import parse_seat
 from koopenv.route import Route
 from koopenv.vehicle import PACIFICA_HYBRID, PHEVParams
 
@@ -577,43 +570,35 @@ def make_seat(spec: Any, *, k_steps: int, dt: float, route: Route,
     :param study_seed: seed of the study the models come from
     :raises ValueError: on an unknown specification
     """
-    from koopenv.drivers.koopman import KoopmanDriverModel
-
-    if isinstance(spec, KoopmanDriverModel):  # a lab's own fit: the closed-form seat
-        if not spec.is_fitted:
-            raise ValueError("driver: the KoopmanDriverModel is not fitted; call fit() first")
-        return KoopmanSeat(_faithful(copy.deepcopy(spec), "koopman:custom"), k_steps,
-                           name="koopman:custom")
     from koopenv.drivers.human import HumanDriver
-
-    if isinstance(spec, HumanDriver):  # people obey stops themselves: not guarded
-        return BatchSeat(spec, n, guarded=False, name="human:custom")
-    if isinstance(spec, os.PathLike) or (isinstance(spec, str) and spec.endswith(".npz")):
-        name = f"koopman:{Path(spec).stem}"
-        return KoopmanSeat(_faithful(_load_model(spec), name), k_steps, name=name)
-    if not isinstance(spec, str):
-        return BatchSeat(spec, n, guarded=True, name=type(spec).__name__)
-    kind, _, arg = spec.partition(":")
     from koopenv.envs import models
 
+    seat = parse_seat(spec)
+    kind = seat.kind
+    if kind == "model":  # a lab's own fit: the closed-form seat
+        if not seat.obj.is_fitted:
+            raise ValueError("driver: the KoopmanDriverModel is not fitted; call fit() first")
+        return KoopmanSeat(_faithful(copy.deepcopy(seat.obj), seat.name), k_steps,
+                           name=seat.name)
+    if kind == "model_file":
+        return KoopmanSeat(_faithful(KoopmanDriverModel.load(seat.path), seat.name), k_steps,
+                           name=seat.name)
+    if kind == "people":  # people obey stops themselves: not guarded
+        return BatchSeat(seat.obj, n, guarded=False, name=seat.name)
+    if kind == "object":
+        return BatchSeat(seat.obj, n, guarded=True, name=seat.name)
+    if kind == "population":
+        ids = models.study_driver_ids(study_seed)
+        return PopulationSeat([KoopmanSeat(models.koopman_driver(i, route=route, seed=study_seed),
+                                           k_steps, name=f"koopman:{i}") for i in ids])
     if kind == "koopman":
-        if arg == "population":
-            ids = models.study_driver_ids(study_seed)
-            return PopulationSeat([KoopmanSeat(models.koopman_driver(i, route=route,
-                                                                    seed=study_seed),
-                                               k_steps, name=f"koopman:{i}") for i in ids])
-        return KoopmanSeat(models.koopman_driver(_driver_id(spec, arg), route=route,
-                                                 seed=study_seed), k_steps, name=spec)
+        return KoopmanSeat(models.koopman_driver(seat.driver_id, route=route, seed=study_seed),
+                           k_steps, name=seat.name)
     if kind == "human":
-        params = models.human_params(_driver_id(spec, arg), seed=study_seed)
+        params = models.human_params(seat.driver_id, seed=study_seed)
         return BatchSeat(HumanDriver([params] * n, vehicle=vehicle, dt_s=dt), n, guarded=False,
-                         name=spec)
-    if kind == "idm" and not arg:
-        return BatchSeat(IDMSeatDriver(dt), n, guarded=True, name="idm")
-    raise ValueError(f"unknown driver {spec!r}; valid: 'koopman:<id>', 'koopman:population', "
-                     f"'human:<id>', 'idm', the path of a fitted model ('.npz'), a "
-                     f"KoopmanDriverModel, or an object with reset()/step() "
-                     f"(see koopenv.envs.seats)")
+                         name=seat.name)
+    return BatchSeat(IDMSeatDriver(dt), n, guarded=True, name="idm")
 
 
 class UnfaithfulModelWarning(UserWarning):
@@ -634,23 +619,6 @@ def _faithful(model: Any, name: str) -> Any:
                       f"(fidelity_ = {fid}); an advisor trained on it may not help the person",
                       UnfaithfulModelWarning, stacklevel=4)
     return model
-
-
-def _load_model(path: Any) -> Any:
-    """A fitted model file for the seat, or an error naming the file."""
-    from koopenv.drivers.koopman import KoopmanDriverModel
-
-    if not Path(path).is_file():
-        raise ValueError(f"driver: model file {str(path)!r} does not exist")
-    return KoopmanDriverModel.load(path)
-
-
-def _driver_id(spec: str, arg: str) -> int:
-    try:
-        return int(arg)
-    except ValueError:
-        raise ValueError(f"driver {spec!r}: expected a study driver id after ':', e.g. "
-                         f"'koopman:17'") from None
 
 
 class PopulationSeat:

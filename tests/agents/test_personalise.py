@@ -107,11 +107,11 @@ GLANCE = ROOT.parent / "shared" / "people" / "glance_person.py"
 @pytest.mark.skipif(not GLANCE.is_file(), reason="the outside person (../shared/people) is absent")
 def test_a_person_built_outside_the_project_records_and_fits(tmp_path, monkeypatch):
     """The workflow's first two steps on somebody the project did not design."""
-    from agents.common import driver_from_spec
     from koopenv.data.identification import check_identification
+    from koopenv.envs.seat_specs import parse_seat
 
     monkeypatch.syspath_prepend(str(GLANCE.parent))
-    person = driver_from_spec("glance_person:GlancePerson")
+    person = parse_seat("glance_person:GlancePerson").env_value
     logs = _load("record_protocol").main(["--driver", "glance_person:GlancePerson",
                                           "--out", str(tmp_path / "logs")])
     from koopenv.data import load_logs
