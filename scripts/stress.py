@@ -13,7 +13,7 @@ time-limit truncations, rejected invalid actions, wall time. Exit status 1 if an
 
     python scripts/stress.py
 
-(seed 0, scale 1: 10,032 episodes; about 25 minutes on 2 cores). ``--scale 0.05`` is a
+(seed 0, scale 1: 10,024 episodes; about 13 minutes on 2 cores). ``--scale 0.05`` is a
 two-minute smoke run.
 """
 
@@ -46,7 +46,8 @@ class StressSettings:
     """Folder of ``stress.md`` and ``stress.csv``."""
 
 
-COLUMNS = ("name", "episodes", "steps", "nonfinite", "runaway", "over_cap", "time_limit",
+COLUMNS = ("name", "episodes", "steps", "nonfinite", "runaway", "over_cap", "over_cap_off_turns",
+           "time_limit",
            "invalid_rejected", "max_over_cap_mps", "wall_s", "env_steps_per_s", "failures")
 
 
@@ -76,8 +77,8 @@ def main(argv: list[str] | None = None) -> int:
 def _report(table: pd.DataFrame, st: StressSettings, bad: int) -> str:
     args = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in dataclasses.asdict(st).items()
                     if v != getattr(StressSettings, k))
-    sums = table[["episodes", "steps", "nonfinite", "runaway", "over_cap", "time_limit",
-                  "invalid_rejected"]].sum()
+    sums = table[["episodes", "steps", "nonfinite", "runaway", "over_cap", "over_cap_off_turns",
+                  "time_limit", "invalid_rejected"]].sum()
     lines = [
         "# Stress run: every seat kind under random and adversarial advice", "",
         f"`python scripts/stress.py{' ' + args if args else ''}` (seed {st.seed}; "
@@ -90,17 +91,19 @@ def _report(table: pd.DataFrame, st: StressSettings, bad: int) -> str:
         "truncations, "
         f"{int(sums.invalid_rejected)} invalid action batches rejected; "
         f"{'no bad case' if bad == 0 else f'{bad} BAD'}.**", "",
-        f"Apart from those: {int(sums.over_cap)} episodes went above the *cap* + 15 mph, all "
-        "at turns (cap 15 mph): a turn taken at over 30 mph by a seat to which the advice "
-        "gives no preview of the turn (a fidelity error, not a runaway; the people slow down "
-        "for turns themselves).", "",
-        "| job | episodes | env steps | non-finite | runaway | above cap + 15 mph | "
+        f"Apart from those: {int(sums.over_cap)} episodes went above the *cap* (the limit, "
+        f"lowered to 15 mph at turns) + 15 mph, {int(sums.over_cap_off_turns)} of them "
+        "outside a turn zone: a turn taken at over 30 mph by a seat to which the advice gives "
+        "no preview of the turn (a fidelity error, not a runaway; the people slow down for "
+        "turns themselves).", "",
+        "| job | episodes | env steps | non-finite | runaway | above cap + 15 mph (off turns) | "
         "time limit | invalid rejected | max above cap [m/s] | wall [s] | env steps/s |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in table.itertuples():
         lines.append(f"| {r.name} | {r.episodes} | {r.steps:,} | {r.nonfinite} | {r.runaway} | "
-                     f"{r.over_cap} | {r.time_limit} | {r.invalid_rejected} | "
+                     f"{r.over_cap} ({r.over_cap_off_turns}) | {r.time_limit} | "
+                     f"{r.invalid_rejected} | "
                      f"{r.max_over_cap_mps:.1f} | {r.wall_s:.1f} | {r.env_steps_per_s:,.0f} |"
                      + (f" {r.failures}" if r.failures else ""))
     return "\n".join(lines) + "\n"

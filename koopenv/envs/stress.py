@@ -20,9 +20,10 @@ must raise :class:`~koopenv.envs.actions.InvalidActionError` and change nothing.
 Counted per job (:class:`StressResult`): episodes, env steps, episodes with a non-finite
 reward, observation or cost, episodes the runaway guard truncated
 (:data:`~koopenv.envs.fleet.RUNAWAY_MARGIN_MPS`), episodes whose speed went above the *cap*
-(the limit lowered at turns) plus that margin, time-limit truncations, rejected invalid
-actions and wall time. ``scripts/stress.py`` runs :func:`default_jobs` (over 10,000
-episodes); the test suite runs a few episodes of each kind.
+(the limit lowered at turns) plus that margin and how many of those were outside a turn
+zone at the period's end, time-limit truncations, rejected invalid actions and wall time.
+``scripts/stress.py`` runs :func:`default_jobs` (over 10,000 episodes); the test suite runs a
+few episodes of each kind.
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ class StressResult:
     nonfinite: int = 0
     runaway: int = 0
     over_cap: int = 0
+    over_cap_off_turns: int = 0
     time_limit: int = 0
     invalid_rejected: int = 0
     max_over_cap_mps: float = -np.inf
@@ -130,6 +132,7 @@ def run_job(job: StressJob, *, seed: int = 0,
     obs, _ = env.reset(seed=seed)
     bad_now = np.zeros(n, dtype=bool)
     over_now = np.zeros(n, dtype=bool)
+    over_elsewhere = np.zeros(n, dtype=bool)  # above cap + margin outside a turn zone
     prev = np.zeros(n)
     step = 0
     started = n  # episodes begun; a row whose episode would exceed the count idles
@@ -154,15 +157,19 @@ def run_job(job: StressJob, *, seed: int = 0,
         over = np.where(live, np.max(vs, axis=1) - cap, -np.inf)
         res.max_over_cap_mps = max(res.max_over_cap_mps, float(over.max()))
         over_now |= over > RUNAWAY_MARGIN_MPS
+        at_turn = np.asarray(fleet.route.speed_cap_at(fleet.s)) < np.asarray(
+            fleet.route.speed_limit_at(fleet.s))
+        over_elsewhere |= (over > RUNAWAY_MARGIN_MPS) & ~at_turn
         done = (terminated | truncated) & live
         resetting = terminated | truncated
         for i in np.flatnonzero(done):
             res.episodes += 1
             res.nonfinite += int(bad_now[i])
             res.over_cap += int(over_now[i])
+            res.over_cap_off_turns += int(over_elsewhere[i])
             res.runaway += int(info["runaway"][i])
             res.time_limit += int(truncated[i] and not info["runaway"][i])
-            bad_now[i] = over_now[i] = False
+            bad_now[i] = over_now[i] = over_elsewhere[i] = False
             if started < job.episodes:
                 started += 1
             else:
