@@ -56,7 +56,12 @@ Outputs, all under ``out``:
   all (:class:`AtomicCheckpointCallback`; the buffer before the zip, so a readable zip has
   its buffer beside it);
 - ``logs/progress.csv``: one row per SB3 log dump (``time/total_timesteps`` and the rollout
-  and training statistics), one header; a resumed run appends to it (:func:`train`);
+  and training statistics), one header; a resumed run appends to it (:func:`train`). Beside
+  SB3's own columns: the project's figures of the training episodes finished since the last
+  dump (:class:`TripStatsCallback`: ``trip/cost``, ``trip/time_s``, ``trip/eq_fuel_g``,
+  ``trip/red_light``, ``trip/stop_sign``, ``trip/finished``, ``trip/runaway``), and a first
+  row with the MPC warm start's figures (``warm_start/samples``, ``warm_start/action_mse``,
+  ``warm_start/wall_s``, ...);
 - ``tb/``: TensorBoard event files of the same records, when the ``tensorboard`` package is
   installed (one event file per run);
 - ``settings.json`` (this run's settings), ``<algo>_final.zip`` (the policy), and with the
@@ -74,7 +79,13 @@ resumed run's rows continue the CSV: rows of the interrupted run logged *after* 
 checkpoint are dropped (that stretch of training is redone), so ``time/total_timesteps``
 increases down the file. (A run begun when the CSV rows went to ``tb/progress.csv`` continues
 from that file's rows.) Progress: a tqdm bar (:class:`TqdmCallback`; SB3's own bar needs
-``rich``).
+``rich``) that ends where SB3 stops (a PPO run is rounded up to whole rollouts,
+:func:`learn_total`) and writes a line a minute when its output is a file
+(:mod:`koopenv.progress`).
+
+The warm start can be reused: ``warm_start=<path of a policy zip>`` (e.g. an earlier run's
+``bc_init.zip``) starts from its weights instead of running the DAgger again (about 2 min of a
+run on 2 cores).
 """
 
 from __future__ import annotations
@@ -102,11 +113,13 @@ from koopenv.atomic import write_atomic
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.sb3 import ArrayVecEnv, SB3SpeedAdvisoryVecEnv
 from koopenv.envs.seat_specs import parse_seat
+from koopenv.progress import progress_bar
 
 ALGOS = ("ppo", "sac")
 """Supported algorithms."""
 WARM_STARTS = ("mpc", "none")
-"""Initial policies (:attr:`TrainSettings.warm_start`)."""
+"""Initial policies by name (:attr:`TrainSettings.warm_start`; a saved zip is the third
+kind)."""
 HELD_OUT_DRIVERS = (17, 18)
 """Study drivers the population policy never sees in training (its evaluation drivers)."""
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
@@ -177,8 +190,10 @@ class TrainSettings:
     policy learns is then to show slow advice)."""
     warm_start: str = "mpc"
     """Initial policy: ``"mpc"`` (behaviour cloning of the MPC advisor with DAgger,
-    :mod:`agents.warmstart`) or ``"none"`` (PPO from a random policy whose mean action is near
-    0, the DP profile)."""
+    :mod:`agents.warmstart`), ``"none"`` (PPO from a random policy whose mean action is near
+    0, the DP profile), or the path of a saved policy zip of the same algorithm and network,
+    e.g. an earlier run's ``bc_init.zip`` (its weights are the start; the costly DAgger is
+    not repeated)."""
     bc_rounds: int = 4
     """DAgger rounds of the warm start [-] (round 0 rolls out the teacher)."""
     bc_steps: int = 900
@@ -202,8 +217,11 @@ class TrainSettings:
         if self.algo not in ALGOS:
             raise ValueError(f"TrainSettings.algo: {self.algo!r} is not one of {ALGOS}")
         if self.warm_start not in WARM_STARTS:
-            raise ValueError(f"TrainSettings.warm_start: {self.warm_start!r} is not one of "
-                             f"{WARM_STARTS}")
+            problem = (checkpoint_problem(self.warm_start) if Path(self.warm_start).is_file()
+                       else "no such file")
+            if problem is not None:
+                raise ValueError(f"TrainSettings.warm_start: {self.warm_start!r} is neither one "
+                                 f"of {WARM_STARTS} nor a readable policy zip ({problem})")
         if self.warm_start == "mpc" and self.algo != "ppo":
             raise ValueError("TrainSettings.warm_start='mpc' needs algo='ppo' (use 'none')")
         if self.change_cost < 0:
@@ -399,7 +417,11 @@ def make_vec_env(driver: str, n_envs: int, seed: int, **config: Any) -> VecEnv:
 
 
 class TqdmCallback(BaseCallback):
-    """A tqdm bar over timesteps, with the mean episode return (SB3's bar needs ``rich``)."""
+    """A tqdm bar over timesteps, with the mean episode return (SB3's bar needs ``rich``).
+
+    :param total: the timestep count the run ends at (SB3 rounds a PPO run up to whole
+        rollouts: :func:`learn_total`)
+    """
 
     def __init__(self, total: int) -> None:
         super().__init__()
@@ -407,10 +429,8 @@ class TqdmCallback(BaseCallback):
         self.bar = None
 
     def _on_training_start(self) -> None:
-        from tqdm.auto import tqdm
-
-        self.bar = tqdm(total=self.total, initial=self.model.num_timesteps, unit="step",
-                        desc="training")
+        self.bar = progress_bar(total=self.total, initial=self.model.num_timesteps,
+                                unit="step", desc="training")
 
     def _on_step(self) -> bool:
         self.bar.update(self.training_env.num_envs)
@@ -421,6 +441,45 @@ class TqdmCallback(BaseCallback):
 
     def _on_training_end(self) -> None:
         self.bar.close()
+
+
+def learn_total(st: TrainSettings, done: int, remaining: int, num_envs: int) -> int:
+    """The timestep count ``model.learn(remaining)`` ends at: PPO collects whole rollouts of
+    ``n_steps`` per env, SAC one step per env at a time.
+
+    :param st: settings
+    :param done: timesteps already trained
+    :param remaining: timesteps asked for
+    :param num_envs: envs of the training env
+    """
+    chunk = st.n_steps * num_envs if st.algo == "ppo" else num_envs
+    return done + -(-remaining // chunk) * chunk
+
+
+TRIP_STATS = {"trip/cost": "cost", "trip/time_s": "elapsed_s", "trip/eq_fuel_g": "eqf_g"}
+"""Figures of every finished training episode logged by :class:`TripStatsCallback`, by the
+env's ``info`` key: the trip cost ``J`` without penalties (the DP's currency), trip time [s],
+equivalent fuel [g]."""
+
+
+class TripStatsCallback(BaseCallback):
+    """Logs the project's own figures of the training episodes, means per log dump: trip cost,
+    time, equivalent fuel (:data:`TRIP_STATS`), red lights and stop signs run, the share of
+    episodes that reached the end of the route and the share the runaway guard truncated."""
+
+    def _on_step(self) -> bool:
+        for info, done in zip(self.locals["infos"], self.locals["dones"], strict=True):
+            if not done:
+                continue
+            for key, field in TRIP_STATS.items():
+                self.logger.record_mean(key, float(info[field]))
+            viol = info["violations"]
+            self.logger.record_mean("trip/red_light", float(viol["red_light"]))
+            self.logger.record_mean("trip/stop_sign", float(viol["stop_sign"]))
+            self.logger.record_mean("trip/finished",
+                                    float(not info.get("TimeLimit.truncated", False)))
+            self.logger.record_mean("trip/runaway", float(info.get("runaway", False)))
+        return True
 
 
 class ResumeWarning(UserWarning):
@@ -718,9 +777,16 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
     callbacks: list[BaseCallback] = [AtomicCheckpointCallback(
         every, str(out / "checkpoints"), name_prefix=st.algo,
         save_replay_buffer=st.algo == "sac")]
-    if st.progress:
-        callbacks.append(TqdmCallback(st.timesteps))
     remaining = max(st.timesteps - model.num_timesteps, 0)
+    callbacks.append(TripStatsCallback())
+    if st.progress:
+        callbacks.append(TqdmCallback(learn_total(st, model.num_timesteps, remaining,
+                                                  venv.num_envs)))
+    if warm is not None:  # the warm start's figures head the CSV
+        for key, value in dataclasses.asdict(warm).items():
+            if isinstance(value, int | float):
+                logger.record(f"warm_start/{key}", value)
+        logger.dump(model.num_timesteps)
     t0 = time.perf_counter()
     done0 = model.num_timesteps
     try:
@@ -775,8 +841,15 @@ def _load_checkpoint(st: TrainSettings, venv: VecEnv,
 
 def _warm_start(st: TrainSettings, model: Any, venv: VecEnv, out: Path,
                 env_config: dict[str, Any]) -> Any:
-    """Run the warm start of ``st`` on a fresh model; save it as ``<out>/bc_init.zip``."""
+    """Run the warm start of ``st`` on a fresh model; save it as ``<out>/bc_init.zip``.
+
+    A saved zip as ``st.warm_start`` only loads its weights into the model (nothing is
+    returned: no DAgger ran)."""
     if st.warm_start == "none":
+        return None
+    if st.warm_start not in WARM_STARTS:
+        model.set_parameters(st.warm_start, exact_match=True, device="cpu")
+        save_atomic(model, out / "bc_init.zip")
         return None
     from agents.warmstart import dagger_warm_start
 

@@ -169,14 +169,14 @@ def dagger_warm_start(model: Any, venv: VecEnv, env_config: dict[str, Any], *, r
     """
     import time
 
-    from tqdm.auto import tqdm
+    from koopenv.progress import progress_bar
 
     t0 = time.perf_counter()
     teacher = mpc_teacher(env_config, teacher_model, change_cost)
     rng = np.random.default_rng(seed)
     data: list[tuple[np.ndarray, ...]] = []
     episodes, mse = 0, float("nan")
-    bar = tqdm(range(rounds), desc="DAgger (MPC teacher)", disable=not progress)
+    bar = progress_bar(range(rounds), desc="DAgger (MPC teacher)", disable=not progress)
     for r in bar:
         *batch, n_ep = rollout(model, venv, teacher, steps_per_round, gamma, student=r > 0)
         data.append(tuple(batch))

@@ -214,7 +214,7 @@ def plot_speed(traces: dict, driver: int, seed: int, path: Path) -> None:
 
 
 def main(argv=None) -> dict:
-    from tqdm.auto import tqdm
+    from koopenv.progress import progress_bar
 
     st = parse_args(argv)
     ids = parse_ids(st.drivers)
@@ -225,7 +225,7 @@ def main(argv=None) -> dict:
     out = Path(st.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"held-out episode seeds: {seeds}; offsets {offsets} and 0; drivers {st.drivers}")
-    with tqdm(total=len(ids) + 1, desc="seats (people, then surrogates)") as bar:
+    with progress_bar(total=len(ids) + 1, desc="seats (people, then surrogates)") as bar:
         table, traces = compare_seats(ids, offsets, seeds, progress=bar.update)
     runaway = runaway_check(ids, parse_floats(st.runaway_offsets, "runaway-offsets"),
                             [int(x) for x in parse_floats(st.runaway_seeds, "runaway-seeds")])

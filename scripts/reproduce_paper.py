@@ -386,9 +386,9 @@ def rls_ablation(name, m, x, u, start, stop, offline, s: Settings) -> list[dict]
 
 def main(s: Settings) -> None:
     """Run every step and write its table and figure."""
-    from tqdm.auto import tqdm
+    from koopenv.progress import progress_bar
 
-    steps = tqdm(total=5, desc="reproduce paper", unit="step")
+    steps = progress_bar(total=5, desc="reproduce paper", unit="step")
     route = Route.default()
     t0 = time.perf_counter()
     study = generate_study(18, seed=s.seed, route=route)

@@ -27,11 +27,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
-from tqdm.auto import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents.common import add_settings_arguments  # noqa: E402
 from koopenv.envs.stress import ADVICE_KINDS, default_jobs, run_job  # noqa: E402
+from koopenv.progress import progress_bar  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -52,14 +52,13 @@ COLUMNS = ("name", "episodes", "steps", "nonfinite", "runaway", "over_cap", "ove
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     st = StressSettings(**vars(add_settings_arguments(parser, StressSettings)
                                 .parse_args(argv)))
     jobs = default_jobs(st.scale)
     total = sum(j.episodes for j in jobs)
     rows = []
-    with tqdm(total=total, unit="episode", desc="stress", mininterval=2.0) as bar:
+    with progress_bar(total=total, unit="episode", desc="stress") as bar:
         for job in jobs:
             bar.set_postfix_str(job.name)
             res = run_job(job, seed=st.seed, on_episodes=bar.update)

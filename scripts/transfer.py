@@ -66,12 +66,11 @@ def _rows(seat_driver, seeds, policy, **labels) -> pd.DataFrame:
 
 
 def main(argv=None) -> pd.DataFrame:
-    from tqdm.auto import tqdm
-
     from agents.baselines import DPAdvisor
     from agents.training import SHIPPED_POLICIES, PolicyAdvisor
     from koopenv.drivers.human import HumanDriver
     from koopenv.envs import models
+    from koopenv.progress import progress_bar
 
     st = parse_args(argv)
     ids = [int(x) for x in st.drivers.split(",") if x.strip()]
@@ -81,7 +80,7 @@ def main(argv=None) -> pd.DataFrame:
     print(f"held-out episode seeds {seeds[0]}-{seeds[-1]}")
     parts = []
     jobs = [(i, seat) for i in ids for seat in ("surrogate", "person")]
-    for i, seat in tqdm(jobs, desc="personalised (seat x driver)"):
+    for i, seat in progress_bar(jobs, desc="personalised (seat x driver)"):
         spec = f"koopman:{i}" if seat == "surrogate" else f"human:{i}"
         advisors = {"dp": DPAdvisor(),
                     "personalised": PolicyAdvisor(SHIPPED_POLICIES[f"personalised_{i}"]),

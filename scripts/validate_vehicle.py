@@ -17,8 +17,7 @@ import argparse
 import csv
 from pathlib import Path
 
-from tqdm import tqdm
-
+from koopenv.progress import progress_bar
 from koopenv.units import METRES_PER_MILE
 from koopenv.vehicle import PACIFICA_HYBRID, load_epa_cycle, simulate_cycle
 
@@ -35,7 +34,7 @@ CD_BAND_WH_PER_MI = (250.0, 450.0)
 def validate() -> list[dict[str, object]]:
     """Run the CS and CD simulations per cycle and return one table row per cycle."""
     rows: list[dict[str, object]] = []
-    for name in tqdm(EPA_RAW_CS_MPG, desc="EPA cycles", leave=False):
+    for name in progress_bar(EPA_RAW_CS_MPG, desc="EPA cycles", leave=False):
         t, v, g = load_epa_cycle(name)
         cs = simulate_cycle(t, v, g, strategy="cs")
         cd = simulate_cycle(t, v, g, strategy="cd")

@@ -111,8 +111,8 @@ def field_docs(cls: type) -> dict[str, str]:
 def add_settings_arguments(parser: Any, cls: type, *, skip: Sequence[str] = (),
                            types: dict[str, Callable[[str], Any]] | None = None) -> Any:
     """One option per field of the settings dataclass ``cls`` (``--field-name``), its default
-    the field's, its help the field's docstring (:func:`field_docs`). Booleans become
-    ``--flag/--no-flag``; the others parse as the type of their default.
+    the field's, its help the field's docstring (:func:`field_docs`) and the default.
+    Booleans become ``--flag/--no-flag``; the others parse as the type of their default.
 
     :param parser: an :class:`argparse.ArgumentParser`
     :param cls: the settings dataclass
@@ -127,7 +127,8 @@ def add_settings_arguments(parser: Any, cls: type, *, skip: Sequence[str] = (),
         if f.name in skip:
             continue
         flag = "--" + f.name.replace("_", "-")
-        kw = {"dest": f.name, "default": f.default, "help": docs.get(f.name, " ")}
+        kw = {"dest": f.name, "default": f.default,
+              "help": f"{docs.get(f.name, '')} (default: %(default)s)".strip()}
         if types and f.name in types:
             parser.add_argument(flag, type=types[f.name], **kw)
         elif isinstance(f.default, bool):
