@@ -413,7 +413,9 @@ def make_vec_env(driver: str, n_envs: int, seed: int, **config: Any) -> VecEnv:
         venv = MultiDriverVecEnv([SB3SpeedAdvisoryVecEnv(c, driver=f"koopman:{i}", **config)
                                   for i, c in zip(ids, counts, strict=True) if c > 0])
     venv.seed(seed)
-    return VecMonitor(venv)
+    # the adapter reports SB3's episode statistics itself; the population's wrapper of
+    # several adapters does not say so, so a VecMonitor does it there
+    return venv if ids is None else VecMonitor(venv)
 
 
 class TqdmCallback(BaseCallback):
