@@ -294,7 +294,8 @@ def evaluate(advisors: dict[str, AdvisorFactory], drivers: Sequence[str], episod
     :param record_driver: keep the first episode's trace of this driver for every advisor
     :param progress: tqdm bar over rollouts
     :param config: further env configuration
-    :return: per-episode rows (advisor, driver, episode, seed, metrics...) and the traces
+    :return: per-episode rows (advisor, driver, episode, seed, metrics..., and ``algo``,
+        ``policy``: what a learned advisor ran, :func:`advisor_source`) and the traces
         ``{advisor: trace}`` of ``record_driver``
     """
     from tqdm.auto import tqdm
@@ -313,10 +314,11 @@ def evaluate(advisors: dict[str, AdvisorFactory], drivers: Sequence[str], episod
             advisor, seat = DPAdvisor(), PerfectFollower()
         else:
             advisor, seat = advisors[name](drv), drv
+        source = advisor_source(advisor)
         eps = run_episodes(advisor, seat, seeds, record=drv == record_driver, **config)
         for e, ep in enumerate(eps):
             rows.append({"advisor": name, "driver": drv, "episode": e, "seed": seeds[e],
-                         **ep.metrics})
+                         **ep.metrics, **source})
         if eps[0].trace is not None:
             traces[name] = eps[0].trace
         bar.update(episodes)
@@ -392,10 +394,52 @@ def run_episodes(advisor: Any, driver: Any, seeds: Sequence[int], *, record: boo
     return out
 
 
-def summarise(per_episode: pd.DataFrame) -> pd.DataFrame:
-    """Means over episodes, one row per advisor and driver (in first-seen order)."""
+SPREAD_COLUMNS = ("J", "trip_time_s", "eq_fuel_g")
+"""Metrics :func:`summarise` gives a spread for (``<metric>_se``)."""
+
+
+def standard_error(values: Any) -> float:
+    """Standard error of the mean of ``values``: ``std(ddof=1) / sqrt(n)``; NaN for fewer
+    than two values (one seed has no spread)."""
+    x = np.asarray(values, dtype=float).ravel()
+    if x.size < 2:
+        return float("nan")
+    return float(np.std(x, ddof=1) / math.sqrt(x.size))
+
+
+def advisor_source(advisor: Any) -> dict[str, str]:
+    """What an advisor runs, for the results tables: ``algo`` (the SB3 class of a learned
+    policy as loaded, ``"PPO"`` or ``"SAC"``; ``""`` for the others) and ``policy`` (its zip,
+    ``""`` for the others)."""
+    algo = getattr(advisor, "algo", None)
+    model = getattr(advisor, "model", None)
+    if not algo and model is not None and type(model).__module__.startswith("stable_baselines3"):
+        algo = type(model).__name__
+    path = getattr(advisor, "path", None) if algo else None
+    return {"algo": str(algo or ""), "policy": str(path) if path else ""}
+
+
+def summarise(per_episode: pd.DataFrame,
+              spread: Sequence[str] = SPREAD_COLUMNS) -> pd.DataFrame:
+    """Means over episodes, one row per advisor and driver (in first-seen order).
+
+    Besides the means: ``episodes`` (rows), ``n_seeds`` (distinct seeds), ``<metric>_se`` for
+    each metric of ``spread``, the standard error of its mean over the episodes
+    (:func:`standard_error`: NaN for a single seed), and ``algo`` / ``policy`` where the
+    per-episode rows carry them (:func:`advisor_source`).
+    """
     cols = [c for c in METRIC_COLUMNS if c in per_episode]
-    out = per_episode.groupby(["advisor", "driver"], sort=False)[cols].mean().reset_index()
-    out.insert(2, "episodes", per_episode.groupby(["advisor", "driver"], sort=False)
-               .size().to_numpy())
+    groups = per_episode.groupby(["advisor", "driver"], sort=False)
+    out = groups[cols].mean().reset_index()
+    out.insert(2, "episodes", groups.size().to_numpy())
+    seeds = (groups["seed"].nunique().to_numpy() if "seed" in per_episode
+             else out["episodes"].to_numpy())
+    out.insert(3, "n_seeds", seeds)
+    for c in spread:
+        if c in per_episode:
+            out.insert(out.columns.get_loc(c) + 1, f"{c}_se",
+                       groups[c].agg(standard_error).to_numpy())
+    for c in ("algo", "policy"):
+        if c in per_episode:
+            out[c] = groups[c].first().to_numpy()
     return out

@@ -41,11 +41,17 @@ def make_advisor(name: str, spec: str, *, policy: str | Path | None = None,
                  population_policy: str | Path | None = None) -> Any:
     """Build advisor ``name`` for the seat ``spec`` (see the module docstring).
 
-    :param name: one of :data:`ADVISOR_NAMES`
+    A ``name`` outside :data:`ADVISOR_NAMES` with a ``policy`` is that learned policy under
+    the label ``name`` (:func:`policy_advisor`): how ``scripts/evaluate.py --policy`` runs
+    a policy of one's own.
+
+    :param name: one of :data:`ADVISOR_NAMES`, or a label for ``policy``
     :param spec: seat specification (``"koopman:18"``, ``"human:18"``, ...)
-    :param policy: override the ``ppo`` policy file
+    :param policy: override the ``ppo`` policy file; with a ``name`` outside
+        :data:`ADVISOR_NAMES`, the policy (zip or folder) to run under that label
     :param population_policy: override the population policy file
-    :raises ValueError: for an unknown name
+    :raises ValueError: for an unknown name without a policy, or a damaged policy file
+    :raises FileNotFoundError: for a policy that does not exist
     """
     from agents.baselines import DPAdvisor, SpeedLimitAdvisor
     from agents.mpc import MPCAdvisor
@@ -64,10 +70,34 @@ def make_advisor(name: str, spec: str, *, policy: str | Path | None = None,
         return adv
     if name == "ppo":
         path = Path(policy) if policy else (personalised_policy_path(spec) or pop)
-        return PolicyAdvisor(path, name="ppo")
+        return _with_algo(PolicyAdvisor(path, name="ppo"))
     if name == "ppo_pop":
-        return PolicyAdvisor(pop, name="ppo_pop")
-    raise ValueError(f"unknown advisor {name!r}; valid: {', '.join(ADVISOR_NAMES)}")
+        return _with_algo(PolicyAdvisor(pop, name="ppo_pop"))
+    if policy is not None:
+        return policy_advisor(policy, name)
+    raise ValueError(f"unknown advisor {name!r}; valid: {', '.join(ADVISOR_NAMES)} (or any "
+                     "label with a policy file)")
+
+
+def policy_label(path: str | Path) -> str:
+    """The default label of a policy: the zip's file stem, or the folder's name."""
+    path = Path(path)
+    return path.name if path.is_dir() else path.stem
+
+
+def policy_advisor(path: str | Path, name: str | None = None) -> Any:
+    """A learned policy (an SB3 zip, PPO or SAC, or ``scripts/personalise.py``'s folder:
+    :func:`load_advisor`) labelled ``name`` (default :func:`policy_label`), with ``algo`` the
+    SB3 class it loaded as (``"PPO"``, ``"SAC"``)."""
+    advisor = load_advisor(path)
+    advisor.name = name or policy_label(path)
+    return _with_algo(advisor)
+
+
+def _with_algo(advisor: Any) -> Any:
+    """``advisor`` with ``algo``: the class name of its loaded SB3 model."""
+    advisor.algo = type(advisor.model).__name__
+    return advisor
 
 
 def load_advisor(path: str | Path) -> Any:
