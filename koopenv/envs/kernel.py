@@ -56,14 +56,21 @@ def threads() -> int:
 
 
 def warn_unavailable() -> None:
-    """Warn once that Koopman seats run on the (slower) numpy path."""
+    """Warn once that Koopman seats run on the (slower) numpy path because the compiled
+    kernel is not built, and how to build it."""
     global _warned
     if not _warned:
         _warned = True
-        warnings.warn(f"koopenv.envs._kernel is not built ({_IMPORT_ERROR}); Koopman seats run "
-                      "on the numpy reference path: same results, but a single env is 60-80x "
-                      "slower. Reinstall with a C compiler (pip install -e .) to build it.",
-                      RuntimeWarning, stacklevel=3)
+        text = ("koopenv's compiled kernel (the C extension koopenv/envs/_kernel.c) is not "
+                "built, so Koopman seats run on the numpy reference path: same results, but a "
+                "single env is 60-80x slower. To build it, install a C compiler (gcc) and "
+                "reinstall from the repository root: `pip install -e .`, or `make setup`.")
+        if _IMPORT_ERROR is not None:
+            err = f"{type(_IMPORT_ERROR).__name__}: {_IMPORT_ERROR}"
+            why = (" (it names a circular import only because the compiled module is missing)"
+                   if "circular import" in str(_IMPORT_ERROR) else "")
+            text += f" Import error{why}: {err}"
+        warnings.warn(text, RuntimeWarning, stacklevel=3)
 
 
 def constants(fleet: Fleet) -> np.ndarray:
