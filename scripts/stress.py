@@ -91,10 +91,12 @@ def _report(table: pd.DataFrame, st: StressSettings, bad: int) -> str:
         f"{int(sums.invalid_rejected)} invalid action batches rejected; "
         f"{'no bad case' if bad == 0 else f'{bad} BAD'}.**", "",
         f"Apart from those: {int(sums.over_cap)} episodes went above the *cap* (the limit, "
-        f"lowered to 15 mph at turns) + 15 mph, {int(sums.over_cap_off_turns)} of them "
-        "outside a turn zone: a turn taken at over 30 mph by a seat to which the advice gives "
-        "no preview of the turn (a fidelity error, not a runaway; the people slow down for "
-        "turns themselves).", "",
+        f"lowered to 15 mph at turns) + 15 mph: {int(sums.over_cap - sums.over_cap_off_turns)}"
+        " in a turn zone (a turn taken at over 30 mph by a seat to which the advice gives no "
+        f"preview of it) and {int(sums.over_cap_off_turns)} outside one, within 250 m of a "
+        "higher limit (the runaway guard's bound: the highest limit of the last 250 m + "
+        "15 mph). A fidelity error of the seats, not a runaway: the people slow down for "
+        "turns and lower limits themselves.", "",
         "| job | episodes | env steps | non-finite | runaway | above cap + 15 mph (off turns) | "
         "time limit | invalid rejected | max above cap [m/s] | wall [s] | env steps/s |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
