@@ -95,11 +95,30 @@ FUEL_DECREASE_TOL_G = 1e-3
 far below a fuel meter's resolution). Fuel used only grows within a trip (one log): a larger
 decrease is a reset, two trips merged, or fuel *remaining* given for fuel used."""
 
+FORCE_MAX_N = 1.0e5
+"""Largest plausible ``|f_tr_n|`` [N]: ten times what a 2.5 t car's tyres can transmit
+(friction 1.0 x m g ~ 25 kN); a larger value is another unit (mN) or a fault."""
+
+ACCEL_MAX_MPS2 = 50.0
+"""Largest plausible ``|a_mps2|`` [m/s^2] (5 g; a car brakes at under 1.2 g): a larger value
+is another unit or a differentiated glitch."""
+
+FUEL_MAX_G = 1.0e6
+"""Largest plausible cumulative ``fuel_g`` [g] (a tonne of fuel): a larger value is another
+unit (mg) or a fault."""
+
+DRIVER_ID_MAX = 2**53
+"""Largest ``driver_id`` [-]: every integer up to it is exact as a float, as the check reads
+it, and fits the schema's int64."""
+
 RANGES: dict[str, tuple[float, float, str]] = {
     "v_mps": (0.0, SPEED_MAX_MPS, "a speed in m/s, >= 0"),
     "v_ref_mps": (0.0, SPEED_MAX_MPS, "a speed in m/s, >= 0"),
     "grade": (-GRADE_MAX, GRADE_MAX, "a fraction, rise/run, not percent"),
     "soc": (0.0, 1.0, "a fraction, not percent"),
+    "f_tr_n": (-FORCE_MAX_N, FORCE_MAX_N, "a force in N"),
+    "a_mps2": (-ACCEL_MAX_MPS2, ACCEL_MAX_MPS2, "an acceleration in m/s^2"),
+    "fuel_g": (0.0, FUEL_MAX_G, "fuel used since the start, in g"),
 }
 """Plausible closed range ``(low, high, hint)`` of columns, in the columns' units (the
 schema's table); the hint goes into the error."""
@@ -189,13 +208,6 @@ def _check_values(df: pd.DataFrame, source: str) -> None:
             bad = ~np.isfinite(values)
             if bad.any():
                 _fail(source, name, _first(bad), f"not a finite number: {col.iloc[_first(bad)]!r}")
-    for name, (lo, hi, hint) in RANGES.items():
-        values = df[name].to_numpy(dtype=float)
-        bad = (values < lo) | (values > hi)
-        if bad.any():
-            k = _first(bad)
-            _fail(source, name, k, f"{values[k]:.6g} outside the plausible [{lo:g}, {hi:g}] "
-                  f"({hint})")
     fuel_steps = np.diff(df["fuel_g"].to_numpy(dtype=float))
     bad = fuel_steps < -FUEL_DECREASE_TOL_G
     if bad.any():
@@ -203,6 +215,13 @@ def _check_values(df: pd.DataFrame, source: str) -> None:
         _fail(source, "fuel_g", k, f"cumulative fuel decreases by {-fuel_steps[k - 1]:.6g} g "
               f"from row {k - 1} to {k}; fuel used since the start never decreases within a "
               f"trip (tolerance {FUEL_DECREASE_TOL_G:g} g)")
+    for name, (lo, hi, hint) in RANGES.items():
+        values = df[name].to_numpy(dtype=float)
+        bad = (values < lo) | (values > hi)
+        if bad.any():
+            k = _first(bad)
+            _fail(source, name, k, f"{values[k]:.6g} outside the plausible [{lo:g}, {hi:g}] "
+                  f"({hint})")
     ice = df["ice_on"].to_numpy()
     if ice.dtype != bool:
         bad = ~np.isin(ice, (0, 1))
@@ -211,9 +230,11 @@ def _check_values(df: pd.DataFrame, source: str) -> None:
     ids = df["driver_id"].to_numpy()
     # text such as "abc" becomes NaN here and fails the integer test below
     as_float = pd.to_numeric(df["driver_id"], errors="coerce").to_numpy(dtype=float)
-    bad = ~np.isfinite(as_float) | (as_float != np.round(as_float)) | (as_float < 1)
+    bad = (~np.isfinite(as_float) | (as_float != np.round(as_float)) | (as_float < 1)
+           | (as_float > DRIVER_ID_MAX))
     if bad.any():
-        _fail(source, "driver_id", _first(bad), f"{ids[_first(bad)]!r} is not an integer >= 1")
+        _fail(source, "driver_id", _first(bad), f"{ids[_first(bad)]!r} is not an integer >= 1 "
+              f"(and <= 2**53)")
     bad = as_float != as_float[0]
     if bad.any():
         _fail(source, "driver_id", _first(bad), f"changes from {ids[0]!r} to "

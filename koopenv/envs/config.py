@@ -17,6 +17,21 @@ from typing import Any
 
 ACTION_MODES = ("offset", "absolute")
 """Ways an action becomes the displayed advisory (see the env docstring)."""
+MAX_DECISION_PERIOD_S = 60.0
+"""Longest decision period [s]: advice held for more than a minute is no longer advice to a
+driver in town, and each period's samples are held in memory per env."""
+MAX_TIME_S = 1.0e6
+"""Longest episode time limit [s] (11.6 days: the longest route, 1,000 km, at 1 m/s)."""
+MAX_PENALTY = 1.0e6
+"""Largest penalty weight [cost units per event, or per m of speeding]: far beyond any
+weighting of a trip whose cost is ~600 units, and small enough that a penalised episode's
+reward stays finite."""
+MIN_RLS_FORGETTING = 0.1
+"""Smallest RLS forgetting factor [-]: below it the covariance grows more than 10x per block,
+the estimate keeps no memory, and ``P0 / lambda`` overflows at the extreme (the paper's 0.9)."""
+MIN_MDOT_NORM_GPS = 1.0e-3
+"""Smallest normalising fuel rate [g/s] (the DP's is about 0.5-1 g/s): smaller makes the fuel
+term of the reward overflow."""
 
 
 @dataclass(frozen=True)
@@ -88,25 +103,36 @@ class EnvConfig:
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"EnvConfig.action_mode: {self.action_mode!r} is not one of "
                              f"{ACTION_MODES}")
+        for name in ("seed", "study_seed"):  # numpy integers: Gymnasium seeds Python ints
+            value = getattr(self, name)
+            if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+                object.__setattr__(self, name, int(value))
         k = self.decision_period_s / 0.025
-        if not (math.isfinite(k) and k >= 1 and abs(k - round(k)) < 1e-9):
+        if not (math.isfinite(k) and k >= 1 and abs(k - round(k)) < 1e-9
+                and self.decision_period_s <= MAX_DECISION_PERIOD_S):
             raise ValueError("EnvConfig.decision_period_s: must be a whole number >= 1 of "
-                             f"0.025 s samples, got {self.decision_period_s!r}")
+                             f"0.025 s samples, at most {MAX_DECISION_PERIOD_S:g} s, got "
+                             f"{self.decision_period_s!r}")
         for name in ("offset_range_mps", "max_time_s", "preview_s", "speeding_tolerance_mps",
                      "red_light_penalty", "stop_sign_penalty", "speeding_penalty",
                      "obs_noise_mps"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"EnvConfig.{name}: must be finite and >= 0, got {value!r}")
-        if self.max_time_s < self.decision_period_s:
-            raise ValueError("EnvConfig.max_time_s: must be at least one decision period")
+        if not self.decision_period_s <= self.max_time_s <= MAX_TIME_S:
+            raise ValueError(f"EnvConfig.max_time_s: must be at least one decision period and "
+                             f"at most {MAX_TIME_S:g} s, got {self.max_time_s!r}")
+        for name in ("red_light_penalty", "stop_sign_penalty", "speeding_penalty"):
+            if getattr(self, name) > MAX_PENALTY:
+                raise ValueError(f"EnvConfig.{name}: must be at most {MAX_PENALTY:g}, got "
+                                 f"{getattr(self, name)!r}")
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"EnvConfig.gamma: must be in [0, 1], got {self.gamma!r}")
         if not 0.0 < self.soc0 < 1.0:
             raise ValueError(f"EnvConfig.soc0: must be in (0, 1), got {self.soc0!r}")
-        if not 0.0 < self.rls_forgetting <= 1.0:
-            raise ValueError(f"EnvConfig.rls_forgetting: must be in (0, 1], got "
-                             f"{self.rls_forgetting!r}")
+        if not MIN_RLS_FORGETTING <= self.rls_forgetting <= 1.0:
+            raise ValueError(f"EnvConfig.rls_forgetting: must be in [{MIN_RLS_FORGETTING:g}, 1],"
+                             f" got {self.rls_forgetting!r}")
         for name in ("drift_duration_s", "drift_start_s"):
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
@@ -116,9 +142,10 @@ class EnvConfig:
             value = getattr(self, name)
             if value is not None and not 0 <= value < 2 ** 63:
                 raise ValueError(f"EnvConfig.{name}: must be in [0, 2**63), got {value!r}")
-        if self.mdot_norm_gps is not None and not 0 < self.mdot_norm_gps < math.inf:
-            raise ValueError(f"EnvConfig.mdot_norm_gps: must be finite and > 0, got "
-                             f"{self.mdot_norm_gps!r}")
+        if self.mdot_norm_gps is not None and not MIN_MDOT_NORM_GPS <= self.mdot_norm_gps < \
+                math.inf:
+            raise ValueError(f"EnvConfig.mdot_norm_gps: must be finite and >= "
+                             f"{MIN_MDOT_NORM_GPS:g}, got {self.mdot_norm_gps!r}")
 
     @property
     def substeps(self) -> int:

@@ -78,9 +78,14 @@ def _number(obj: Mapping[str, Any], key: str, where: str) -> float:
     value = obj[key]
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ValueError(f"{where}.{key}: must be a number, got {value!r}")
-    if not math.isfinite(value):
+    try:
+        number = float(value)
+    except OverflowError:  # an int beyond float range (JSON '1' and 400 zeros)
+        raise ValueError(f"{where}.{key}: must be finite, got an integer of "
+                         f"{len(str(abs(value)))} digits") from None
+    if not math.isfinite(number):
         raise ValueError(f"{where}.{key}: must be finite, got {value!r}")
-    return float(value)
+    return number
 
 
 def _parse_speed_limit(d: Mapping[str, Any], where: str) -> SpeedLimit:
