@@ -298,14 +298,14 @@ def evaluate(advisors: dict[str, AdvisorFactory], drivers: Sequence[str], episod
         ``policy``: what a learned advisor ran, :func:`advisor_source`) and the traces
         ``{advisor: trace}`` of ``record_driver``
     """
-    from tqdm.auto import tqdm
+    from koopenv.progress import progress_bar
 
     jobs = [(name, drv) for drv in drivers for name in advisors]
     if perfect:
         jobs += [("perfect", drv) for drv in drivers]
     rows, traces = [], {}
     seeds = [seed + e for e in range(episodes)]
-    bar = tqdm(total=len(jobs) * episodes, desc="rollouts", disable=not progress)
+    bar = progress_bar(total=len(jobs) * episodes, desc="rollouts", disable=not progress)
     for name, drv in jobs:
         bar.set_postfix_str(f"{name} @ {drv}")
         if name == "perfect":

@@ -100,7 +100,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from koopenv.advisory.cost import (
     DP_EQUIVALENCE_FACTOR,
@@ -110,6 +109,7 @@ from koopenv.advisory.cost import (
     step_physics,
 )
 from koopenv.advisory.profile import EcoProfile
+from koopenv.progress import progress_bar
 from koopenv.vehicle import PACIFICA_HYBRID, PHEVParams, soc_rate_per_s
 
 INFEASIBLE_COST = np.float32(1.0e9)
@@ -513,8 +513,8 @@ def solve_dp(route, config: DPConfig = DPConfig(), vehicle: PHEVParams = PACIFIC
     store = _PolicyStore(grid, tables, code_dtype, int(policy_budget_bytes), int(block_steps))
     jn = _terminal_cost(grid)
     n = grid.n_steps
-    for k in tqdm(range(n - 1, -1, -1), total=n, disable=not progress, desc="eco-driving DP",
-                  unit="step", leave=False):
+    for k in progress_bar(range(n - 1, -1, -1), total=n, disable=not progress,
+                          desc="eco-driving DP", unit="step", leave=False):
         if k + 1 in store.checkpoints:
             store.checkpoints[k + 1] = jn.copy()
         jn = _backward_step(jn, tables[grid.grade_index[k]], grid, int(grid.top[k]),

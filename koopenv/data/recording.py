@@ -100,9 +100,8 @@ def record_rows(make_driver: Any, rows: Sequence[tuple[Any, int]], *, route: Any
 def _drive(driver: Any, rows: list[tuple[Any, int]], route: Any, mode: str, progress: bool,
            env_config: dict[str, Any]) -> list[dict[str, np.ndarray]]:
     """Run the rows of one action mode to their ends; per row the sampled trace."""
-    from tqdm.auto import tqdm
-
     from koopenv.envs.vector import SpeedAdvisoryVectorEnv
+    from koopenv.progress import progress_bar
 
     n = len(rows)
     env = SpeedAdvisoryVectorEnv(num_envs=n, route=route, driver=driver, action_mode=mode,
@@ -113,7 +112,7 @@ def _drive(driver: Any, rows: list[tuple[Any, int]], route: Any, mode: str, prog
     advisors = [a for a, _ in rows]
     parts: list[list[tuple[np.ndarray, ...]]] = [[] for _ in range(n)]
     done = np.zeros(n, dtype=bool)
-    bar = tqdm(total=n, desc=f"trips ({mode})", unit="trip", disable=not progress,
+    bar = progress_bar(total=n, desc=f"trips ({mode})", unit="trip", disable=not progress,
                leave=False)
     while not done.all():
         t = fleet.t.copy()

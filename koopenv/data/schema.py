@@ -241,6 +241,36 @@ def _check_values(df: pd.DataFrame, source: str) -> None:
               f"{ids[_first(bad)]!r}; one log holds one driver")
 
 
+ACCEL_WINDOW_S = 0.1
+"""Shortest span over which the acceleration a log's speeds and times imply is checked
+against :data:`ACCEL_MAX_MPS2` [s]: long enough that a quantised speed sampled at a kHz
+(0.1 km/h steps) stays far below the bound, short enough that minutes given as seconds
+(60x the acceleration) are caught."""
+
+
+def _check_implied_acceleration(df: pd.DataFrame, source: str, *,
+                                window_s: float = ACCEL_WINDOW_S, note: str = "") -> None:
+    """Speed changes over ``window_s`` no car makes: times in another unit (the speeds then
+    change 60 or 1000 times too fast), or a jump in ``v_mps``. Run after the sample-interval
+    check (sorted, uniform times).
+
+    :param window_s: the span of the check (at least one sample)
+    :param note: appended to the message (e.g. that the log was resampled)
+    """
+    t = df["t_s"].to_numpy(dtype=float)
+    v = df["v_mps"].to_numpy(dtype=float)
+    step = float(np.median(np.diff(t)))
+    lag = min(max(1, int(np.ceil(window_s / step - 1e-9))), t.size - 1)
+    implied = np.abs(v[lag:] - v[:-lag]) / (t[lag:] - t[:-lag])
+    bad = implied > ACCEL_MAX_MPS2
+    if bad.any():
+        k = _first(bad)
+        _fail(source, "t_s", k + lag, f"v_mps changes by {abs(v[k + lag] - v[k]):.3g} m/s in "
+              f"{t[k + lag] - t[k]:.3g} s from row {k} to {k + lag} (|a| = {implied[k]:.3g} "
+              f"m/s^2, above the plausible {ACCEL_MAX_MPS2:g}){note}: are the times in "
+              f"seconds? (or v_mps jumps there)")
+
+
 def sample_interval_s(df: pd.DataFrame, source: str = "<log>") -> float:
     """The log's constant sample interval [s], checking monotonic time and uniform sampling.
 
@@ -297,6 +327,7 @@ def validate_log(df: pd.DataFrame, source: str = "<log>") -> pd.DataFrame:
     if abs(dt - DT_S) > RATE_RTOL * DT_S:
         _fail(source, "t_s", None, f"sample interval {dt:.6g} s is not {DT_S} s "
               f"({SAMPLE_RATE_HZ:g} Hz); use conform_log / load_logs to resample")
+    _check_implied_acceleration(df, source)
     return _coerce(df)
 
 
@@ -346,6 +377,7 @@ def conform_log(df: pd.DataFrame, source: str = "<log>") -> pd.DataFrame:
     _check_columns(df, source)
     _check_values(df, source)
     dt = sample_interval_s(df, source)
+    _check_implied_acceleration(df, source)
     df = _coerce(df)
     if abs(dt - DT_S) <= RATE_RTOL * DT_S:
         return df
@@ -355,4 +387,7 @@ def conform_log(df: pd.DataFrame, source: str = "<log>") -> pd.DataFrame:
     warnings.warn(f"{source}: sampled at {1.0 / dt:.6g} Hz (interval {dt:.6g} s); resampled to "
                   f"{SAMPLE_RATE_HZ:g} Hz (linear; ice_on held){note}", ResampleWarning,
                   stacklevel=2)
-    return _coerce(resample_log(df))
+    out = _coerce(resample_log(df))
+    # the 40 Hz a_mps2 is recomputed from the resampled speeds: it must be plausible too
+    _check_implied_acceleration(out, source, window_s=DT_S, note=" after resampling to 40 Hz")
+    return out

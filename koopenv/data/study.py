@@ -40,11 +40,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
-from tqdm.auto import tqdm
 
 from koopenv.data.schema import COLUMN_NAMES, DT_S, SAMPLE_RATE_HZ, SCHEMA_VERSION
 from koopenv.drivers.human import HumanDriver, HumanParams, SpeedProfile, study_population
 from koopenv.drivers.road import RoadSensor
+from koopenv.progress import progress_bar
 from koopenv.route import Route, mps_to_mph
 from koopenv.vehicle import PACIFICA_HYBRID, PHEVParams, power_flow, soc_rate_per_s, step_speed
 
@@ -413,7 +413,7 @@ def simulate_drivers(params: Sequence[HumanParams], route: Route, profile: Speed
     n_rows = np.zeros(n, dtype=np.int64)
     cap = 1 << 15
     rec = np.empty((6, cap, n))  # s, v, f, v_ref, grade, v_next
-    bar = tqdm(total=round(n * length), unit="m", desc="driving", disable=not progress,
+    bar = progress_bar(total=round(n * length), unit="m", desc="driving", disable=not progress,
                leave=False)
     shown = 0.0
     max_steps = int(max_drive_s / DT_S)
