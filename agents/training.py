@@ -438,7 +438,7 @@ class TqdmCallback(BaseCallback):
         self.bar.update(self.training_env.num_envs)
         buf = self.model.ep_info_buffer
         if buf:
-            self.bar.set_postfix(ep_return=f"{np.mean([e['r'] for e in buf]):.1f}")
+            self.bar.set_postfix(ep_return=f"{np.mean([e['r'] for e in buf]):.1f}", refresh=False)
         return True
 
     def _on_training_end(self) -> None:

@@ -183,7 +183,7 @@ def dagger_warm_start(model: Any, venv: VecEnv, env_config: dict[str, Any], *, r
         episodes += n_ep
         cat = [np.concatenate(parts) for parts in zip(*data, strict=True)]
         mse = fit(model.policy, *cat, epochs=epochs, lr=lr, batch_size=batch_size, rng=rng)
-        bar.set_postfix(action_mse=f"{mse:.4f}", samples=len(cat[0]))
+        bar.set_postfix(action_mse=f"{mse:.4f}", samples=len(cat[0]), refresh=False)
     bar.close()
     samples = sum(len(d[0]) for d in data)
     return WarmStartResult(samples, episodes, mse, time.perf_counter() - t0)

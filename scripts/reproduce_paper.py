@@ -392,7 +392,7 @@ def main(s: Settings) -> None:
     route = Route.default()
     t0 = time.perf_counter()
     study = generate_study(18, seed=s.seed, route=route)
-    steps.set_postfix_str(f"study {time.perf_counter() - t0:.1f} s")
+    steps.set_postfix_str(f"study {time.perf_counter() - t0:.1f} s", refresh=False)
     steps.update()
     split = cascade_split(study, s.train_drivers, s.split, route=route)
     models = fit_models(split, s)

@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     with progress_bar(total=total, unit="episode", desc="stress") as bar:
         for job in jobs:
-            bar.set_postfix_str(job.name)
+            bar.set_postfix_str(job.name, refresh=False)
             res = run_job(job, seed=st.seed, on_episodes=bar.update)
             rows.append(res.row())
     table = pd.DataFrame(rows, columns=list(COLUMNS))

@@ -307,7 +307,7 @@ def evaluate(advisors: dict[str, AdvisorFactory], drivers: Sequence[str], episod
     seeds = [seed + e for e in range(episodes)]
     bar = progress_bar(total=len(jobs) * episodes, desc="rollouts", disable=not progress)
     for name, drv in jobs:
-        bar.set_postfix_str(f"{name} @ {drv}")
+        bar.set_postfix_str(f"{name} @ {drv}", refresh=False)
         if name == "perfect":
             from agents.baselines import DPAdvisor
 

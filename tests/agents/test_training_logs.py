@@ -69,3 +69,11 @@ def test_bars_in_a_log_file_redraw_once_a_minute():
     bar = progress_bar(total=3, file=out)
     assert bar.mininterval == LOG_INTERVAL_S
     bar.close()
+
+
+def test_a_run_logged_to_a_file_writes_a_few_bar_lines(tmp_path, capsys):
+    train(tiny(tmp_path / "run", progress=True), **SHORT)
+    err = capsys.readouterr().err
+    redraws = err.count("\r") + err.count("\n")
+    assert 0 < redraws <= 6, err[-500:]  # start, end and the rare minute mark; not per step
+    assert "256/256" in err  # the bar ends at its total, not past it
