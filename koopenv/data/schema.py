@@ -203,6 +203,8 @@ def _check_values(df: pd.DataFrame, source: str) -> None:
                   f"{expect} as plain numbers")
         if col.isna().any():
             _fail(source, name, _first(col.isna().to_numpy()), "NaN / missing value")
+        if name != "ice_on" and pd.api.types.is_bool_dtype(col):  # True would read as 1
+            _fail(source, name, None, "holds booleans; give numbers")
         if _DTYPES[name] == "float64":
             values = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
             bad = ~np.isfinite(values)

@@ -11,7 +11,7 @@ from gymnasium import spaces
 from koopenv.envs.actions import check_actions
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import OBS_NAMES, ONLINE_OBS_NAMES, Fleet
-from koopenv.envs.render import record_history
+from koopenv.envs.render import HistoryRow, record_history
 
 
 class SpeedAdvisoryEnv(gym.Env):
@@ -146,7 +146,7 @@ class SpeedAdvisoryEnv(gym.Env):
                                             dtype=np.float32)
         self.obs_names = OBS_NAMES + (ONLINE_OBS_NAMES if self.config.online_model else ())
         self._mask = np.ones(1, dtype=bool)
-        self._history: list[tuple[float, float, float, float]] = []
+        self._history: list[HistoryRow] = []
         self._renderer = None
         self._started = False
         self._first_seed = self.config.seed

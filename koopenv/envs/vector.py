@@ -31,7 +31,7 @@ from gymnasium.vector.utils import batch_space
 from koopenv.envs.actions import check_actions
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import OBS_NAMES, ONLINE_OBS_NAMES, Fleet
-from koopenv.envs.render import record_history
+from koopenv.envs.render import HistoryRow, record_history
 
 INFO_KEYS = ("fuel_g", "battery_kwh", "eqf_g", "elapsed_s", "position_m", "speed_mps", "soc",
              "advisory_mps", "compliance_mps", "cost", "runaway")
@@ -73,7 +73,7 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._started = False
         self._renderer = None
-        self._history: list[tuple[float, float, float, float]] = []
+        self._history: list[HistoryRow] = []
 
     def _seed_env(self, i: int, seed: int | None) -> None:
         rng, _ = seeding.np_random(seed)

@@ -236,3 +236,15 @@ def test_a_driver_id_beyond_int64_is_refused_by_name(tmp_path, driver_id):
         assert e.column == "driver_id"
     else:
         _assert_keeps_the_schema(study[next(iter(study))])
+
+
+@pytest.mark.parametrize("column", ["v_mps", "driver_id"])
+def test_boolean_columns_are_not_read_as_numbers(tmp_path, column):
+    """A column of True/False where numbers belong is refused by name, not read as 0/1."""
+    df = make_log()
+    df[column] = True
+    path = tmp_path / "bools.parquet"
+    df.to_parquet(path, index=False)
+    with pytest.raises(LogValidationError) as info:
+        load_logs(path)
+    assert info.value.column == column and "booleans" in str(info.value)
