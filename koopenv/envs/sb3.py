@@ -177,7 +177,11 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         # VecEnv sets render_modes; VecVideoRecorder reads the frame rate from here too
         self.metadata["render_fps"] = RENDER_FPS
         self._actions = np.zeros(num_envs)
-        self._seeds: list[int | None] = [self.config.seed] * num_envs
+        # env i gets seed + i, as seed() and the Gymnasium vector env do (the same seed in
+        # every env would make N copies of one episode)
+        self._seeds: list[int | None] = (
+            [None] * num_envs if self.config.seed is None
+            else [self.config.seed + i for i in range(num_envs)])
         self._started = False
         self._t_start = time.time()
         self._ep_returns = np.zeros(num_envs)

@@ -195,3 +195,14 @@ def test_get_attr_spec_and_the_vecenv_attribute_api():
     assert venv.env_method("probe", 5, indices=[0, 2]) == [5, 5]
     assert calls == [5]  # a shared method runs once, not once per env
     assert venv.env_is_wrapped(Monitor, indices=[0]) == [True]
+
+
+def test_a_config_seed_gives_env_i_seed_plus_i():
+    from koopenv.envs.sb3 import SB3SpeedAdvisoryVecEnv
+
+    a = SB3SpeedAdvisoryVecEnv(3, driver="idm", seed=5, max_time_s=30.0)
+    b = SB3SpeedAdvisoryVecEnv(3, driver="idm", max_time_s=30.0)
+    b.seed(5)
+    oa, ob = a.reset(), b.reset()
+    assert np.array_equal(oa, ob)
+    assert not np.array_equal(oa[0], oa[1])  # not three copies of one episode
