@@ -128,7 +128,11 @@ class SpeedAdvisoryEnv(gym.Env):
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version. Within v0 (koopenv 0.1.0, before a first release): the time limit
+      is the env's own ``max_time_s`` (the registration set ``max_episode_steps=1500``,
+      which cut episodes with other decision periods short); a seated driver above the
+      limit + 15 mph is truncated and flagged (``info["runaway"]``); an invalid action
+      raises :class:`~koopenv.envs.actions.InvalidActionError` instead of being cast.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
