@@ -15,6 +15,7 @@ errors.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,11 @@ def check_actions(action: Any, n: int) -> NDArray[np.float64]:
     :raises InvalidActionError: on ``None``, a non-numeric dtype, a shape other than the
         accepted ones (module docstring), or a non-finite value
     """
+    if (n == 1 and type(action) is np.ndarray and action.shape == (1,)
+            and action.dtype.kind == "f"):  # the common case of the single env, quickly
+        value = float(action[0])
+        if math.isfinite(value):
+            return np.array([value])
     if action is None:
         raise InvalidActionError("action is None; expected a number in [-1, 1] per env")
     arr = np.asarray(action)
