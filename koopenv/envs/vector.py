@@ -44,8 +44,9 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
     :param num_envs: number of episodes N
     :param render_mode: ``"rgb_array"`` renders env 0
     :param config: base :class:`EnvConfig`; keyword arguments override its fields
-    :param max_episode_steps: time limit in steps (``gym.make_vec`` passes the registered
-        one); the episode truncates at the earlier of it and ``max_time_s``
+    :param max_episode_steps: an extra time limit in steps, if one is wanted (the
+        registration sets none: the env's own is ``max_time_s``); the episode truncates at
+        the earlier of the two
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10,
@@ -57,7 +58,7 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         self.config = EnvConfig.from_kwargs(config, **kwargs)
-        if max_episode_steps is not None:  # the registration's time limit, as TimeLimit would
+        if max_episode_steps is not None:  # a caller's time limit, as TimeLimit would
             limit = max_episode_steps * self.config.decision_period_s
             self.config = dataclasses.replace(self.config,
                                               max_time_s=min(self.config.max_time_s, limit))
