@@ -121,40 +121,21 @@ def test_any_parameter_change_is_a_new_entry(small_route):
     assert cache_info()["misses"] == 3 and cache_info()["memory_hits"] == 0
 
 
-def _damage(path, how):
-    raw = path.read_bytes()
-    if how == "truncated":
-        path.write_bytes(raw[: len(raw) // 2])
-    elif how == "empty":
-        path.write_bytes(b"")
-    elif how == "bit-flipped":  # the middle of the file is array data: the CRC-32 fails
-        flipped = bytearray(raw)
-        flipped[len(raw) // 2] ^= 0x08
-        path.write_bytes(bytes(flipped))
-    elif how == "text":
-        path.write_text("corrupt")
-    elif how == ".npy":
-        np.save(path.with_suffix(".tmp.npy"), np.arange(3.0))
-        path.with_suffix(".tmp.npy").replace(path)
-    else:
-        raise AssertionError(how)
-
-
 @pytest.mark.parametrize("how", ["truncated", "empty", "bit-flipped", "text", ".npy"])
-def test_damaged_file_is_refused_naming_it(small_profile, tmp_path, how):
+def test_damaged_file_is_refused_naming_it(small_profile, tmp_path, how, damage):
     path = small_profile.save(tmp_path / "prof.npz")
-    _damage(path, how)
+    damage(path, how)
     with pytest.raises(ValueError, match="not a readable .npz file for EcoProfile") as info:
         EcoProfile.load(path)
     assert str(path) in str(info.value)
 
 
 @pytest.mark.parametrize("how", ["truncated", "empty", "bit-flipped", "text"])
-def test_damaged_disk_entry_is_a_warned_miss_and_replaced(small_route, how):
+def test_damaged_disk_entry_is_a_warned_miss_and_replaced(small_route, how, damage):
     first = solve_eco_driving(small_route, **FAST)
     clear_memory_cache()
     (path,) = default_cache_dir().glob("*.npz")
-    _damage(path, how)
+    damage(path, how)
     with pytest.warns(DamagedCacheWarning, match=f"{path.name}.*recomputing and replacing"):
         again = solve_eco_driving(small_route, **FAST)
     assert cache_info()["misses"] == 1 and cache_info()["disk_hits"] == 0

@@ -18,17 +18,6 @@ from koopenv.data import generate_study, load_logs, load_study
 from koopenv.data.schema import LogValidationError
 
 
-def _truncate(path, keep=0.5):
-    data = path.read_bytes()
-    path.write_bytes(data[: int(len(data) * keep)])
-
-
-def _flip(path, at=0.5):
-    data = bytearray(path.read_bytes())
-    data[int(len(data) * at)] ^= 0xFF
-    path.write_bytes(bytes(data))
-
-
 @pytest.fixture()
 def advisor_dir(tmp_path):
     shutil.copyfile(SHIPPED_POLICIES["population"], tmp_path / "advisor.zip")
@@ -36,10 +25,9 @@ def advisor_dir(tmp_path):
     return tmp_path
 
 
-@pytest.mark.parametrize("damage", [_truncate, lambda p: p.write_bytes(b""), _flip],
-                         ids=["truncated", "emptied", "bit-flipped"])
-def test_a_damaged_advisor_zip_is_a_value_error_naming_it(advisor_dir, damage):
-    damage(advisor_dir / "advisor.zip")
+@pytest.mark.parametrize("how", ["truncated", "empty", "bit-flipped"])
+def test_a_damaged_advisor_zip_is_a_value_error_naming_it(advisor_dir, damage, how):
+    damage(advisor_dir / "advisor.zip", how)
     with pytest.raises(ValueError, match="advisor.zip"):
         load_advisor(advisor_dir)
 
@@ -56,14 +44,13 @@ def small_study():
     return generate_study(2, seed=0)
 
 
-@pytest.mark.parametrize("damage", [_truncate, lambda p: p.write_bytes(b""), _flip],
-                         ids=["truncated", "emptied", "bit-flipped"])
-def test_a_damaged_study_log_is_caught_by_the_manifest(tmp_path, small_study, damage):
+@pytest.mark.parametrize("how", ["truncated", "empty", "bit-flipped"])
+def test_a_damaged_study_log_is_caught_by_the_manifest(tmp_path, small_study, damage, how):
     folder = tmp_path / "study"
     small_study.save(folder)
     log = next(p for p in sorted(folder.iterdir()) if p.name != "manifest.json"
                and p.is_file())
-    damage(log)
+    damage(log, how)
     with pytest.raises(ValueError, match=log.name):
         load_study(folder)
 
@@ -88,10 +75,10 @@ def test_saving_over_a_study_keeps_the_old_one_when_the_new_one_fails(tmp_path, 
 
 
 @pytest.mark.parametrize("keep", [0.5, 0.999])
-def test_a_truncated_log_file_is_a_log_validation_error(tmp_path, small_study, keep):
+def test_a_truncated_log_file_is_a_log_validation_error(tmp_path, small_study, keep, damage):
     path = tmp_path / "trip.csv"
     small_study[1].to_csv(path, index=False)
-    _truncate(path, keep)
+    damage(path, "truncated", keep=keep)
     try:
         study = load_logs([path])
     except LogValidationError as err:

@@ -45,20 +45,6 @@ def _fit(route):
     return models._cached_fit(route, 0, "driver3", (3,))
 
 
-def _damage(path, how):
-    raw = path.read_bytes()
-    if how == "truncated":
-        path.write_bytes(raw[: len(raw) // 2])
-    elif how == "empty":
-        path.write_bytes(b"")
-    elif how == "bit-flipped":
-        flipped = bytearray(raw)
-        flipped[len(raw) // 2] ^= 0x01
-        path.write_bytes(bytes(flipped))
-    else:
-        raise AssertionError(how)
-
-
 def test_second_call_loads_the_saved_fit(fits, route):
     first = _fit(route)
     path = models._model_path(route, 0, "driver3")
@@ -69,10 +55,10 @@ def test_second_call_loads_the_saved_fit(fits, route):
 
 
 @pytest.mark.parametrize("how", ["truncated", "empty", "bit-flipped"])
-def test_damaged_file_is_a_warned_miss_and_replaced(fits, route, how):
+def test_damaged_file_is_a_warned_miss_and_replaced(fits, route, how, damage):
     _fit(route)
     path = models._model_path(route, 0, "driver3")
-    _damage(path, how)
+    damage(path, how)
     with pytest.raises(ValueError):
         KoopmanDriverModel.load(path)
     with pytest.warns(DamagedCacheWarning, match=f"{path.name}.*recomputing and replacing"):

@@ -1,0 +1,44 @@
+"""Fixtures shared by every test folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DAMAGES = ("truncated", "empty", "bit-flipped", "text", ".npy")
+"""The ways :func:`damage_file` damages a file."""
+
+
+def damage_file(path: Path, how: str, *, keep: float = 0.5) -> None:
+    """Damage ``path`` as a killed write, a full disk or a bad sector would.
+
+    :param path: the file
+    :param how: one of :data:`DAMAGES`: cut to the share ``keep``, emptied, one bit flipped
+        in the middle (array data in an archive: its CRC-32 fails), replaced by text, or by
+        a bare ``.npy`` array
+    :param keep: share of the bytes a truncation keeps
+    """
+    raw = path.read_bytes()
+    if how == "truncated":
+        path.write_bytes(raw[: int(len(raw) * keep)])
+    elif how == "empty":
+        path.write_bytes(b"")
+    elif how == "bit-flipped":
+        flipped = bytearray(raw)
+        flipped[len(raw) // 2] ^= 0x08
+        path.write_bytes(bytes(flipped))
+    elif how == "text":
+        path.write_text("corrupt")
+    elif how == ".npy":
+        np.save(path.with_suffix(".tmp.npy"), np.arange(3.0))
+        path.with_suffix(".tmp.npy").replace(path)
+    else:
+        raise AssertionError(f"unknown damage {how!r}; one of {DAMAGES}")
+
+
+@pytest.fixture()
+def damage():
+    """:func:`damage_file`, for tests in any folder."""
+    return damage_file
