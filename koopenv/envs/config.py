@@ -103,10 +103,13 @@ class EnvConfig:
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"EnvConfig.action_mode: {self.action_mode!r} is not one of "
                              f"{ACTION_MODES}")
-        for name in ("seed", "study_seed"):  # numpy integers: Gymnasium seeds Python ints
+        for name in ("study_seed", "seed"):
             value = getattr(self, name)
             if isinstance(value, numbers.Integral) and not isinstance(value, bool):
-                object.__setattr__(self, name, int(value))
+                value = int(value)  # numpy integers: Gymnasium seeds Python ints only
+                object.__setattr__(self, name, value)
+            if value is not None and not 0 <= value < 2 ** 63:
+                raise ValueError(f"EnvConfig.{name}: must be in [0, 2**63), got {value!r}")
         k = self.decision_period_s / 0.025
         if not (math.isfinite(k) and k >= 1 and abs(k - round(k)) < 1e-9
                 and self.decision_period_s <= MAX_DECISION_PERIOD_S):
@@ -138,10 +141,6 @@ class EnvConfig:
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
                 raise ValueError(f"EnvConfig.{name}: need finite 0 <= low <= high, got "
                                  f"{(lo, hi)!r}")
-        for name in ("study_seed", "seed"):
-            value = getattr(self, name)
-            if value is not None and not 0 <= value < 2 ** 63:
-                raise ValueError(f"EnvConfig.{name}: must be in [0, 2**63), got {value!r}")
         if self.mdot_norm_gps is not None and not MIN_MDOT_NORM_GPS <= self.mdot_norm_gps < \
                 math.inf:
             raise ValueError(f"EnvConfig.mdot_norm_gps: must be finite and >= "
@@ -215,10 +214,9 @@ def _type_problem(key: str, value: Any) -> str | None:
         return None if ok else f"expected None, a Route or a path, got {type(value).__name__}"
     if key == "driver":
         from koopenv.drivers.koopman import KoopmanDriverModel
-        from koopenv.envs.seat_specs import SEAT_KINDS
+        from koopenv.envs.seat_specs import SEAT_KINDS, is_driver_object
 
-        ok = isinstance(value, str | os.PathLike | KoopmanDriverModel) or (
-            callable(getattr(value, "reset", None)) and callable(getattr(value, "step", None)))
+        ok = isinstance(value, str | os.PathLike | KoopmanDriverModel) or is_driver_object(value)
         return None if ok else (f"expected one of {', '.join(SEAT_KINDS)}; got "
                                 f"{type(value).__name__}")
     if key == "profile":

@@ -83,7 +83,7 @@ def parse_seat(spec: Any, *, allow_bare_id: bool = False) -> SeatSpec:
     if isinstance(spec, os.PathLike):
         return _model_file(Path(spec))
     if not isinstance(spec, str):
-        if callable(getattr(spec, "reset", None)) and callable(getattr(spec, "step", None)):
+        if is_driver_object(spec):
             return SeatSpec("object", str(getattr(spec, "name", None) or type(spec).__name__),
                             obj=spec)
         raise _unknown(spec)
@@ -102,6 +102,11 @@ def parse_seat(spec: Any, *, allow_bare_id: bool = False) -> SeatSpec:
     if sep and kind and arg.isidentifier():
         return _imported(text, kind, arg)
     raise _unknown(spec)
+
+
+def is_driver_object(obj: Any) -> bool:
+    """Whether ``obj`` has the batched driver interface's ``reset`` and ``step``."""
+    return callable(getattr(obj, "reset", None)) and callable(getattr(obj, "step", None))
 
 
 def _model_file(path: Path) -> SeatSpec:

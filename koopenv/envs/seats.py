@@ -72,7 +72,7 @@ from numpy.typing import NDArray
 
 from koopenv.drivers.koopman import KoopmanDriverModel
 from koopenv.drivers.road import RoadAhead, RoadSensor
-from koopenv.envs.seat_specs import parse_seat
+from koopenv.envs.seat_specs import is_driver_object, parse_seat
 from koopenv.route import Route
 from koopenv.vehicle import PACIFICA_HYBRID, PHEVParams
 
@@ -303,7 +303,7 @@ class StopGuard:
 
 # ------------------------------------------------------------------------------- seats
 def _check_interface(driver: Any) -> None:
-    if not (callable(getattr(driver, "reset", None)) and callable(getattr(driver, "step", None))):
+    if not is_driver_object(driver):
         raise TypeError(f"driver {driver!r} does not implement the batched driver interface: "
                         "it needs reset(v0_mps, f0_n, *, rng=None) and "
                         "step(v_adv_mps, road) -> f_tr_cmd_n (see koopenv.envs.seats)")
