@@ -1,7 +1,6 @@
 # The two commands of the README: `make demo` and `make test`.
 # Both create .venv if it is missing, install the pinned CPU torch and then the project, and are
-# quiet and idempotent on a second run (the install, which also compiles the env's C kernel, is
-# redone only when pyproject.toml, setup.py or the kernel's source change).
+# quiet and idempotent on a second run (the install is redone only when pyproject.toml changes).
 
 PYTHON ?= python3
 VENV   ?= .venv
@@ -11,7 +10,7 @@ TORCH   = torch==2.13.0
 
 .PHONY: setup demo test lint bench clean
 
-$(STAMP): pyproject.toml setup.py koopenv/envs/_kernel.c
+$(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "koopenv needs Python >= 3.11")'
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@echo "installing $(TORCH) (CPU) and koopenv into $(VENV) (log: $(VENV)/install.log) ..."
@@ -36,4 +35,4 @@ bench: setup
 	@$(PY) scripts/bench_dp.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache build *.egg-info koopenv/envs/_kernel*.so
+	rm -rf $(VENV) .pytest_cache .ruff_cache build *.egg-info

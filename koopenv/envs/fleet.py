@@ -26,20 +26,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from koopenv.advisory import DP_EQUIVALENCE_FACTOR
+from koopenv.drivers.advice_map import PARAM_NAMES as ADVICE_PARAMS
 from koopenv.drivers.advice_map import (
-    CAP_LOOKAHEAD_MIN_SPEED_MPS,
-    CAP_LOOKAHEAD_S,
     perceived_cap,
     take_advice,
 )
-from koopenv.drivers.advice_map import PARAM_NAMES as ADVICE_PARAMS
-from koopenv.envs import kernel, models
+from koopenv.envs import models, sample
 from koopenv.envs.config import EnvConfig
-from koopenv.envs.physics import DT_S, PeriodEnergy, SpeedStepper, period_energy
+from koopenv.envs.physics import DT_S, PeriodEnergy
 from koopenv.envs.seats import (
-    CREEP_SPEED_MPS,
-    STOP_ZONE_M,
-    STOPPED_MPS,
     BatchSeat,
     GuardParams,
     KoopmanSeat,
@@ -51,7 +46,7 @@ from koopenv.envs.seats import (
 )
 from koopenv.route.route import TURN_ZONE_HALF_M
 from koopenv.units import MPS_PER_MPH
-from koopenv.vehicle import PACIFICA_HYBRID, grade_force_n
+from koopenv.vehicle import PACIFICA_HYBRID
 
 FloatArray = NDArray[np.float64]
 
@@ -112,22 +107,6 @@ class StepResult:
     terms: dict[str, FloatArray]
 
 
-def _light_phase(li: int, t_sig: float, n_lights: int, cycle: list[float], green: list[float],
-                 yellow: list[float], offset: list[float]) -> tuple[int, float]:
-    """:meth:`StopGuard.phase` of one car on Python floats: (phase, time to change [s])."""
-    if li >= n_lights:
-        return 0, math.inf
-    cyc = cycle[li]
-    tau = (t_sig - offset[li]) % cyc
-    if tau >= cyc:
-        tau -= cyc
-    g = green[li]
-    gy = g + yellow[li]
-    if tau < g:
-        return 0, g - tau
-    return (1, gy - tau) if tau < gy else (2, cyc - tau)
-
-
 class Fleet:
     """N speed-advisory episodes as arrays (see the module docstring).
 
@@ -150,7 +129,6 @@ class Fleet:
         self.sensor = road_sensor(self.route)
         self._grid_limit = np.asarray(self.route.speed_limit_at(
             np.arange(int(np.ceil(self.length)) + 2, dtype=float)), dtype=float)
-        self._grade_flat = not self.route.grade
         # grade on a 1 m table, linear between whole metres (exact where the grade points
         # lie on whole metres, as on the default route): one index per query
         metres = np.arange(int(np.ceil(self.length)) + 3, dtype=float)
@@ -163,21 +141,20 @@ class Fleet:
         """The highest limit over the last :data:`RUNAWAY_LOOKBACK_M` on the 1 m table [m/s]
         (the runaway guard's yardstick; a metre's rounding is nothing against 15 mph)."""
         self._recent_limit_list = self._recent_limit.tolist()
-        self._mg = self.vehicle.mass_kg * self.vehicle.gravity_mps2
-        hill = np.flatnonzero((self._grade_tab != 0.0) | (self._grade_slope != 0.0))
-        self._hill_span = ((float(hill[0]) - 1.0, float(hill[-1]) + 2.0) if hill.size
-                           else (np.inf, -np.inf))
-        self._fg_min = min(0.0, float(np.min(grade_force_n(self._grade_tab, self.vehicle))))
-        self._fg_max = max(0.0, float(np.max(grade_force_n(self._grade_tab, self.vehicle))))
         self.max_cycle = max([x.cycle_s for x in self.route.traffic_lights] + [1.0])
         self._build_seats()
-        from koopenv.drivers.human import DRIVE_AXLE_WEIGHT_SHARE, TYRE_ROAD_FRICTION
-
-        weight = self.vehicle.mass_kg * self.vehicle.gravity_mps2
-        self._f_min = -TYRE_ROAD_FRICTION * weight
-        self._f_adh = TYRE_ROAD_FRICTION * DRIVE_AXLE_WEIGHT_SHARE * weight
-        self._p_max = (self.vehicle.evt_efficiency * self.vehicle.engine_max_power_w
-                       + self.vehicle.motor_max_power_w)
+        g = self.guard
+        self.road = sample.make_road(
+            grade=self._grade_tab, slope=self._grade_slope, limits=self._grid_limit,
+            stop_pos=g.stop_pos, light_pos=g.light_pos, cycle=g.cycle, green=g.green,
+            yellow=g.yellow, offset=g.offset, length_m=self.length,
+            finish_zone_m=FINISH_ZONE_M, tolerance_mps=config.speeding_tolerance_mps,
+            guard=g.p, equivalence_factor=DP_EQUIVALENCE_FACTOR, vehicle=self.vehicle,
+            lifting=self.template if self.closed_form else None)
+        """The route, vehicle and guard as the compiled sample rules read them
+        (:mod:`koopenv.envs.sample`)."""
+        self.tables = tuple(self.road)
+        """:attr:`road` as the plain tuple the compiled functions take."""
         self.online = config.online_model
         self.obs_dim = len(OBS_NAMES) + (len(ONLINE_OBS_NAMES) if self.online else 0)
         self.obs_low = np.zeros(self.obs_dim, dtype=np.float32)
@@ -189,19 +166,6 @@ class Fleet:
         self._obs_high_list = self.obs_high.astype(float).tolist()
         self._preview_m = np.array(PREVIEW_DISTANCES_M)
         self.rngs: list[np.random.Generator | None] = [None] * n
-        self._stepper = SpeedStepper(n, self.vehicle)
-        self.guard_shortcut = True
-        """Skip the stop guard for cars it provably leaves alone in a period (off: the
-        reference per-sample guard everywhere; same results)."""
-        self._road = None
-        if self.closed_form:
-            if kernel.available():
-                self._road = kernel.make_road(self)
-            else:
-                kernel.warn_unavailable()
-        self.use_kernel = self._road is not None
-        """Run the periods of Koopman seats in the compiled kernel (:mod:`koopenv.envs.kernel`;
-        off: the numpy reference path; same results)."""
         self._plain = not config.drift and not config.online_model
         self._mask_one = np.ones(1, dtype=bool)
         self._limit_starts_list = [float(x.start_m) for x in self.route.speed_limits]
@@ -211,17 +175,6 @@ class Fleet:
         self._full_dt = np.full((n, self.k), self.dt)
         self._full_dt.setflags(write=False)
         self._alloc()
-
-    def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
-        state["_road"] = None  # compiled tables: rebuilt on unpickling
-        return state
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        if self.closed_form and kernel.available():
-            self._road = kernel.make_road(self)
-        self.use_kernel = self.use_kernel and self._road is not None
 
     # ------------------------------------------------------------------------------ set-up
     def _build_seats(self) -> None:
@@ -375,27 +328,18 @@ class Fleet:
         :param mask: (N,) envs to step
         """
         cfg = self.cfg
-        if self.n == 1 and self.use_kernel and self._plain and mask[0]:
-            return self._step_single(float(action[0]))
         v_adv = np.where(mask, self.advisory(action), self.v_adv)
         self.v_adv = v_adv
         u_seen = self._taken(self._perceived(v_adv, mask))
-        if self.use_kernel:
-            vs, fs, trace_dt, sums = self._period_kernel(u_seen, v_adv, mask)
-            energy = PeriodEnergy(fuel_g=sums[:, 0], batt_j=sums[:, 1], eqf_g=sums[:, 2],
-                                  dsoc=sums[:, 3], ice_s=sums[:, 4])
-            self._red_step, self._stop_step, self._speed_step = sums[:, 5], sums[:, 6], sums[:, 7]
-            self.n_red += self._red_step.astype(np.int64)
-            self.n_stop += self._stop_step.astype(np.int64)
-            self.speeding_s += self._speed_step
-            dt_used, gap = sums[:, 8], sums[:, 9]
-        else:
-            f_plan = self._plan(u_seen, mask)
-            trace_f, trace_v, trace_dt, vs, fs = self._integrate(f_plan, u_seen, mask)
-            energy = period_energy(trace_f, trace_v, trace_dt, self.soc, self.vehicle,
-                                   DP_EQUIVALENCE_FACTOR)
-            dt_used = trace_dt.sum(axis=1)
-            gap = np.sum(np.abs(vs[:, 1:] - v_adv[:, None]) * trace_dt, axis=1)
+        run = self._period_closed_form if self.closed_form else self._period_by_sample
+        vs, fs, trace_dt, sums = run(u_seen, v_adv, mask)
+        energy = PeriodEnergy(fuel_g=sums[:, 0], batt_j=sums[:, 1], eqf_g=sums[:, 2],
+                              dsoc=sums[:, 3], ice_s=sums[:, 4])
+        self._red_step, self._stop_step, self._speed_step = sums[:, 5], sums[:, 6], sums[:, 7]
+        self.n_red += self._red_step.astype(np.int64)
+        self.n_stop += self._stop_step.astype(np.int64)
+        self.speeding_s += self._speed_step
+        dt_used, gap = sums[:, 8], sums[:, 9]
         self.last_period = (vs, fs, trace_dt)
         """Speeds [m/s] and forces [N] at the K + 1 sample instants of the last period, and
         the K sample durations [s] (0 after an arrival), (N, K + 1), (N, K + 1), (N, K)."""
@@ -449,57 +393,6 @@ class Fleet:
                           "model outside the states it was fitted on; the episode is "
                           "truncated (info['runaway'])", RunawayWarning, stacklevel=4)
 
-    def _step_single(self, action: float) -> StepResult:
-        """:meth:`step` of a fleet of one Koopman seat (no drift, no online model): the period
-        in the kernel, the bookkeeping on Python floats, in the batched path's order (so the
-        same bits; a test checks it)."""
-        cfg = self.cfg
-        s, v = float(self.s[0]), float(self.v[0])
-        a = -1.0 if action < -1.0 else (1.0 if action > 1.0 else action)
-        cap = self._cap_at(s)
-        if cfg.action_mode == "absolute":
-            v_adv = 0.5 * (a + 1.0) * cap
-        else:
-            look = s + (v if v > PREVIEW_MIN_SPEED_MPS else PREVIEW_MIN_SPEED_MPS) * cfg.preview_s
-            base = float(self.profile.speed_at(np.array([look]))[0])
-            v_adv = min(max(base + a * cfg.offset_range_mps, 0.0), cap)
-        self.v_adv[0] = v_adv
-        u = self.v_adv
-        if self.mapped[0]:  # perceived_cap on Python floats (the same comparisons)
-            ahead = s + (v if v > CAP_LOOKAHEAD_MIN_SPEED_MPS
-                         else CAP_LOOKAHEAD_MIN_SPEED_MPS) * CAP_LOOKAHEAD_S
-            seen = min(cap, self._cap_at(ahead))
-            u = np.array([take_advice(v_adv, seen, self.advice_params[0])])
-        vs, fs, trace_dt, sums = self._period_kernel(u, self.v_adv, self._mask_one)
-        self.last_period = (vs, fs, trace_dt)
-        fuel, batt, eqf, dsoc, ice, red, stop, speeding, dt_used, gap = sums[0].tolist()
-        soc = float(self.soc[0]) + dsoc
-        self.soc[0] = min(max(soc, 0.0), 1.0)
-        self.fuel_g[0] += fuel
-        self.batt_j[0] += batt
-        self.eqf_g[0] += eqf
-        self.ice_s[0] += ice
-        self.n_red[0] += int(red)
-        self.n_stop[0] += int(stop)
-        self.speeding_s[0] += speeding
-        stage = cfg.gamma * eqf / self.mdot_norm + (1.0 - cfg.gamma) * dt_used
-        terms = (-stage, -cfg.red_light_penalty * red, -cfg.stop_sign_penalty * stop,
-                 -cfg.speeding_penalty * speeding)
-        reward = terms[0] + terms[1] + terms[2] + terms[3]
-        self.cost[0] += stage
-        self.compliance[0] = gap / (dt_used if dt_used > 1e-9 else 1e-9)
-        terminated = bool(self.arrived[0])
-        recent = self._recent_limit_list
-        over = float(vs[0].max()) - recent[min(int(self.s[0]), len(recent) - 1)]
-        if not terminated and over > RUNAWAY_MARGIN_MPS:
-            self._flag_runaway(self._mask_one)
-        truncated = not terminated and (float(self.t[0]) >= cfg.max_time_s - 1e-9
-                                        or bool(self.runaway[0]))
-        keys = ("stage_cost", "red_light", "stop_sign", "speeding")
-        return StepResult(reward=np.array([reward]), terminated=np.array([terminated]),
-                          truncated=np.array([truncated]),
-                          terms={k: np.array([x]) for k, x in zip(keys, terms, strict=True)})
-
     def limit_at(self, s: float) -> float:
         """``route.speed_limit_at(s)`` on a Python float [m/s]."""
         values = self._limit_values_list
@@ -530,247 +423,49 @@ class Fleet:
         cap = perceived_cap(self.route, self.s, self.v)
         return np.where(self.mapped, take_advice(u_seen, cap, self.advice_params), u_seen)
 
-    def _plan(self, u_seen: FloatArray, mask: NDArray[np.bool_]) -> FloatArray | None:
-        if not self.closed_form:
-            return None
-        psi = self.template.lift_scaled(self.v, self.f)
-        kt = self.template
-        # rows @ psi_0, summed over the observables in order (as the compiled kernel does)
-        acc = self.rows[:, :, 0] * psi[:, 0:1]
-        for j in range(1, psi.shape[1]):
-            acc = acc + self.rows[:, :, j] * psi[:, j:j + 1]
-        return (acc + (u_seen * kt.inv_sv)[:, None] * self.gains) * kt.sf
-
-    def _period_kernel(self, u_seen: FloatArray, v_adv: FloatArray, mask: NDArray[np.bool_]):
-        """One period of the closed-form seats in the compiled kernel, state updated in place.
+    def _period_closed_form(self, u_seen: FloatArray, v_adv: FloatArray,
+                            mask: NDArray[np.bool_]):
+        """One period of the closed-form seats (:func:`koopenv.envs.sample.closed_form_period`),
+        state updated in place.
 
         :return: ``(vs, fs, trace_dt, sums)``: speeds and forces at the K + 1 sample
-            instants, sample durations, and the per-car sums of
-            :data:`koopenv.envs.kernel.SUM_FIELDS`
+            instants, sample durations, and the per-car :data:`koopenv.envs.sample.SUM_FIELDS`
         """
         n, k, g = self.n, self.k, self.guard
         vs, fs = np.empty((n, k + 1)), np.empty((n, k + 1))
-        dts, sums = np.empty((n, k)), np.empty((n, len(kernel.SUM_FIELDS)))
-        crossed = self._road.step(mask, u_seen, v_adv, self.rows, self.gains, self.s, self.v,
-                                  self.f, self.t, self.clock, self.soc, self.arrived,
+        dts, sums = np.empty((n, k)), np.empty((n, len(sample.SUM_FIELDS)))
+        sample.closed_form_period(self.road, mask, u_seen, v_adv, self.rows, self.gains, self.s,
+                                  self.v, self.f, self.t, self.clock, self.soc, self.arrived,
                                   g.stop_idx, g.light_idx, g.dwell, g.dwell_required,
                                   g.decision, self.guarded, vs, fs, dts, sums)
-        if crossed:
-            g.gather_light()
         return vs, fs, dts, sums
 
-    def _integrate(self, f_plan, u_seen, mask):
-        """The sample loop: commands, guard, vehicle, lines crossed, speeding.
+    def _period_by_sample(self, u_seen: FloatArray, v_adv: FloatArray,
+                          mask: NDArray[np.bool_]):
+        """One period of a sample-by-sample seat: every 25 ms the driver object is asked for
+        all its rows' commands at once, then :func:`koopenv.envs.sample.commanded_sample`
+        applies them; :func:`koopenv.envs.sample.settle_period` adds up the period.
 
-        Arrays are (K, N) inside the loop (a sample is a contiguous row). The stop guard runs
-        only on the cars it can affect within the period (:meth:`_guard_idle`); the others'
-        guard state is advanced in closed form at the end. Speeding is integrated after the
-        loop from the recorded samples, in the same order.
+        :return: as :meth:`_period_closed_form`
         """
-        n, k, dt = self.n, self.k, self.dt
-        active = mask & ~self.arrived
-        all_active = bool(active.all())
-        plan = None if f_plan is None else np.ascontiguousarray(f_plan.T)
-        f_hi = (np.full(n, self._f_adh) if plan is None else
-                np.minimum(np.maximum(f_plan.max(axis=1), self._f_min), self._f_adh))
-        v_max, reach = self._period_bounds(f_hi)
-        idle = (self._guard_idle(v_max, reach, f_hi) if self.guard_shortcut
-                else np.zeros(n, dtype=bool))
-        rows = np.flatnonzero(~idle)
-        guard = self.guard.take(rows) if rows.size else None
-        guarded_rows = self.guarded[rows]
-        all_guarded = bool(guarded_rows.all())
-        clock_rows = self.clock[rows]
-        stop_rows = np.zeros(rows.size)
-        red_rows = np.zeros(rows.size)
-        ends = np.flatnonzero(active & (self.s + reach >= self.length - FINISH_ZONE_M - 1e-6))
-        hill = self._on_hill(reach)
-        zero = self._zeros
-        vs_t = np.empty((k + 1, n))
-        fs_t = np.empty((k + 1, n))
-        s_t = np.empty((k, n))
-        dt_t = None if all_active else np.empty((k, n))
-        vs_t[0] = self.v
-        fs_t[0] = self.f
-        stepper = self._stepper
-        half_dt = 0.5 * dt
-        s, v, f, t = self.s, self.v, self.f, self.t.copy()
+        n, k, g = self.n, self.k, self.guard
+        vs, fs = np.empty((n, k + 1)), np.empty((n, k + 1))
+        dts, tf, tv = np.empty((n, k)), np.empty((n, k)), np.empty((n, k))
+        counts = np.zeros((n, len(sample.COUNT_FIELDS)))
+        sums = np.empty((n, len(sample.SUM_FIELDS)))
+        vs[:, 0] = self.v
+        fs[:, 0] = self.f
+        started = mask & ~self.arrived
+        active = started.copy()
         for j in range(k):
-            fg = self._grade_force(s) if hill else zero
-            if plan is not None:
-                f_cmd = plan[j]
-            else:
-                self.s, self.v, self.f = s, v, f
-                f_cmd = self._generic_commands(u_seen, active, t + self.clock)
-            # what the car can deliver (koopenv.drivers.human.vehicle_force_limits_n)
-            f_top = np.maximum(v, 1e-3)
-            np.divide(self._p_max, f_top, out=f_top)
-            np.minimum(f_top, self._f_adh, out=f_top)
-            f_cmd = np.clip(f_cmd, self._f_min, f_top)
-            dts = dt if all_active else np.where(active, dt, 0.0)
-            if guard is not None:
-                s_r, v_r = s[rows], v[rows]
-                t_sig = t[rows] + clock_rows
-                floor, cap = guard.force_limits(
-                    s_r, v_r, zero[:rows.size] if fg is zero else fg[rows], t_sig,
-                    dts if all_active else dts[rows])
-                f_r = f_cmd[rows]
-                held = np.minimum(np.maximum(f_r, floor), cap)
-                f_cmd[rows] = held if all_guarded else np.where(guarded_rows, held, f_r)
-            v_new = stepper.step(v, f_cmd - fg if fg is not zero else f_cmd, dt)
-            s_new = v + v_new
-            np.multiply(s_new, half_dt, out=s_new)
-            np.add(s_new, s, out=s_new)
-            if all_active:
-                f_new = f_cmd
-            else:
-                v_new = np.where(active, v_new, v)
-                s_new = np.where(active, s_new, s)
-                f_new = np.where(active, f_cmd, f)
-                dt_t[j] = dts
-            if guard is not None:
-                ran_stop, ran_red = guard.passed(s_r, s_new[rows], t_sig + dt)
-                act_r = True if all_active else active[rows]
-                stop_rows += ran_stop & act_r
-                red_rows += ran_red & act_r
-            s_t[j] = s
-            vs_t[j + 1] = v_new
-            fs_t[j + 1] = f_new
-            if j == k - 1:
-                self._settle_idle_guard(idle, t)
-            s, v, f = s_new, v_new, f_new
-            t += dts
-            if ends.size:
-                s_e, v_e = s_new[ends], v_new[ends]
-                now = active[ends] & ((s_e >= self.length)
-                                      | ((s_e >= self.length - FINISH_ZONE_M)
-                                         & (v_e < STOPPED_MPS)))
-                if now.any():
-                    self.arrived[ends[now]] = True
-                    active = active.copy()
-                    active[ends[now]] = False
-                    if all_active:  # every car drove the samples so far
-                        dt_t = np.empty((k, n))
-                        dt_t[:j + 1] = dt
-                    all_active = False
-        self.s, self.v, self.f, self.t = s, v, f, t
-        if guard is not None:
-            self.guard.put(rows, guard)
-        self._stop_step = np.zeros(n)
-        self._red_step = np.zeros(n)
-        self._stop_step[rows] = stop_rows
-        self._red_step[rows] = red_rows
-        vs = np.ascontiguousarray(vs_t.T)
-        fs = np.ascontiguousarray(fs_t.T)
-        trace_v = vs[:, :-1] + vs[:, 1:]
-        np.multiply(trace_v, 0.5, out=trace_v)
-        trace_dt = self._full_dt if dt_t is None else np.ascontiguousarray(dt_t.T)
-        self._speed_step = self._speeding(s_t, vs_t, dt if dt_t is None else dt_t)
-        self.n_red += self._red_step.astype(np.int64)
-        self.n_stop += self._stop_step.astype(np.int64)
-        self.speeding_s += self._speed_step
-        return fs[:, 1:], trace_v, trace_dt, vs, fs
-
-    def _period_bounds(self, f_hi: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Upper bounds on each car's speed [m/s] and distance driven [m] over the period.
-
-        Every RK4 stage slope is at most ``(F - m g sin(theta)) / m_eff`` (the road load is
-        positive), so ``v`` grows by at most ``dt max(F_hi - F_g,min, 0) / m_eff`` a sample;
-        small margins cover rounding.
-
-        :param f_hi: largest force command of each car in the period [N]
-        """
-        period = self.k * self.dt
-        a_max = np.maximum(f_hi - self._fg_min, 0.0) * (1.0 / self.vehicle.m_eff_kg)
-        v_max = self.v + period * a_max
-        v_max = v_max * (1.0 + 1e-12) + 1e-6
-        return v_max, period * v_max + 1e-6
-
-    def _period_min_speed(self, v_max: FloatArray) -> FloatArray:
-        """Lower bound on each car's speed over the period [m/s]: no RK4 stage slope is below
-        ``(F_min - F_rl(v_max) - F_g,max) / m_eff`` (the command is clipped at ``F_min``, the
-        stage speeds stay below ``v_max``)."""
-        veh = self.vehicle
-        f_rl = veh.road_load_a_n + v_max * (veh.road_load_b_n_per_mps
-                                            + veh.road_load_c_n_per_mps2 * v_max)
-        a_lo = (self._f_min - f_rl - self._fg_max) / veh.m_eff_kg
-        return self.v + self.k * self.dt * a_lo - 1e-6
-
-    def _guard_idle(self, v_max: FloatArray, reach: FloatArray,
-                    f_hi: FloatArray) -> NDArray[np.bool_]:
-        """Cars whose stop guard provably does nothing this period but flip the light
-        decision with the phase: no stop zone or line within reach, the car too fast for the creep
-        floor throughout, the next light far
-        enough that stopping at yellow is always possible, no go-decision pending, and (for
-        guarded seats) the braking envelope's force above any command.
-
-        The cap bound: with ``d >= d_min``, ``a >= k (sqrt(2 b d_min) - v_max) - b`` and
-        ``F_rl >= 0``, so ``cap >= m_eff a + F_g,min``.
-        """
-        g, p = self.guard, self.guard.p
-        base = self.s + reach + p.standoff_m
-        d_stop = g.stop_pos[g.stop_idx] - base
-        d_light = g.light_pos[g.light_idx] - base
-        idle = (d_stop > STOP_ZONE_M + 1e-6) & (d_light > 1e-6) & (g.decision != 2)
-        idle &= self._period_min_speed(v_max) > CREEP_SPEED_MPS + 1e-6  # no creep floor
-        idle &= v_max * v_max < 2.0 * p.yellow_stop_decel_mps2 * d_light - 1e-6
-        with np.errstate(invalid="ignore"):
-            d_min = np.minimum(d_stop, d_light)
-            a_lo = (p.envelope_gain_per_s * (np.sqrt(2.0 * p.stop_decel_mps2 * d_min) - v_max)
-                    - p.stop_decel_mps2)
-            cap_lo = self.vehicle.m_eff_kg * a_lo + self._fg_min
-        idle &= ~self.guarded | (cap_lo > f_hi + 1.0)
-        return idle
-
-    def _settle_idle_guard(self, idle: NDArray[np.bool_], t_last: FloatArray) -> None:
-        """Guard state of the idle cars after the period: no dwell, and (stopping at yellow
-        being possible throughout) the decision 'stop' exactly while the light is not green,
-        i.e. as the phase of the last sample says."""
-        if not idle.any():
-            return
-        g = self.guard
-        phase = g.phase_only(t_last + self.clock)
-        g.dwell = np.where(idle, 0.0, g.dwell)
-        g.decision = np.where(idle, phase != 0, g.decision).astype(np.int8)
-
-    def _on_hill(self, reach: FloatArray) -> bool:
-        """Whether any car may be where the grade is not zero this period."""
-        if self._grade_flat:
-            return False
-        lo, hi = self._hill_span
-        return bool(np.any((self.s + reach >= lo) & (self.s <= hi)))
-
-    def _grade_force(self, s: FloatArray) -> FloatArray:
-        """``m g sin(theta)`` at ``s`` (grade from the 1 m table; as grade_force_n)."""
-        g = self._grade_of(s)
-        return self._mg * g / np.sqrt(1.0 + g * g)
-
-    def _speeding(self, s_t: FloatArray, vs_t: FloatArray, dts) -> FloatArray:
-        """Integral of the speed above limit + tolerance over the period, per car [m]."""
-        idx = s_t.astype(np.int64)
-        np.clip(idx, 0, self._grid_limit.size - 1, out=idx)
-        limit = self._grid_limit[idx]
-        excess = vs_t[:-1] + vs_t[1:]
-        np.multiply(excess, 0.5, out=excess)
-        np.subtract(excess, limit, out=excess)
-        np.subtract(excess, self.cfg.speeding_tolerance_mps, out=excess)
-        np.maximum(excess, 0.0, out=excess)
-        np.multiply(excess, dts, out=excess)
-        total = np.zeros(self.n)
-        for row in excess:  # sample by sample, as accumulated in the loop
-            total += row
-        return total
-
-    def _grade_of(self, s: FloatArray) -> FloatArray:
-        """Grade at ``s`` from the 1 m table (same arithmetic as the scalar path)."""
-        i = np.clip(s.astype(np.int64), 0, self._grade_tab.size - 1)
-        return self._grade_tab[i] + (s - i) * self._grade_slope[i]
-
-    def _generic_commands(self, u_seen, active, t_sig) -> FloatArray:
-        """Every row's command from the sample-by-sample seat, in one call (the others keep
-        their force)."""
-        road = self.sensor.sense(t_sig, self.s, self.v)
-        return np.where(active, self.batch.step(u_seen, road, active), self.f)
+            road = self.sensor.sense(self.t + self.clock, self.s, self.v)
+            f_cmd = np.where(active, self.batch.step(u_seen, road, active), self.f)
+            sample.commanded_sample(self.tables, j, f_cmd, active, self.s, self.v, self.f, self.t,
+                                    self.clock, g.stop_idx, g.light_idx, g.dwell, g.decision,
+                                    self.guarded, g.dwell_required, self.arrived, vs, fs, dts,
+                                    tf, tv, counts)
+        sample.settle_period(self.tables, started, tf, tv, dts, self.soc, v_adv, counts, vs, sums)
+        return vs, fs, dts, sums
 
     # ------------------------------------------------------------------------------ online
     def _online_powers(self, rows: NDArray[np.int64]) -> FloatArray:
@@ -840,7 +535,8 @@ class Fleet:
         g = self.guard
         d_stop = g.stop_pos[g.stop_idx] - s
         d_light = g.light_pos[g.light_idx] - s
-        phase, ttc = g.phase(self.t + self.clock)
+        phase, ttc = np.empty(self.n, dtype=np.int64), np.empty(self.n)
+        sample.light_phases(self.tables, g.light_idx, self.t + self.clock, phase, ttc)
         dp = np.asarray(self.profile.speed_at(s[:, None] + np.array(PREVIEW_DISTANCES_M)))
         v_obs = v
         if self.cfg.obs_noise_mps > 0:
@@ -868,8 +564,7 @@ class Fleet:
         g = self.guard
         stop_pos, light_pos, cycle, green, yellow, offset = self._guard_tables()
         si, li = int(g.stop_idx[0]), int(g.light_idx[0])
-        phase, ttc = _light_phase(li, t + float(self.clock[0]), g.n_lights, cycle, green,
-                                  yellow, offset)
+        phase, ttc = sample.phase_of(self.tables, li, t + float(self.clock[0]))
         dp = self.profile.speed_at(s + self._preview_m).tolist()
         v_obs = v
         if self.cfg.obs_noise_mps > 0:

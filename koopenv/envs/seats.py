@@ -123,11 +123,12 @@ class GuardParams:
 
 
 class StopGuard:
-    """Batched stop-sign and traffic-light logic of N cars on one route (see module doc).
+    """The stop guard's tables and state of N cars on one route (see module doc).
 
-    It also counts violations for every car, guarded or not: passing a stop sign that was not
-    served (an unguarded car serves it by coming to rest at the line, see
-    :attr:`dwell_required`), or passing a light while it is red.
+    The rule itself runs sample by sample in :func:`koopenv.envs.sample.car_sample` for every
+    car, guarded or not: it clips the guarded seats' commands, and counts violations for all
+    (passing a stop sign that was not served -- an unguarded car serves it by coming to rest
+    at the line, see :attr:`dwell_required` -- or passing a light while it is red).
 
     :param route: the route
     :param n: number of cars
@@ -168,137 +169,6 @@ class StopGuard:
         self.light_idx[mask] = 0
         self.dwell[mask] = 0.0
         self.decision[mask] = 0
-        self.gather_light()
-
-    def take(self, rows: NDArray[np.int64]) -> StopGuard:
-        """The guard of the cars ``rows`` alone (a copy of their state, :meth:`put` writes it
-        back): stepping it is stepping those rows of this guard.
-
-        :param rows: car indices
-        """
-        sub = copy.copy(self)
-        sub.n = len(rows)
-        sub.stop_idx = self.stop_idx[rows]
-        sub.light_idx = self.light_idx[rows]
-        sub.dwell = self.dwell[rows]
-        sub.dwell_required = self.dwell_required[rows]
-        sub.decision = self.decision[rows]
-        sub.gather_light()
-        return sub
-
-    def put(self, rows: NDArray[np.int64], sub: StopGuard) -> None:
-        """Write the state of ``sub`` (from :meth:`take` with the same ``rows``) back.
-
-        :param rows: car indices
-        :param sub: the rows' guard
-        """
-        changed = not np.array_equal(self.light_idx[rows], sub.light_idx)
-        self.stop_idx[rows] = sub.stop_idx
-        self.light_idx[rows] = sub.light_idx
-        self.dwell[rows] = sub.dwell
-        self.decision[rows] = sub.decision
-        if changed:
-            self.gather_light()
-
-    def gather_light(self) -> None:
-        """Timing of each car's next light, gathered once per change of light (not per
-        sample)."""
-        i = self.light_idx
-        self._cyc = self.cycle[i]
-        self._off = self.offset[i]
-        self._g = self.green[i]
-        self._gy = self._g + self.yellow[i]
-        self._none = i >= self.n_lights
-
-    def phase_only(self, t_signal: FloatArray) -> NDArray[np.int64]:
-        """:meth:`phase` without the time to change."""
-        cyc = self._cyc
-        tau = np.mod(t_signal - self._off, cyc)
-        tau = np.where(tau >= cyc, tau - cyc, tau)
-        phase = np.where(tau < self._g, 0, np.where(tau < self._gy, 1, 2))
-        return np.where(self._none, 0, phase)
-
-    def phase(self, t_signal: FloatArray) -> tuple[NDArray[np.int64], FloatArray]:
-        """Phase (0 green, 1 yellow, 2 red) and time to change [s] of each car's next light.
-
-        :param t_signal: signal-clock time per car [s], (N,)
-        """
-        cyc, g, gy, none = self._cyc, self._g, self._gy, self._none
-        tau = np.mod(t_signal - self._off, cyc)
-        tau = np.where(tau >= cyc, tau - cyc, tau)
-        phase = np.where(tau < g, 0, np.where(tau < gy, 1, 2))
-        phase = np.where(none, 0, phase)
-        ttc = np.where(phase == 0, g, np.where(phase == 1, gy, cyc)) - tau
-        return phase, np.where(none, np.inf, ttc)
-
-    def force_limits(self, s: FloatArray, v: FloatArray, grade_force: FloatArray,
-                     t_signal: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
-        """Advance the stop logic one sample; return the lowest and highest allowed force [N].
-
-        The lowest is the creep force below ``CREEP_SPEED_MPS`` (``-inf`` above), the highest
-        the braking envelope's (``inf`` where nothing constrains the car); the cap wins.
-
-        :param s: positions [m]
-        :param v: speeds [m/s]
-        :param grade_force: ``m g sin(theta)`` per car [N]
-        :param t_signal: signal-clock time [s]
-        :param dt: sample time [s]
-        """
-        p = self.p
-        d_stop = self.stop_pos[self.stop_idx] - s - p.standoff_m
-        at_line = (v < STOPPED_MPS) & (d_stop < STOP_ZONE_M)
-        self.dwell = np.where(at_line, self.dwell + dt, 0.0)
-        served = at_line & (self.dwell >= self.dwell_required)
-        if served.any():
-            self.stop_idx = self.stop_idx + served
-            self.dwell = np.where(served, 0.0, self.dwell)
-            d_stop = np.where(served, self.stop_pos[self.stop_idx] - s - p.standoff_m, d_stop)
-        phase = self.phase_only(t_signal)
-        d_light = self.light_pos[self.light_idx] - s - p.standoff_m
-        dec = self.decision
-        dec = np.where((phase == 0) & (dec == 1), 0, dec)
-        first_yellow = (phase == 1) & (dec == 0)
-        can_stop = v * v <= 2.0 * p.yellow_stop_decel_mps2 * np.maximum(d_light, 0.1)
-        dec = np.where(first_yellow, np.where(can_stop, 1, 2), dec)
-        dec = np.where((phase == 2) & (dec == 0), 1, dec)
-        dec = np.where(self.light_idx >= self.n_lights, 0, dec)
-        self.decision = dec.astype(np.int8)
-        d = np.minimum(d_stop, np.where(dec == 1, d_light, np.inf))
-        b = p.stop_decel_mps2
-        v_allow = np.sqrt(2.0 * b * np.maximum(d, 0.0))
-        a = p.envelope_gain_per_s * (v_allow - v) - b * (d > 0.0)
-        a = np.maximum(a, -p.emergency_decel_mps2)
-        veh = self.vehicle
-        f_rl = np.where(v > 0.0, veh.road_load_a_n + v * (veh.road_load_b_n_per_mps
-                                                          + veh.road_load_c_n_per_mps2 * v), 0.0)
-        cap = veh.m_eff_kg * a + f_rl + grade_force
-        # a car at rest is held by its brakes: no backward force (as the people of
-        # koopenv.drivers.human), so a seated model re-lifts from a standing, not braking, car
-        cap = np.where(v > 0.0, cap, np.maximum(cap, 0.0))
-        floor = veh.m_eff_kg * (p.envelope_gain_per_s * (CREEP_SPEED_MPS - v)) + f_rl + grade_force
-        return (np.where(v < CREEP_SPEED_MPS, floor, -np.inf),
-                np.where(np.isfinite(d), cap, np.inf))
-
-    def passed(self, s_old: FloatArray, s_new: FloatArray,
-               t_signal: FloatArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-        """Advance past lines crossed in a sample; report violations.
-
-        :param s_old: positions before the sample [m]
-        :param s_new: positions after it [m]
-        :param t_signal: signal-clock time at the end of the sample [s]
-        :return: ``(ran_stop_sign, ran_red_light)`` per car
-        """
-        ran_stop = s_new > self.stop_pos[self.stop_idx]
-        self.stop_idx = self.stop_idx + ran_stop
-        self.dwell = np.where(ran_stop, 0.0, self.dwell)
-        crossed = s_new > self.light_pos[self.light_idx]
-        if not crossed.any():
-            return ran_stop, crossed
-        ran_red = crossed & (self.phase_only(t_signal) == 2)
-        self.light_idx = self.light_idx + crossed
-        self.decision = np.where(crossed, 0, self.decision).astype(np.int8)
-        self.gather_light()
-        return ran_stop, ran_red
 
 
 # ------------------------------------------------------------------------------- seats
@@ -522,39 +392,7 @@ class KoopmanSeat:
         amap = getattr(model, "advice_map_", None)
         self.advice_params = None if amap is None else amap.as_array()
         """The model's advice map (:mod:`koopenv.drivers.advice_map`) as ``(4,)`` parameters,
-        applied by the fleet to the advice before :meth:`plan`; None: the advice as shown."""
-
-    def lift_scaled(self, v: FloatArray, f: FloatArray) -> FloatArray:
-        """Scaled observables of measured states, (N, n_obs)."""
-        vs = v * self.inv_sv
-        fs = f * self.inv_sf
-        # powers as repeated products x, x x, (x x) x, ... (the compiled kernel's; numpy's
-        # x ** 3 may round differently); x ** 0 is exactly 1, so a pure power needs no product
-        pv = {a: _power(vs, a) for a in {a for a, _ in self.exponents if a}}
-        pf = {b: _power(fs, b) for b in {b for _, b in self.exponents if b}}
-        cols = [(pv[a] * pf[b] if b else pv[a]) if a else
-                (pf[b] if b else np.ones_like(vs)) for a, b in self.exponents]
-        if self.include_constant:
-            cols.append(np.ones_like(vs))
-        return np.stack(cols, axis=-1)
-
-    def plan(self, v: FloatArray, f: FloatArray, u: FloatArray) -> FloatArray:
-        """Force commands of the next ``K`` samples [N], (N, K).
-
-        :param v: measured speed [m/s], (N,)
-        :param f: measured (last applied) force [N], (N,)
-        :param u: perceived advisory [m/s], (N,), constant over the period
-        """
-        psi = self.lift_scaled(v, f)
-        return (psi @ self.force_rows.T + (u * self.inv_sv)[:, None] * self.force_gain) * self.sf
-
-
-def _power(x: FloatArray, n: int) -> FloatArray:
-    """``x ** n`` for ``n >= 1`` as ``((x x) x) ...``."""
-    out = x
-    for _ in range(n - 1):
-        out = out * x
-    return out
+        applied by the fleet to the advice before the period; None: the advice as shown."""
 
 
 def make_seat(spec: Any, *, k_steps: int, dt: float, route: Route,

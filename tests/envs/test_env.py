@@ -230,25 +230,6 @@ def test_a_person_who_stops_at_the_line_runs_no_stop_sign(driver, expect_runs):
     assert (runs >= 3) if expect_runs else (runs == 0)
 
 
-def test_guard_creeps_a_slow_car_on_unless_a_stop_holds_it():
-    from koopenv.envs.seats import CREEP_SPEED_MPS, StopGuard
-    from koopenv.route import Route
-
-    route = Route.default()
-    guard = StopGuard(route, 4)
-    line = float(route.stop_positions_m[0])
-    standoff = guard.p.standoff_m
-    # at rest 10 m short of the first stop line, at rest at the line (in the stop zone),
-    # rolling at 3 m/s 10 m short, and at rest 200 m short
-    d = np.array([10.0, 0.3, 10.0, 200.0])
-    v = np.array([0.0, 0.0, 3.0, 0.0])
-    floor, cap = guard.force_limits(line - standoff - d, v, np.zeros(4), np.zeros(4), 0.025)
-    held = np.minimum(np.maximum(0.0, floor), cap)  # a seat commanding no force
-    assert held[0] > 0.0 and held[3] > 0.0  # creeps on
-    assert held[1] == 0.0  # the stop holds it: the cap wins
-    assert np.isneginf(floor[2]) and 3.0 > CREEP_SPEED_MPS  # fast enough: no floor
-
-
 def test_a_koopman_seat_that_stops_short_of_the_last_line_still_finishes():
     # with a 2.5 s look-ahead the display reads 0 some 7 m before the route's final stop line;
     # koopman:17 used to stop 6.3 m short of it and wait until the time limit

@@ -1,15 +1,13 @@
-"""The head-up display frame (koopenv.envs.render) and the kernel's not-built warning."""
+"""The head-up display frame (koopenv.envs.render)."""
 
 from __future__ import annotations
 
 import itertools
-import warnings
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from koopenv.envs import kernel
 from koopenv.envs.render import HEIGHT, WIDTH, HistoryRow, record_history
 from koopenv.envs.speed_advisory import SpeedAdvisoryEnv
 
@@ -131,31 +129,4 @@ def test_vector_env_renders_env_zero():
         assert frame.shape == (HEIGHT, WIDTH, 3)
         _texts_fit(venv._renderer)
 
-
-def test_kernel_warning_says_the_extension_is_not_built(monkeypatch):
-    err = ImportError("cannot import name '_kernel' from partially initialized module "
-                      "'koopenv.envs' (most likely due to a circular import)")
-    monkeypatch.setattr(kernel, "_IMPORT_ERROR", err)
-    monkeypatch.setattr(kernel, "_warned", False)
-    with pytest.warns(RuntimeWarning) as record:
-        kernel.warn_unavailable()
-    text = str(record[0].message)
-    not_built = text.index("koopenv/envs/_kernel.c) is not built")
-    for part in ("numpy reference path", "C compiler (gcc)", "pip install -e .",
-                 "make setup"):
-        assert part in text
-    assert text.index("circular import") > not_built  # the error is quoted after the cause
-    assert "ImportError: cannot import name '_kernel'" in text
-    with warnings.catch_warnings(record=True) as again:  # once only
-        warnings.simplefilter("always")
-        kernel.warn_unavailable()
-    assert not again
-
-
-def test_kernel_warning_without_an_import_error(monkeypatch):
-    monkeypatch.setattr(kernel, "_IMPORT_ERROR", None)
-    monkeypatch.setattr(kernel, "_warned", False)
-    with pytest.warns(RuntimeWarning, match="is not built") as record:
-        kernel.warn_unavailable()
-    assert "Import error" not in str(record[0].message)
 

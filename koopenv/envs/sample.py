@@ -1,0 +1,867 @@
+r"""The rules of one 40 Hz sample, written once: what happens to a car in 25 ms, whoever drives.
+
+Every seat -- a Koopman model stepped in closed form, a synthetic person, IDM, a custom
+driver object -- only commands a net tractive force. This module turns that command into
+motion, violations and energy, car by car, with one implementation of each rule:
+
+* **vehicle force limits**: the command is clipped to what the car can deliver, braking
+  ``F_min = -mu m g`` and traction ``min(mu m g w_front, P_max / max(v, 1 mm/s))``
+  (:func:`koopenv.drivers.human.vehicle_force_limits_n`);
+* **the stop guard** (guarded seats only, :mod:`koopenv.envs.seats`): the creep floor below
+  ``CREEP_SPEED_MPS`` and the braking envelope's cap ahead of a stop line or a light the
+  driver decided to stop at (dilemma zone at the first yellow sample), the dwell at stop
+  signs;
+* **the vehicle step**: RK4 of :func:`koopenv.vehicle.step_speed` on
+  ``m_eff dv/dt = F_tr - (A + B v + C v^2) - m g sin(theta)``, never negative, held at rest
+  below the breakaway force; position by the trapezoid ``s += (v_k + v_{k+1}) dt / 2``;
+* **lines crossed**: a stop sign passed without being served, a light passed at red;
+  speeding as the integral of the speed above limit + tolerance; arrival at the route's end;
+* **energy (ECMS)**: the engine mode, off or on, with the smaller equivalent fuel rate
+  ``mdot_f + s P_batt / Q_lhv`` among the feasible ones (:func:`koopenv.vehicle.power_flow`'s
+  equations), battery current from the OCV-R model; the open-circuit voltage and SoC window
+  are read at the period's start SoC (it moves < 1e-3 in a second).
+
+:func:`closed_form_period` runs a whole decision period of closed-form seats (the force
+commands follow from the lifted state at the period's start,
+:class:`koopenv.envs.seats.KoopmanSeat`) without returning to Python. Sample-by-sample seats
+are asked for their commands once per sample in Python and then go through
+:func:`commanded_sample`; :func:`settle_period` adds up their period. Both call the same
+:func:`car_sample` and :func:`car_energy`.
+
+Why numba
+---------
+This replaced three copies of the period (a numpy reference, a C extension for the Koopman
+seats and a Python-float path for the single env) that had to agree bit for bit and were all
+touched by every change of a rule. Measured prototypes on this project's 2-core machine:
+numba's dispatch of a 22-array call costs 1.4 us (0.26 us for 2 arrays), a numba port of the
+road sensor ran 8.3x faster than numpy at N = 54 cars and 1.2x at N = 1024; the C kernel
+needed a compiler at install time and bit-equality tests against the numpy copy. With numba
+the code below is the only implementation: ``NUMBA_DISABLE_JIT=1`` runs the same functions
+as plain Python (the reference, slow), and the tests compare the compiled functions with
+their ``py_func``. First use compiles the functions (cached in ``__pycache__`` next to this
+file, or ``NUMBA_CACHE_DIR``; see the README for the cost); later processes load the cache.
+
+Arithmetic follows numpy's rules where the old numpy reference defined the results: sums
+over the samples of a period use numpy's pairwise summation (:func:`pairwise_sum`), the OCV
+look-up is ``numpy.interp`` (:func:`interp`), the signal clock's remainder is numpy's; no
+fast-math, so nothing is reassociated or fused.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+from koopenv.vehicle import PACIFICA_HYBRID, PHEVParams
+
+CONSTANT_NAMES = (
+    "DT", "A_RL", "B_RL", "C_RL", "INV_M", "M_EFF", "MG", "F_MIN", "F_ADH", "P_MAX",
+    "STANDOFF", "B_ENV", "K_ENV", "EMERG", "YTHR", "STOP_ZONE", "STOPPED", "CREEP_SPEED",
+    "LENGTH", "FINISH", "TOL", "INV_SV", "INV_SF", "SF",
+    "REGEN_FRACTION", "INV_REGEN_FADE", "REGEN_MAX_FORCE", "REGEN_MAX_POWER", "ETA_M",
+    "ETA_EVT", "AUX", "CHARGE_P", "ENG_MIN", "ENG_MAX", "GEN_EFF", "BEST_P", "WILLANS",
+    "IDLE_FUEL", "FRICTION", "Q_LHV", "S_EQ", "MOTOR_MAX", "GEN_MAX", "BATT_DIS",
+    "BATT_CHG", "R_BATT", "SOC_MIN", "SOC_MAX", "CAPACITY")
+"""Names of the entries of :attr:`Road.c`, in order (built by :func:`make_road`)."""
+
+(DT, A_RL, B_RL, C_RL, INV_M, M_EFF, MG, F_MIN, F_ADH, P_MAX, STANDOFF, B_ENV, K_ENV, EMERG,
+ YTHR, STOP_ZONE, STOPPED, CREEP_SPEED, LENGTH, FINISH, TOL, INV_SV, INV_SF, SF,
+ REGEN_FRACTION, INV_REGEN_FADE, REGEN_MAX_FORCE, REGEN_MAX_POWER, ETA_M, ETA_EVT, AUX,
+ CHARGE_P, ENG_MIN, ENG_MAX, GEN_EFF, BEST_P, WILLANS, IDLE_FUEL, FRICTION, Q_LHV, S_EQ,
+ MOTOR_MAX, GEN_MAX, BATT_DIS, BATT_CHG, R_BATT, SOC_MIN, SOC_MAX, CAPACITY) = range(
+    len(CONSTANT_NAMES))
+
+SUM_FIELDS = ("fuel_g", "batt_j", "eqf_g", "dsoc", "ice_s", "red", "stop", "speeding_m",
+              "dt_used", "gap")
+"""Columns of a period's per-car sums (:func:`closed_form_period`, :func:`settle_period`):
+fuel [g], battery energy [J], equivalent fuel [g], SoC change [-], engine-on time [s], red
+lights run, stop signs run, speeding integral [m], time driven [s], ``int |v - v_adv| dt``
+[m]."""
+(SUM_FUEL, SUM_BATT, SUM_EQF, SUM_DSOC, SUM_ICE, SUM_RED, SUM_STOP, SUM_SPEEDING, SUM_DT,
+ SUM_GAP) = range(len(SUM_FIELDS))
+COUNT_FIELDS = ("red", "stop", "speeding_m")
+"""Columns of the running counts of a sample-by-sample period (:func:`commanded_sample`)."""
+
+PARALLEL_MIN_CARS = 1024
+"""Batches at least this large are split over numba's threads (``NUMBA_NUM_THREADS``);
+smaller ones run on one thread. On 2 cores with another process busy on one of them, two
+threads made batches of 64-512 cars 2-3x slower than one (a thread that loses its core stalls
+the others at the end of every period), for at most 1.4x on an idle machine. Every car is
+computed alone, so the results do not depend on the thread count."""
+
+
+class Road(NamedTuple):
+    """A route, its vehicle and the stop guard as the compiled rules read them (one per
+    fleet, :func:`make_road`). Tables end with a sentinel at infinity (no further line).
+
+    The functions called from Python take it as a plain tuple (``tuple(road)``) and rebuild
+    it inside: numba types a plain tuple of arrays in about 1.5 us, a named one in 120 us.
+    """
+
+    c: np.ndarray
+    """Constants, :data:`CONSTANT_NAMES` order."""
+    grade: np.ndarray
+    """Grade at every whole metre [-] (linear in between, :attr:`slope`)."""
+    slope: np.ndarray
+    """Grade change to the next metre [1/m]."""
+    limits: np.ndarray
+    """Posted speed limit at every whole metre [m/s]."""
+    stop_pos: np.ndarray
+    """Stop-sign positions [m], then ``inf``."""
+    light_pos: np.ndarray
+    """Traffic-light positions [m], then ``inf``."""
+    cycle: np.ndarray
+    """Cycle of each light [s] (sentinel 1)."""
+    green: np.ndarray
+    """Green time of each light [s] (sentinel 1)."""
+    yellow: np.ndarray
+    """Yellow time of each light [s] (sentinel 0)."""
+    offset: np.ndarray
+    """Offset of each light's cycle [s] (sentinel 0)."""
+    ocv_soc: np.ndarray
+    """SoC break points of the open-circuit-voltage table [-]."""
+    ocv_v: np.ndarray
+    """Open-circuit voltage at those points [V]."""
+    expo: np.ndarray
+    """Exponents ``(a, b)`` of the lifted observables ``v^a F^b`` of the closed-form seats,
+    (n_obs, 2) int64 (empty for other seats)."""
+
+
+def make_road(*, grade: np.ndarray, slope: np.ndarray, limits: np.ndarray,
+              stop_pos: np.ndarray, light_pos: np.ndarray, cycle: np.ndarray,
+              green: np.ndarray, yellow: np.ndarray, offset: np.ndarray, length_m: float,
+              finish_zone_m: float, tolerance_mps: float, guard: object,
+              equivalence_factor: float, vehicle: PHEVParams = PACIFICA_HYBRID,
+              lifting: object | None = None) -> Road:
+    """The :class:`Road` of one fleet.
+
+    :param grade: grade per whole metre [-]
+    :param slope: grade change per metre [1/m]
+    :param limits: posted limit per whole metre [m/s]
+    :param stop_pos: stop-sign positions then ``inf`` [m]
+    :param light_pos: light positions then ``inf`` [m]
+    :param cycle: light cycles [s] (with the sentinel)
+    :param green: green times [s]
+    :param yellow: yellow times [s]
+    :param offset: cycle offsets [s]
+    :param length_m: route length [m]
+    :param finish_zone_m: a car at rest this close to the end has arrived [m]
+    :param tolerance_mps: speeding tolerance [m/s]
+    :param guard: the stop guard's :class:`koopenv.envs.seats.GuardParams`
+    :param equivalence_factor: ECMS equivalence factor ``s`` [-]
+    :param vehicle: vehicle parameters
+    :param lifting: the closed-form seats' template (``exponents``, ``include_constant``,
+        ``inv_sv``, ``inv_sf``, ``sf``; :class:`koopenv.envs.seats.KoopmanSeat`), or None
+    """
+    from koopenv.drivers.human import DRIVE_AXLE_WEIGHT_SHARE, TYRE_ROAD_FRICTION
+    from koopenv.envs.seats import CREEP_SPEED_MPS, STOP_ZONE_M, STOPPED_MPS
+
+    veh = vehicle
+    weight = veh.mass_kg * veh.gravity_mps2
+    values = {
+        "DT": _dt(), "A_RL": veh.road_load_a_n, "B_RL": veh.road_load_b_n_per_mps,
+        "C_RL": veh.road_load_c_n_per_mps2, "INV_M": 1.0 / veh.m_eff_kg, "M_EFF": veh.m_eff_kg,
+        "MG": weight, "F_MIN": -TYRE_ROAD_FRICTION * weight,
+        "F_ADH": TYRE_ROAD_FRICTION * DRIVE_AXLE_WEIGHT_SHARE * weight,
+        "P_MAX": veh.evt_efficiency * veh.engine_max_power_w + veh.motor_max_power_w,
+        "STANDOFF": guard.standoff_m, "B_ENV": guard.stop_decel_mps2,
+        "K_ENV": guard.envelope_gain_per_s, "EMERG": guard.emergency_decel_mps2,
+        "YTHR": guard.yellow_stop_decel_mps2, "STOP_ZONE": STOP_ZONE_M, "STOPPED": STOPPED_MPS,
+        "CREEP_SPEED": CREEP_SPEED_MPS, "LENGTH": length_m, "FINISH": length_m - finish_zone_m,
+        "TOL": tolerance_mps,
+        "INV_SV": getattr(lifting, "inv_sv", 1.0), "INV_SF": getattr(lifting, "inv_sf", 1.0),
+        "SF": getattr(lifting, "sf", 1.0),
+        "REGEN_FRACTION": veh.regen_fraction, "INV_REGEN_FADE": 1.0 / veh.regen_fade_speed_mps,
+        "REGEN_MAX_FORCE": veh.regen_max_force_n, "REGEN_MAX_POWER": veh.regen_max_power_w,
+        "ETA_M": veh.motor_efficiency, "ETA_EVT": veh.evt_efficiency, "AUX": veh.aux_power_w,
+        "CHARGE_P": veh.engine_charge_power_w, "ENG_MIN": veh.engine_min_power_w,
+        "ENG_MAX": veh.engine_max_power_w, "GEN_EFF": veh.generator_efficiency,
+        "BEST_P": veh.engine_best_power_w, "WILLANS": veh.engine_willans_efficiency,
+        "IDLE_FUEL": veh.engine_idle_fuel_power_w, "FRICTION": veh.engine_speed_friction_w,
+        "Q_LHV": veh.fuel_lhv_j_per_g, "S_EQ": equivalence_factor,
+        "MOTOR_MAX": veh.motor_max_power_w, "GEN_MAX": veh.generator_max_power_w,
+        "BATT_DIS": veh.battery_max_discharge_w, "BATT_CHG": veh.battery_max_charge_w,
+        "R_BATT": veh.battery_resistance_ohm, "SOC_MIN": veh.soc_min, "SOC_MAX": veh.soc_max,
+        "CAPACITY": veh.battery_capacity_as,
+    }
+    if lifting is None:
+        expo = np.zeros((0, 2), dtype=np.int64)
+    else:
+        expo = np.array(lifting.exponents, dtype=np.int64).reshape(-1, 2)
+        if lifting.include_constant:
+            expo = np.vstack([expo, np.zeros((1, 2), dtype=np.int64)])
+
+    def table(x: object) -> np.ndarray:
+        return np.ascontiguousarray(x, dtype=float)
+
+    return Road(c=np.array([values[name] for name in CONSTANT_NAMES]), grade=table(grade),
+                slope=table(slope), limits=table(limits), stop_pos=table(stop_pos),
+                light_pos=table(light_pos), cycle=table(cycle), green=table(green),
+                yellow=table(yellow), offset=table(offset),
+                ocv_soc=table(veh.battery_ocv_soc), ocv_v=table(veh.battery_ocv_v),
+                expo=np.ascontiguousarray(expo))
+
+
+@functools.lru_cache(maxsize=8)
+def vehicle_road(vehicle: PHEVParams, equivalence_factor: float) -> Road:
+    """A :class:`Road` for the energy rules alone (no grade, limits or lines): what
+    :func:`energy_of_samples` needs of a vehicle.
+
+    :param vehicle: vehicle parameters
+    :param equivalence_factor: ECMS ``s``
+    """
+    from koopenv.envs.seats import GuardParams
+
+    one, zero, inf = np.ones(1), np.zeros(1), np.full(1, np.inf)
+    return make_road(grade=zero, slope=zero, limits=inf, stop_pos=inf, light_pos=inf,
+                     cycle=one, green=one, yellow=zero, offset=zero, length_m=math.inf,
+                     finish_zone_m=0.0, tolerance_mps=0.0, guard=GuardParams(),
+                     equivalence_factor=equivalence_factor, vehicle=vehicle)
+
+
+def _dt() -> float:
+    from koopenv.envs.physics import DT_S
+
+    return DT_S
+
+
+# ----------------------------------------------------------------------- numpy's arithmetic
+@njit(cache=True)
+def np_max(a: float, b: float) -> float:
+    """``numpy.maximum`` of two floats (NaN wins)."""
+    return a if (a >= b or a != a) else b
+
+
+@njit(cache=True)
+def np_min(a: float, b: float) -> float:
+    """``numpy.minimum`` of two floats (NaN wins)."""
+    return a if (a <= b or a != a) else b
+
+
+@njit(cache=True)
+def np_mod(a: float, b: float) -> float:
+    """numpy's remainder of floats (the sign of the divisor)."""
+    mod = np.fmod(a, b)
+    if mod != 0.0:
+        if (b < 0.0) != (mod < 0.0):
+            mod += b
+    else:
+        mod = math.copysign(0.0, b)
+    return mod
+
+
+@njit(cache=True)
+def _block_sum(a: np.ndarray, lo: int, n: int) -> float:
+    """``a[lo:lo + n].sum()`` for ``n <= 128`` in numpy's order (8 running sums)."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
+    """``a[lo:lo + n].sum()`` in numpy's pairwise order: blocks of at most 128, halves
+    (rounded down to a multiple of 8) added as ``left + right``.
+
+    The halving is walked with an explicit stack, not recursion: numba's cache does not
+    reload recursive functions safely.
+    """
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    size = 64  # depth of the halving: log2(n / 128) + 1 < 64 for any array
+    f_lo = np.empty(size, np.int64)
+    f_n = np.empty(size, np.int64)
+    f_right = np.zeros(size, np.bool_)
+    f_left = np.empty(size)
+    depth = 0
+    f_lo[0], f_n[0], f_right[0] = lo, n, False
+    result = 0.0
+    returned = False
+    while depth >= 0:
+        lo_, n_ = f_lo[depth], f_n[depth]
+        half = n_ // 2
+        half -= half % 8
+        if returned:  # a child's sum is in result
+            if not f_right[depth]:  # the left half: now the right one
+                f_left[depth] = result
+                f_right[depth] = True
+                returned = False
+                depth += 1
+                f_lo[depth], f_n[depth], f_right[depth] = lo_ + half, n_ - half, False
+            else:
+                result = f_left[depth] + result
+                depth -= 1
+            continue
+        if n_ <= 128:
+            result = _block_sum(a, lo_, n_)
+            returned = True
+            depth -= 1
+            continue
+        depth += 1
+        f_lo[depth], f_n[depth], f_right[depth] = lo_, half, False
+    return result
+
+
+@njit(cache=True)
+def row_sum(a: np.ndarray) -> float:
+    """``a.sum()`` of a 1-D array as numpy's ``sum(axis=1)`` adds one row."""
+    return 0.0 + pairwise_sum(a, 0, a.shape[0])
+
+
+@njit(cache=True)
+def interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
+    """``numpy.interp`` at one point (clamped at both ends)."""
+    n = xp.shape[0]
+    if not x >= xp[0]:
+        return x if x != x else fp[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    lo, hi = 0, n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    if x == xp[lo]:
+        return fp[lo]
+    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
+    res = slope * (x - xp[lo]) + fp[lo]
+    if res != res:
+        res = slope * (x - xp[lo + 1]) + fp[lo + 1]
+        if res != res and fp[lo] == fp[lo + 1]:
+            res = fp[lo]
+    return res
+
+
+# ------------------------------------------------------------------------------ the road
+@njit(cache=True)
+def light_phase(road: Road, li: int, t_sig: float) -> tuple[int, float]:
+    """Phase (0 green, 1 yellow, 2 red) and time to change [s] of light ``li`` at signal time
+    ``t_sig`` [s] (green for ever past the last light)."""
+    if li >= road.light_pos.shape[0] - 1:
+        return 0, math.inf
+    cyc = road.cycle[li]
+    tau = np_mod(t_sig - road.offset[li], cyc)
+    if tau >= cyc:
+        tau = tau - cyc
+    g = road.green[li]
+    gy = g + road.yellow[li]
+    if tau < g:
+        return 0, g - tau
+    if tau < gy:
+        return 1, gy - tau
+    return 2, cyc - tau
+
+
+@njit(cache=True)
+def phase_of(tables: tuple, li: int, t_sig: float) -> tuple[int, float]:
+    """:func:`light_phase` called from Python (``tables = tuple(road)``)."""
+    return light_phase(Road(*tables), li, t_sig)
+
+
+@njit(cache=True)
+def light_phases(tables: tuple, li: np.ndarray, t_sig: np.ndarray, phase: np.ndarray,
+                 ttc: np.ndarray) -> None:
+    """:func:`light_phase` of N cars into ``phase`` (int64) and ``ttc`` [s].
+
+    :param tables: ``tuple(road)`` of a :class:`Road`
+    """
+    road = Road(*tables)
+    for i in range(li.shape[0]):
+        phase[i], ttc[i] = light_phase(road, li[i], t_sig[i])
+
+
+@njit(cache=True)
+def grade_force(road: Road, s: float) -> float:
+    """``m g sin(theta)`` at ``s`` [N] (grade from the 1 m table)."""
+    n = road.grade.shape[0]
+    gi = int(s)
+    gi = 0 if gi < 0 else (gi if gi < n else n - 1)
+    g = road.grade[gi] + (s - gi) * road.slope[gi]
+    return road.c[MG] * g / math.sqrt(1.0 + g * g)
+
+
+# ---------------------------------------------------------------------------- the vehicle
+@njit(cache=True)
+def _accel(c: np.ndarray, na: float, v: float) -> float:
+    return (na - v * (c[B_RL] + c[C_RL] * v)) * c[INV_M]
+
+
+@njit(cache=True)
+def rk4_speed(c: np.ndarray, v: float, net: float) -> float:
+    """Speed after one sample [m/s] from ``v`` under the net force ``F_tr - m g sin(theta)``
+    [N] (:func:`koopenv.vehicle.step_speed`: RK4, never negative, held at rest below the
+    breakaway force)."""
+    if v <= 0.0 and net <= c[A_RL]:
+        return 0.0
+    dt = c[DT]
+    na = net - c[A_RL]
+    v0 = v if v > 0.0 else 0.0
+    k1 = _accel(c, na, v0)
+    vs = k1 * (0.5 * dt) + v0
+    vs = vs if vs > 0.0 else 0.0
+    k2 = _accel(c, na, vs)
+    vs = k2 * (0.5 * dt) + v0
+    vs = vs if vs > 0.0 else 0.0
+    k3 = _accel(c, na, vs)
+    vs = k3 * dt + v0
+    vs = vs if vs > 0.0 else 0.0
+    k4 = _accel(c, na, vs)
+    out = v0 + ((((k1 + k2 * 2.0) + k3 * 2.0) + k4) * (dt / 6.0))
+    return out if out > 0.0 else 0.0
+
+
+@njit(cache=True)
+def deliverable(c: np.ndarray, v: float, f_cmd: float) -> float:
+    """The command clipped to what the car can deliver at ``v`` [N]."""
+    f_hi = c[P_MAX] / (v if v > 1e-3 else 1e-3)
+    f_hi = c[F_ADH] if c[F_ADH] < f_hi else f_hi
+    return c[F_MIN] if f_cmd < c[F_MIN] else (f_hi if f_cmd > f_hi else f_cmd)
+
+
+# ------------------------------------------------------------------------------ one sample
+@njit(cache=True)
+def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: float, si: int,
+               li: int, dwell: float, dec: int, guarded: bool, dwell_req: float):
+    """One car, one sample: limits, stop guard, vehicle, lines crossed, speeding, arrival.
+
+    :param f_cmd: the driver's force command [N]
+    :param s: position [m]
+    :param v: speed [m/s]
+    :param t: time since the episode's start [s]
+    :param clk: the signal clock's start [s] (signal time is ``t + clk``)
+    :param si: index of the next stop sign
+    :param li: index of the next light
+    :param dwell: time at rest at the current stop line [s]
+    :param dec: light decision (0 none, 1 stop, 2 go)
+    :param guarded: whether the stop guard clips the command
+    :param dwell_req: time at rest that serves a stop sign [s]
+    :return: ``(s, v, f, si, li, dwell, dec, ran_stop, ran_red, speeding_m, arrived)`` after
+        the sample (``f`` the force applied [N], ``speeding_m`` the sample's excess speed
+        integral [m])
+    """
+    c = road.c
+    dt = c[DT]
+    fg = grade_force(road, s)
+    f_cmd = deliverable(c, v, f_cmd)
+    # the stop guard: serve a stop sign after the dwell, then the light's decision
+    t_sig = t + clk
+    d_stop = road.stop_pos[si] - s - c[STANDOFF]
+    at_line = v < c[STOPPED] and d_stop < c[STOP_ZONE]
+    dwell = dwell + dt if at_line else 0.0
+    if at_line and dwell >= dwell_req:
+        si += 1
+        dwell = 0.0
+        d_stop = road.stop_pos[si] - s - c[STANDOFF]
+    phase = light_phase(road, li, t_sig)[0]
+    d_light = road.light_pos[li] - s - c[STANDOFF]
+    if phase == 0 and dec == 1:
+        dec = 0
+    if phase == 1 and dec == 0:
+        dec = 1 if v * v <= 2.0 * c[YTHR] * np_max(d_light, 0.1) else 2
+    if phase == 2 and dec == 0:
+        dec = 1
+    if li >= road.light_pos.shape[0] - 1:
+        dec = 0
+    d = np_min(d_stop, d_light if dec == 1 else math.inf)
+    if guarded:  # the creep floor, then the braking envelope's cap
+        f_rl = c[A_RL] + v * (c[B_RL] + c[C_RL] * v) if v > 0.0 else 0.0
+        if v < c[CREEP_SPEED]:
+            floor = c[M_EFF] * (c[K_ENV] * (c[CREEP_SPEED] - v)) + f_rl + fg
+            f_cmd = np_max(f_cmd, floor)
+        if d < math.inf:
+            v_allow = math.sqrt(2.0 * c[B_ENV] * np_max(d, 0.0))
+            acc = c[K_ENV] * (v_allow - v) - (c[B_ENV] if d > 0.0 else 0.0)
+            acc = np_max(acc, -c[EMERG])
+            cap = c[M_EFF] * acc + f_rl + fg
+            if not v > 0.0 and cap < 0.0:  # at rest the brakes hold the car
+                cap = 0.0
+            if cap < f_cmd:
+                f_cmd = cap
+    v_new = rk4_speed(c, v, f_cmd - fg)
+    s_new = s + (0.5 * dt) * (v + v_new)
+    ran_stop = False
+    ran_red = False
+    if s_new > road.stop_pos[si]:
+        si += 1
+        dwell = 0.0
+        ran_stop = True
+    if s_new > road.light_pos[li]:
+        ran_red = light_phase(road, li, t_sig + dt)[0] == 2
+        li += 1
+        dec = 0
+    n_lim = road.limits.shape[0]
+    idx = int(s)
+    idx = 0 if idx < 0 else (idx if idx < n_lim else n_lim - 1)
+    excess = 0.5 * (v + v_new) - road.limits[idx] - c[TOL]
+    speeding = excess * dt if excess > 0.0 else 0.0
+    arrived = s_new >= c[LENGTH] or (s_new >= c[FINISH] and v_new < c[STOPPED])
+    return s_new, v_new, f_cmd, si, li, dwell, dec, ran_stop, ran_red, speeding, arrived
+
+
+# ------------------------------------------------------------------------------ the energy
+@njit(cache=True)
+def _battery_ok(c: np.ndarray, p: float, u2: float, low: bool, high: bool) -> bool:
+    """Whether the battery can deliver ``p`` [W] (power limits, OCV-R discriminant, SoC
+    window)."""
+    ok = p <= c[BATT_DIS] and p >= -c[BATT_CHG] and u2 - (4.0 * c[R_BATT]) * p >= 0.0
+    if low:
+        ok = ok and p <= 0.0
+    if high:
+        ok = ok and p >= 0.0
+    return ok
+
+
+@njit(cache=True)
+def sample_energy(c: np.ndarray, f: float, v: float, u_oc: float, low: bool, high: bool):
+    """ECMS at one sample: ``(fuel rate [g/s], battery power [W], engine on, battery
+    current [A])`` for the force ``f`` [N] at the mean speed ``v`` [m/s].
+
+    :param u_oc: open-circuit voltage [V]
+    :param low: the SoC is at or below its window
+    :param high: the SoC is at or above its window
+    """
+    q, eta_m, eta_evt = c[Q_LHV], c[ETA_M], c[ETA_EVT]
+    kk = c[S_EQ] / q
+    u2 = u_oc * u_oc
+    p_wheel = f * v
+    p_trac = np_max(p_wheel, 0.0)
+    p_regen = np_min(p_wheel, 0.0) * c[REGEN_FRACTION]
+    speed = abs(v)
+    fade = np_min(speed * c[INV_REGEN_FADE], 1.0)
+    limit = np_min(speed * c[REGEN_MAX_FORCE] * fade, c[REGEN_MAX_POWER])
+    p_regen = np_max(p_regen, -limit)
+    # a sample either drives or brakes, so the motor's electric power is
+    # p_trac / eta_m + p_regen eta_m (one of the two terms is zero)
+    regen_elec = p_regen * eta_m
+    pb_off = ((p_trac / eta_m) + regen_elec) + c[AUX]
+    p_eng = np_min(np_max(p_trac / eta_evt + c[CHARGE_P], c[ENG_MIN]), c[ENG_MAX])
+    p_ice_wheel = np_min(p_eng * eta_evt, p_trac)
+    p_drive_on = p_trac - p_ice_wheel
+    p_gen = (p_eng - p_ice_wheel / eta_evt) * c[GEN_EFF]
+    pb_on = (((p_drive_on / eta_m) + regen_elec) - p_gen) + c[AUX]
+    x = p_eng / c[BEST_P]
+    fuel_on = (p_eng / c[WILLANS] + c[IDLE_FUEL] + (x * c[FRICTION]) * x) / q
+    ok_off = p_trac <= c[MOTOR_MAX] and _battery_ok(c, pb_off, u2, low, high)
+    ok_on = (p_drive_on <= c[MOTOR_MAX] and p_gen <= c[GEN_MAX]
+             and _battery_ok(c, pb_on, u2, low, high))
+    # the engine runs where only it is feasible, where it is cheaper, or where neither is
+    on = ((pb_on * kk + fuel_on) < pb_off * kk and ok_on) or not ok_off
+    p_batt = pb_on if on else pb_off
+    disc = math.sqrt(np_max(u2 - p_batt * (4.0 * c[R_BATT]), 0.0)) + u_oc
+    return (fuel_on * 1.0 if on else fuel_on * 0.0), p_batt, on, (p_batt * 2.0) / disc
+
+
+@njit(cache=True)
+def car_energy(road: Road, tf: np.ndarray, tv: np.ndarray, tdt: np.ndarray, soc: float,
+               work: np.ndarray, sums: np.ndarray) -> None:
+    """A car's period energy into ``sums`` (:data:`SUM_FIELDS` fuel..ice) from its samples.
+
+    :param tf: applied force of each sample [N], (K,)
+    :param tv: mean speed of each sample [m/s], (K,)
+    :param tdt: duration of each sample [s] (0 after the car arrived), (K,)
+    :param soc: SoC at the period's start [-]
+    :param work: scratch, (4, K)
+    """
+    c = road.c
+    u_oc = interp(soc, road.ocv_soc, road.ocv_v)
+    low = soc <= c[SOC_MIN]
+    high = soc >= c[SOC_MAX]
+    for j in range(tf.shape[0]):
+        fuel, p_batt, on, current = sample_energy(c, tf[j], tv[j], u_oc, low, high)
+        dt = tdt[j]
+        work[0, j] = fuel * dt
+        work[1, j] = (1.0 if on else 0.0) * dt
+        work[2, j] = p_batt * dt
+        work[3, j] = current * dt
+    k = tf.shape[0]
+    fuel_g = row_sum(work[0, :k])
+    batt_j = row_sum(work[2, :k])
+    sums[SUM_FUEL] = fuel_g
+    sums[SUM_BATT] = batt_j
+    sums[SUM_EQF] = fuel_g + (c[S_EQ] / c[Q_LHV]) * batt_j
+    sums[SUM_DSOC] = -row_sum(work[3, :k]) / c[CAPACITY]
+    sums[SUM_ICE] = row_sum(work[1, :k])
+
+
+@njit(cache=True)
+def energy_of_samples(tables: tuple, f: np.ndarray, v: np.ndarray, dt: np.ndarray,
+                      soc: np.ndarray, out: np.ndarray) -> None:
+    """:func:`car_energy` of every row of ``(N, K)`` samples into ``out`` (N, 5).
+
+    :param tables: ``tuple(road)`` of a :class:`Road`
+    """
+    road = Road(*tables)
+    work = np.empty((4, f.shape[1]))
+    sums = np.empty(len(SUM_FIELDS))
+    for i in range(f.shape[0]):
+        car_energy(road, f[i], v[i], dt[i], soc[i], work, sums)
+        out[i, :] = sums[:5]
+
+
+# ------------------------------------------------------------------------- a whole period
+@njit(cache=True)
+def _power(x: float, n: int) -> float:
+    """``x ** n`` as repeated products ``x, x x, (x x) x, ...`` (1 for ``n = 0``)."""
+    if n == 0:
+        return 1.0
+    p = x
+    for _ in range(1, n):
+        p = p * x
+    return p
+
+
+@njit(cache=True)
+def lift_scaled(road: Road, v: float, f: float, psi: np.ndarray) -> None:
+    """The scaled observables ``v^a F^b`` of a measured state into ``psi`` (n_obs,)."""
+    vs = v * road.c[INV_SV]
+    fs = f * road.c[INV_SF]
+    for j in range(road.expo.shape[0]):
+        a, b = road.expo[j, 0], road.expo[j, 1]
+        if a:
+            psi[j] = _power(vs, a) * _power(fs, b) if b else _power(vs, a)
+        else:
+            psi[j] = _power(fs, b) if b else 1.0
+
+
+@njit(cache=True)
+def _car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
+                DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, work):
+    """Car ``i``'s period (commands from its lifted state, K samples, energy); returns
+    whether it passed a light."""
+    k = DTS.shape[1]
+    n_obs = road.expo.shape[0]
+    psi = work[4, :n_obs]
+    plan = work[5, :k]
+    tf = work[6, :k]
+    tv = work[7, :k]
+    gap = work[8, :k]
+    s, v, f, t = S[i], V[i], F[i], T[i]
+    VS[i, 0] = v
+    FS[i, 0] = f
+    if not mask[i] or arrived[i]:
+        for j in range(k):
+            VS[i, j + 1] = v
+            FS[i, j + 1] = f
+            DTS[i, j] = 0.0
+        SUMS[i, :] = 0.0
+        return False
+    lift_scaled(road, v, f, psi)
+    us = u[i] * road.c[INV_SV]
+    for j in range(k):  # rows @ psi_0, summed over the observables in order
+        acc = rows[i, j, 0] * psi[0]
+        for m in range(1, n_obs):
+            acc = acc + rows[i, j, m] * psi[m]
+        plan[j] = (acc + us * gains[i, j]) * road.c[SF]
+    si, li, li0 = SI[i], LI[i], LI[i]
+    dwell, dec = DW[i], DEC[i]
+    red = 0.0
+    stops = 0.0
+    speeding = 0.0
+    active = True
+    dt = road.c[DT]
+    for j in range(k):
+        if not active:
+            VS[i, j + 1] = v
+            FS[i, j + 1] = f
+            tf[j] = 0.0
+            tv[j] = 0.0
+            DTS[i, j] = 0.0
+            continue
+        s_new, v_new, f, si, li, dwell, dec, ran_stop, ran_red, exc, done = car_sample(
+            road, plan[j], s, v, t, clock[i], si, li, dwell, dec, guarded[i], dwell_req[i])
+        stops += 1.0 if ran_stop else 0.0
+        red += 1.0 if ran_red else 0.0
+        speeding += exc
+        tf[j] = f
+        tv[j] = 0.5 * (v + v_new)
+        DTS[i, j] = dt
+        s, v, t = s_new, v_new, t + dt
+        VS[i, j + 1] = v
+        FS[i, j + 1] = f
+        if done:
+            arrived[i] = True
+            active = False
+    _settle_car(road, i, tf, tv, soc[i], v_adv[i], red, stops, speeding, VS, DTS, SUMS, gap,
+                work)
+    S[i], V[i], F[i], T[i] = s, v, f, t
+    SI[i], LI[i], DW[i], DEC[i] = si, li, dwell, dec
+    return li != li0
+
+
+@njit(cache=True)
+def _settle_car(road, i, tf, tv, soc, v_adv, red, stops, speeding, VS, DTS, SUMS, gap,
+                work) -> None:
+    """Car ``i``'s sums of the period (:data:`SUM_FIELDS`)."""
+    k = DTS.shape[1]
+    car_energy(road, tf, tv, DTS[i], soc, work, SUMS[i])
+    for j in range(k):  # compliance: |v - v_adv| over the samples
+        gap[j] = abs(VS[i, j + 1] - v_adv) * DTS[i, j]
+    SUMS[i, SUM_DT] = row_sum(DTS[i])
+    SUMS[i, SUM_GAP] = row_sum(gap)
+    SUMS[i, SUM_RED] = red
+    SUMS[i, SUM_STOP] = stops
+    SUMS[i, SUM_SPEEDING] = speeding
+
+
+@njit(cache=True)
+def _work(k: int, n_obs: int) -> np.ndarray:
+    return np.zeros((9, max(k, n_obs)))
+
+
+@njit(cache=True)
+def _closed_form_serial(tables, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived,
+                        SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS) -> int:
+    road = Road(*tables)
+    work = _work(DTS.shape[1], road.expo.shape[0])
+    crossed = 0
+    for i in range(mask.shape[0]):
+        crossed += _car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc,
+                               arrived, SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS,
+                               work)
+    return crossed
+
+
+@njit(cache=True, parallel=True)
+def _closed_form_parallel(tables, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived,
+                          SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS) -> int:
+    road = Road(*tables)
+    n = mask.shape[0]
+    chunk = 16
+    n_chunks = (n + chunk - 1) // chunk
+    crossed = 0
+    for b in prange(n_chunks):  # chunks of cars as threads come free
+        work = _work(DTS.shape[1], road.expo.shape[0])
+        part = 0
+        for i in range(b * chunk, min(n, (b + 1) * chunk)):
+            part += _car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc,
+                                arrived, SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS,
+                                SUMS, work)
+        crossed += part
+    return crossed
+
+
+def closed_form_period(road: Road, mask, u, v_adv, rows, gains, s, v, f, t, clock, soc,
+                       arrived, stop_idx, light_idx, dwell, dwell_req, decision, guarded, vs,
+                       fs, dts, sums) -> int:
+    """One decision period of N closed-form seats, state updated in place.
+
+    A car's force commands over the period are ``(rows_i @ psi(v, F) + gains_i u / s_v) s_F``
+    (the lifted measured state at the period's start, :class:`koopenv.envs.seats.
+    KoopmanSeat`); then every sample goes through :func:`car_sample` and the period's
+    energy through :func:`car_energy`.
+
+    :param mask: (N,) bool, cars to step
+    :param u: advice each car's model takes [m/s], (N,)
+    :param v_adv: advisory displayed [m/s], (N,) (compliance)
+    :param rows: (N, K, n_obs) force rows of each car's model
+    :param gains: (N, K) input gains
+    :param s: positions [m], (N,), updated; likewise ``v`` [m/s], ``f`` [N], ``t`` [s]
+    :param clock: signal-clock start of each episode [s]
+    :param soc: SoC at the period's start
+    :param arrived: (N,) bool, updated
+    :param stop_idx: next stop sign (N,) int64, updated; ``light_idx`` likewise
+    :param dwell: time at rest at the line [s], updated
+    :param dwell_req: dwell that serves a stop sign [s]
+    :param decision: light decision (N,) int8, updated
+    :param guarded: (N,) bool, whether the stop guard clips the commands
+    :param vs: out, speeds at the K + 1 sample instants (N, K + 1); ``fs`` forces likewise
+    :param dts: out, sample durations (N, K)
+    :param sums: out, (N, len(SUM_FIELDS))
+    :return: number of cars that passed a light
+    """
+    run = _closed_form_parallel if mask.shape[0] >= PARALLEL_MIN_CARS else _closed_form_serial
+    return int(run(tuple(road), mask, u, v_adv, rows, gains, s, v, f, t, clock, soc, arrived,
+                   stop_idx, light_idx, dwell, dwell_req, decision, guarded, vs, fs, dts, sums))
+
+
+@njit(cache=True)
+def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DEC, guarded,
+                     dwell_req, arrived, VS, FS, DTS, TF, TV, counts) -> int:
+    """Sample ``j`` of a period of sample-by-sample seats, given every car's command.
+
+    Cars not ``active`` keep their state (their sample lasts 0 s); a car that arrives is
+    marked in ``arrived`` and dropped from ``active``.
+
+    :param tables: ``tuple(road)`` of a :class:`Road`
+    :param f_cmd: (N,) force commands [N]
+    :param active: (N,) bool, updated
+    :param TF: out, applied forces (N, K); ``TV`` mean speeds (N, K)
+    :param counts: (N, 3) running :data:`COUNT_FIELDS` of the period
+    :return: number of cars that passed a light
+    """
+    road = Road(*tables)
+    dt = road.c[DT]
+    crossed = 0
+    for i in range(active.shape[0]):
+        s, v = S[i], V[i]
+        if not active[i]:
+            VS[i, j + 1] = v
+            FS[i, j + 1] = F[i]
+            TF[i, j] = 0.0
+            TV[i, j] = 0.0
+            DTS[i, j] = 0.0
+            continue
+        li0 = LI[i]
+        s_new, v_new, f, si, li, dwell, dec, ran_stop, ran_red, exc, done = car_sample(
+            road, f_cmd[i], s, v, T[i], clock[i], SI[i], li0, DW[i], DEC[i], guarded[i],
+            dwell_req[i])
+        counts[i, 0] += 1.0 if ran_red else 0.0
+        counts[i, 1] += 1.0 if ran_stop else 0.0
+        counts[i, 2] += exc
+        TF[i, j] = f
+        TV[i, j] = 0.5 * (v + v_new)
+        DTS[i, j] = dt
+        S[i], V[i], F[i], T[i] = s_new, v_new, f, T[i] + dt
+        SI[i], LI[i], DW[i], DEC[i] = si, li, dwell, dec
+        VS[i, j + 1] = v_new
+        FS[i, j + 1] = f
+        crossed += li != li0
+        if done:
+            arrived[i] = True
+            active[i] = False
+    return crossed
+
+
+@njit(cache=True)
+def settle_period(tables, started, TF, TV, DTS, soc, v_adv, counts, VS, SUMS) -> None:
+    """The sums (:data:`SUM_FIELDS`) of a period of sample-by-sample seats.
+
+    :param tables: ``tuple(road)`` of a :class:`Road`
+    :param started: (N,) bool, cars that were active at the period's start (others: zeros)
+    """
+    road = Road(*tables)
+    k = DTS.shape[1]
+    work = _work(k, 1)
+    gap = np.empty(k)
+    for i in range(started.shape[0]):
+        if not started[i]:
+            SUMS[i, :] = 0.0
+            continue
+        _settle_car(road, i, TF[i], TV[i], soc[i], v_adv[i], counts[i, 0], counts[i, 1],
+                    counts[i, 2], VS, DTS, SUMS, gap, work)
