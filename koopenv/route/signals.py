@@ -11,11 +11,15 @@ time into the cycle ``tau = (t - offset) mod C`` (in ``[0, C)``)::
 so at an exact change instant the *new* phase holds. ``time_to_change`` is the time until the
 phase changes, always in ``(0, C]``. (Phase order and fixed timing as in the Highway Capacity
 Manual's pre-timed signal model; yellow 3-5 s per ITE practice.)
+
+:func:`fixed_time_phase` broadcasts over arrays; :func:`signal_phase_row` is the same clock for
+one signal at one time, compiled, for per-car kernels (it gives the same numbers, bit for bit).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 GREEN = 0
 """Phase code for green."""
@@ -43,3 +47,31 @@ def fixed_time_phase(t_s: np.ndarray, cycle_s: np.ndarray, green_s: np.ndarray,
     phase = np.where(tau < green_s, GREEN, np.where(tau < end_yellow, YELLOW, RED))
     change_at = np.where(phase == GREEN, green_s, np.where(phase == YELLOW, end_yellow, cycle_s))
     return phase.astype(np.int64), change_at - tau
+
+
+@njit(cache=True)
+def signal_phase_row(t_s: float, cycle_s: float, green_s: float, yellow_s: float,
+                     offset_s: float) -> tuple[int, float]:
+    """:func:`fixed_time_phase` for one signal at one time (compiled; same numbers).
+
+    ``tau`` is the floating remainder of Python and numba, which is numpy's (``np.mod``: C
+    ``fmod``, moved into the divisor's sign), so the phases agree with the array version to the
+    last bit.
+
+    :param t_s: time [s]
+    :param cycle_s: cycle length [s], > 0
+    :param green_s: green duration [s]
+    :param yellow_s: yellow duration [s]
+    :param offset_s: start of a green [s]
+    :return: ``(phase, time_to_change_s)``
+    """
+    # Python's float remainder is numpy's: C fmod, moved into the divisor's sign
+    tau = (t_s - offset_s) % cycle_s
+    if tau >= cycle_s:
+        tau = tau - cycle_s
+    end_yellow = green_s + yellow_s
+    if tau < green_s:
+        return GREEN, green_s - tau
+    if tau < end_yellow:
+        return YELLOW, end_yellow - tau
+    return RED, cycle_s - tau
