@@ -2,13 +2,15 @@ r"""Synthetic humans: a batch of people following a speed advisory in the PHEV, 
 
 These people stand in for the 18 participants of the paper's driving-simulator study. A person
 is not a linear filter; each step (``dt = 0.025 s``) every driver in the batch goes through the
-same stages, all vectorised over the batch (no Python loop over drivers):
+same stages, in one compiled per-row kernel (:func:`koopenv.drivers.person.person_row`, the one
+implementation of a person's sample; this module holds the parameters, the population and the
+batched :class:`HumanDriver` around it):
 
 **Perception with preview and delay.** The driver reads the advisory *ahead* of the car, at
 ``s + max(v, v_look) * T_p`` (preview time ``T_p``; ``v_look`` = :data:`PREVIEW_MIN_SPEED_MPS`
 so that a standing driver still looks a few metres up the road). What is read enters a ring
-buffer and is acted on ``tau_r`` seconds later (reaction delay, per driver, read from the
-buffer by fancy indexing). Without a profile (e.g. an agent that shows a single number) the
+buffer and is acted on ``tau_r`` seconds later (reaction delay, per driver, rounded to whole
+samples). Without a profile (e.g. an agent that shows a single number) the
 shown value itself is what is perceived.
 
 **Personal target.** ``v_follow = g v_seen(t - tau_r(t)) + b(t)``: gain ``g`` and offset
@@ -92,7 +94,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from koopenv.drivers.road import RoadAhead
-from koopenv.vehicle import PACIFICA_HYBRID, PHEVParams, tractive_force_n
+from koopenv.vehicle import PACIFICA_HYBRID, PHEVParams
 
 FloatArray = NDArray[np.float64]
 
@@ -112,21 +114,6 @@ STOP_ENVELOPE_GAIN_PER_S = 1.5
 fast enough to settle on the line within a car length."""
 
 
-def _envelope_feedforward(b: float | FloatArray, v: FloatArray, v_allow: FloatArray,
-                          v_line: float | FloatArray) -> FloatArray:
-    """The braking envelope's own deceleration as seen by a car at ``v`` [m/s^2].
-
-    Along ``v_allow(d) = sqrt(v_line^2 + 2 b d)`` the envelope's speed changes at
-    ``d v_allow / dt = -b v / v_allow``: ``-b`` for a car riding it, less for a slower one.
-    For a line passed at speed (a rolling stop, a turn) that exact form is used, so a car at
-    rest short of the line always moves on (with a constant ``-b`` a rolling stopper who came
-    to rest within ``b / (2 k^2)`` of the line stayed there for ever). A full stop keeps the
-    constant ``-b`` and its crisp stop: standing short of the line there is the stop itself,
-    served after the dwell.
-    """
-    exact = -b * np.minimum(v / np.maximum(v_allow, 1e-9), 1.0)
-    return np.where(np.asarray(v_line) > 0.0, exact, -b)
-
 STOP_ZONE_M = 3.0
 """A car at rest within this distance of its stop line has stopped there [m] (its dwell
 runs). Assumption: about half a car length."""
@@ -140,7 +127,9 @@ attention switches within a glance, re-engaging with a task takes a few seconds.
 
 NOISE_BLOCK = 1024
 """Samples of perception noise a row draws from its Generator at once [-] (one call per
-25.6 s of driving instead of one per sample)."""
+25.6 s of driving instead of one per sample). A row holds two blocks, the current and the
+next, so that compiled code can run up to this many samples without drawing
+(:meth:`HumanDriver.prefetch_noise`)."""
 
 MAX_DELAY_S = 3.0
 """Longest reaction delay the ring buffer holds [s] (fatigue included)."""
@@ -152,6 +141,10 @@ TYRE_ROAD_FRICTION = 0.9
 DRIVE_AXLE_WEIGHT_SHARE = 0.61
 """Share of the vehicle weight on the driven (front) axle [-] (FASTSim's Pacifica file,
 shared/reference/pacifica_hybrid.md)."""
+
+POWER_LIMIT_MIN_SPEED_MPS = 1e-3
+"""Speed at which the power bound on traction is evaluated when slower [m/s]: keeps
+``P_max / v`` finite at rest (adhesion bounds it there anyway)."""
 
 NO_DECISION, STOP_DECISION, GO_DECISION = 0, 1, 2
 """Traffic-light decision codes of a driver for the light ahead."""
@@ -328,7 +321,7 @@ def vehicle_force_limits_n(v_mps: ArrayLike,
     weight = vehicle.mass_kg * vehicle.gravity_mps2
     p_max = vehicle.evt_efficiency * vehicle.engine_max_power_w + vehicle.motor_max_power_w
     f_adhesion = TYRE_ROAD_FRICTION * DRIVE_AXLE_WEIGHT_SHARE * weight
-    f_max = np.minimum(f_adhesion, p_max / np.maximum(v, 1e-3))
+    f_max = np.minimum(f_adhesion, p_max / np.maximum(v, POWER_LIMIT_MIN_SPEED_MPS))
     f_min = np.full_like(f_max, -TYRE_ROAD_FRICTION * weight)
     return f_min, f_max
 
@@ -342,17 +335,14 @@ class SpeedProfile(Protocol):
         ...
 
 
-_ARRAY_FIELDS = tuple(f for f in HumanParams.field_names()
-                      if f not in ("style", "inattention_start_s", "inattention_duration_s"))
-
-
 class HumanDriver:
     """A batch of N synthetic people; ``step`` advances all of them by one 40 Hz sample.
 
     Every row is a drive of its own: its own clock (time since its reset), memories and noise
     stream, so :meth:`reset_rows` starts some rows while the others drive on (a vector env's
     autoreset), and row ``i`` of a batch is bit for bit the same person driven alone with the
-    same Generator.
+    same Generator. Each row is advanced by :func:`koopenv.drivers.person.person_row`;
+    compiled code can call it itself with :meth:`kernel_args`.
 
     :param params: one :class:`HumanParams` per driver
     :param advisory: the advisory along distance (``speed_at(s)``); with it each person reads
@@ -369,6 +359,9 @@ class HumanDriver:
     def __init__(self, params: Sequence[HumanParams], *, advisory: SpeedProfile | None = None,
                  vehicle: PHEVParams = PACIFICA_HYBRID, dt_s: float = DT_S,
                  seed: int | None = 0) -> None:
+        # the kernel module imports this one's constants: imported here, not at the top
+        from koopenv.drivers import person
+
         self.params = tuple(params)
         if not self.params:
             raise ValueError("HumanDriver: needs at least one HumanParams")
@@ -378,14 +371,11 @@ class HumanDriver:
         self.vehicle = vehicle
         self.dt_s = float(dt_s)
         self.seed = seed
-        self._p = {name: np.array([getattr(p, name) for p in self.params], dtype=float)
-                   for name in _ARRAY_FIELDS}
+        self._person = person
+        self._table = person.param_table(self.params, vehicle, self.dt_s)
         self._episodes = _episode_table(self.params)
         self._buffer_len = int(math.ceil(MAX_DELAY_S / self.dt_s)) + 2
         self._cols = np.arange(self.n)
-        p = self._p
-        self._noise_decay = np.exp(-self.dt_s / p["noise_tau_s"])
-        self._noise_kick = p["noise_std_mps"] * np.sqrt(1.0 - self._noise_decay ** 2)
         self._started = False
 
     @property
@@ -441,11 +431,13 @@ class HumanDriver:
         if len(rngs) != m:
             raise ValueError(f"HumanDriver.reset_rows: {len(rngs)} Generators for {m} rows")
         if not self._started:
+            # allocated once: kernel_args() hands these very arrays to compiled code
             n = self.n
             self._f = np.zeros(n)
             self._buffer = np.zeros((self._buffer_len, n))
             self._noise = np.zeros(n)
-            self._noise_block = np.zeros((NOISE_BLOCK, n))
+            self._noise_ring = np.zeros((2 * NOISE_BLOCK, n))
+            self._noise_drawn = np.zeros(n, dtype=np.int64)
             self._w = np.ones(n)
             self._cleared_stop = np.full(n, np.nan)
             self._dwell = np.zeros(n)
@@ -454,19 +446,70 @@ class HumanDriver:
             self._k = np.zeros(n, dtype=np.int64)
             self._rngs: list[np.random.Generator | None] = [None] * n
             self._started = True
-        self._act = None
         self._f[rows] = np.broadcast_to(np.asarray(f0_n, dtype=float), (m,))
         self._buffer[:, rows] = 0.0
+        noise_std = self._table[:, self._person.P_NOISE_STD]
         for i, rng in zip(rows.tolist(), rngs, strict=True):
             own = np.random.default_rng(int(rng.integers(2 ** 63)))
             self._rngs[i] = own
-            self._noise[i] = self._p["noise_std_mps"][i] * own.standard_normal()
+            self._noise[i] = noise_std[i] * own.standard_normal()
+        self._noise_drawn[rows] = 0
         self._w[rows] = 1.0
         self._cleared_stop[rows] = np.nan
         self._dwell[rows] = 0.0
         self._light_seen[rows] = -2
         self._decision[rows] = 0
         self._k[rows] = 0
+
+    def prefetch_noise(self, rows: ArrayLike, samples_ahead: int) -> None:
+        """Draw the noise blocks the rows ``rows`` need for their next ``samples_ahead``
+        samples (from Python, before compiled code runs them without a Generator).
+
+        A row draws its blocks of :data:`NOISE_BLOCK` standard normals from its own Generator
+        in order, whenever they are drawn, so drawing ahead changes no number. ``step`` calls
+        this itself for one sample.
+
+        :param rows: row indices, (M,)
+        :param samples_ahead: samples to cover, 1 to :data:`NOISE_BLOCK` (a row holds the
+            current block and the next one)
+        :raises ValueError: if ``samples_ahead`` is outside that range
+        :raises RuntimeError: before :meth:`reset`
+        """
+        if not self._started:
+            raise RuntimeError("HumanDriver.prefetch_noise: call reset() first")
+        if not 1 <= samples_ahead <= NOISE_BLOCK:
+            raise ValueError(f"HumanDriver.prefetch_noise: samples_ahead must be in [1, "
+                             f"{NOISE_BLOCK}], got {samples_ahead!r}")
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        needed = (self._k[rows] + (samples_ahead - 1)) // NOISE_BLOCK + 1  # blocks, counted
+        short = self._noise_drawn[rows] < needed
+        if not short.any():
+            return
+        for i, n_blocks in zip(rows[short].tolist(), needed[short].tolist(), strict=True):
+            while self._noise_drawn[i] < n_blocks:
+                # block j overwrites block j - 2, which the row has passed
+                first = int(self._noise_drawn[i] % 2) * NOISE_BLOCK
+                self._noise_ring[first:first + NOISE_BLOCK, i] = \
+                    self._rngs[i].standard_normal(NOISE_BLOCK)
+                self._noise_drawn[i] += 1
+
+    def kernel_args(self) -> tuple[np.ndarray, ...]:
+        """The driver's arrays for :func:`koopenv.drivers.person.person_row`, in its order.
+
+        ``(params, f, buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell,
+        light_seen, decision, k, ep_start, ep_end)``; call ``person_row(i, v_seen, road,
+        *kernel_args())``. Layout and units: :mod:`koopenv.drivers.person`. These are the
+        driver's own state arrays (allocated at the first reset, never replaced), updated in
+        place by the kernel; draw the noise first (:meth:`prefetch_noise`).
+
+        :raises RuntimeError: before :meth:`reset`
+        """
+        if not self._started:
+            raise RuntimeError("HumanDriver.kernel_args: call reset() first")
+        start, end = self._episodes
+        return (self._table, self._f, self._buffer, self._noise, self._noise_ring,
+                self._noise_drawn, self._w, self._cleared_stop, self._dwell, self._light_seen,
+                self._decision, self._k, start, end)
 
     # ----------------------------------------------------------------------------- step
     def step(self, v_adv_mps: ArrayLike, road: RoadAhead, *,
@@ -478,188 +521,53 @@ class HumanDriver:
         :param active: (N,) rows that drive this sample; the others' state stays as it is
             (their output is their last force). Default: all
         :return: tractive-force command ``F_tr`` [N], (N,)
+        :raises ValueError: if ``road`` or ``active`` is not one value per row
         """
         if not self._started:
             raise RuntimeError("HumanDriver.step: call reset() first")
-        self._act = None if active is None or bool(np.all(active)) else np.asarray(active)
-        p = self._p
-        t = self._k * self.dt_s
-        v = road.v_mps
-        v_seen = self._perceive(v_adv_mps, road)
-        v_delayed = self._delayed(v_seen, t)
-        w = self._attention(t)
-        v_target = self._target(v_delayed, road, w, t)
-        gain = p["tracking_gain_per_s"] * (w + (1.0 - w) * p["inattention_gain_factor"])
-        a_cmd = np.minimum(np.maximum(gain * (v_target - v), -p["max_decel_mps2"]),
-                           p["max_accel_mps2"])
-        a_cmd = np.minimum(a_cmd, self._own_cap_accel(road, w))
-        a_cmd = np.minimum(a_cmd, self._stop_sign_accel(road))
-        a_cmd = np.minimum(a_cmd, self._light_accel(road))
-        a_cmd = np.maximum(a_cmd, -p["emergency_decel_mps2"])
-        # a car at rest is held by its brakes: no backward force is commanded there
-        a_cmd = np.where(v > 0.0, a_cmd, np.maximum(a_cmd, 0.0))
-        f_des = tractive_force_n(v, a_cmd, road.grade, self.vehicle)
-        self._f = self._keep(self._pedal(f_des, v, w), self._f)
-        self._k += 1 if self._act is None else self._act
+        n = self.n
+        if active is None:
+            rows = self._cols
+        else:
+            act = np.asarray(active, dtype=bool)
+            if act.shape != (n,):
+                raise ValueError(f"HumanDriver.step: active must have shape ({n},), got "
+                                 f"{act.shape}")
+            rows = self._cols if act.all() else np.flatnonzero(act)
+        road_cols = _road_columns(road, n)
+        v_seen = self._perceive(v_adv_mps, road_cols)
+        self.prefetch_noise(rows, 1)
+        self._person.step_rows(rows, v_seen, road_cols, *self.kernel_args())
         return self._f.copy()
 
-    def _keep(self, new: np.ndarray, old: np.ndarray) -> np.ndarray:
-        """``new`` on the rows that drive this sample, ``old`` on the others."""
-        return new if self._act is None else np.where(self._act, new, old)
-
-    def _perceive(self, v_adv_mps: ArrayLike, road: RoadAhead) -> FloatArray:
+    def _perceive(self, v_adv_mps: ArrayLike, road_cols: tuple[np.ndarray, ...]) -> FloatArray:
+        """What each row perceives of the advisory now, (N,) float64."""
         if self.advisory is None:
-            return np.broadcast_to(np.asarray(v_adv_mps, dtype=float), (self.n,))
-        look = road.s_m + np.maximum(road.v_mps, PREVIEW_MIN_SPEED_MPS) * self._p["preview_s"]
-        return np.asarray(self.advisory.speed_at(look), dtype=float)
+            seen = np.asarray(v_adv_mps, dtype=float)
+        else:
+            look = self._person.preview_points(road_cols[1], road_cols[2], self._table)
+            seen = np.asarray(self.advisory.speed_at(look), dtype=float)
+        return np.ascontiguousarray(np.broadcast_to(seen, (self.n,)))
 
-    def _delayed(self, v_seen: FloatArray, t: FloatArray) -> FloatArray:
-        """Push the perceived advisory into the ring buffer, read it back ``tau_r(t)`` late."""
-        L = self._buffer_len
-        k = self._k
-        first = k == 0  # nothing seen before the drive: the first reading fills the past
-        if self._act is not None:
-            first &= self._act
-        if first.any():
-            self._buffer[:, first] = v_seen[first]
-        slot = k % L
-        self._buffer[slot, self._cols] = self._keep(v_seen, self._buffer[slot, self._cols])
-        delay = np.minimum(self._p["reaction_delay_s"] + self._p["fatigue_delay_rate"] * t,
-                           MAX_DELAY_S)
-        lag = np.minimum(np.rint(delay / self.dt_s).astype(np.int64), np.minimum(k, L - 1))
-        return self._buffer[(k - lag) % L, self._cols]
 
-    def _attention(self, t: FloatArray) -> FloatArray:
-        start, end = self._episodes
-        tt = t[:, None]
-        attending = ~np.any((tt >= start) & (tt < end), axis=1)
-        w = self._w + (1.0 - math.exp(-self.dt_s / ATTENTION_SHIFT_S)) * (attending - self._w)
-        self._w = self._keep(w, self._w)
-        return w
+_ROAD_INT_FIELDS = ("light_index", "light_phase")
+_ROAD_FIELDS = tuple(f.name for f in dataclasses.fields(RoadAhead))
 
-    def _next_noise(self) -> FloatArray:
-        pos = self._k % NOISE_BLOCK
-        # each row draws its own block of NOISE_BLOCK samples when it needs one, so a row's
-        # numbers do not depend on the other rows
-        refill = pos == 0
-        if self._act is not None:
-            refill &= self._act
-        for i in np.flatnonzero(refill).tolist():
-            self._noise_block[:, i] = self._rngs[i].standard_normal(NOISE_BLOCK)
-        xi = self._noise_block[pos, self._cols]
-        noise = self._noise * self._noise_decay + self._noise_kick * xi
-        self._noise = self._keep(noise, self._noise)
-        return noise
 
-    def _target(self, v_delayed: FloatArray, road: RoadAhead, w: FloatArray,
-                t: FloatArray) -> FloatArray:
-        p = self._p
-        offset = p["speed_offset_mps"] + p["fatigue_offset_rate_mps_per_s"] * t
-        v_follow = p["speed_gain"] * v_delayed + offset
-        v_own = self._own_speed(road, p["preferred_speed_ratio"])
-        v_taken = self._comply(v_follow, road)
-        v_target = w * v_taken + (1.0 - w) * v_own + self._next_noise()
-        return np.maximum(v_target, MIN_TARGET_SPEED_MPS)
+def _road_columns(road: RoadAhead, n: int) -> tuple[np.ndarray, ...]:
+    """The fields of ``road`` as contiguous (n,) arrays in field order (ints as int64).
 
-    def _own_speed(self, road: RoadAhead, ratio: FloatArray) -> FloatArray:
-        """``ratio`` times the cap, lowered ahead of a lower cap (a turn) under the person's
-        stop deceleration: what they drive on their own."""
-        ahead = np.sqrt((ratio * road.next_cap_mps) ** 2
-                        + 2.0 * self._p["stop_decel_mps2"] * np.maximum(road.next_cap_dist_m,
-                                                                         0.0))
-        return np.minimum(ratio * road.cap_mps, ahead)
-
-    def _comply(self, v_follow: FloatArray, road: RoadAhead) -> FloatArray:
-        """The speed the person takes from the advice they would follow, ``v_follow``.
-
-        The advice is weighed against the person's wish ``v_w`` (:attr:`HumanParams.
-        wish_speed_ratio` of the cap ahead): a cut ``c = v_w - v_follow > 0`` is taken as
-        ``d_s tanh(c / d_s)``, a push above the wish as ``d_f tanh(-c / d_f)``; nothing above
-        the posted limit plus :attr:`HumanParams.limit_margin_mps` is taken from advice.
-        """
-        p = self._p
-        wish = self._own_speed(road, p["wish_speed_ratio"])
-        cut = wish - v_follow
-        d_s, d_f = p["slow_tolerance_mps"], p["fast_tolerance_mps"]
-        taken = np.where(cut >= 0.0, wish - d_s * np.tanh(cut / d_s),
-                         wish + d_f * np.tanh(-cut / d_f))
-        return np.minimum(taken, np.maximum(road.limit_mps + p["limit_margin_mps"], wish))
-
-    def _envelope_accel(self, d_eff: FloatArray, v_line: FloatArray | float,
-                        v: FloatArray) -> FloatArray:
-        """Acceleration that keeps a person under their braking envelope to a line.
-
-        The line is aimed at ``v * tau_brake`` early (people know their own foot is slow);
-        at or past the aimed line a full stopper stands on the brake, a rolling stopper holds
-        the line speed.
-        """
-        p = self._p
-        b = p["stop_decel_mps2"]
-        d_aim = d_eff - v * p["brake_tau_s"]
-        v_allow = np.sqrt(v_line * v_line + 2.0 * b * np.maximum(d_aim, 0.0))
-        approach = (STOP_ENVELOPE_GAIN_PER_S * (v_allow - v)
-                    + _envelope_feedforward(b, v, v_allow, v_line))
-        at_line = np.where(v_line > 0.0, STOP_ENVELOPE_GAIN_PER_S * (v_line - v),
-                           -p["emergency_decel_mps2"])
-        return np.where(d_aim > 0.0, approach, at_line)
-
-    def _own_cap_accel(self, road: RoadAhead, w: FloatArray) -> FloatArray:
-        """Braking of a mostly inattentive person for a lower cap ahead (a turn): they still
-        watch the road, and slow down under their stop envelope to their own share of it."""
-        p = self._p
-        v_line = p["preferred_speed_ratio"] * road.next_cap_mps
-        b = p["stop_decel_mps2"]
-        v_allow = np.sqrt(v_line * v_line + 2.0 * b * np.maximum(road.next_cap_dist_m, 0.0))
-        a = (STOP_ENVELOPE_GAIN_PER_S * (v_allow - road.v_mps)
-             + _envelope_feedforward(b, road.v_mps, v_allow, v_line))
-        lower_ahead = (road.next_cap_mps < road.cap_mps) & (w < 0.5)
-        return np.where(lower_ahead, a, np.inf)
-
-    def _stop_sign_accel(self, road: RoadAhead) -> FloatArray:
-        p = self._p
-        v = road.v_mps
-        active = np.isfinite(road.stop_pos_m) & (road.stop_pos_m != self._cleared_stop)
-        d_eff = road.stop_dist_m - p["stop_standoff_m"]
-        rolling = p["rolling_stop_mps"] > 0.0
-        at_line = active & ~rolling & (v <= STOPPED_MPS) & (d_eff < STOP_ZONE_M)
-        dwell = np.where(at_line, self._dwell + self.dt_s, 0.0)
-        served = (at_line & (dwell >= p["stop_dwell_s"])) | (active & rolling & (d_eff <= 0.0))
-        self._dwell = self._keep(dwell, self._dwell)
-        self._cleared_stop = self._keep(np.where(served, road.stop_pos_m, self._cleared_stop),
-                                        self._cleared_stop)
-        active &= ~served
-        a = self._envelope_accel(np.where(active, d_eff, np.inf), p["rolling_stop_mps"], v)
-        return np.where(active, a, np.inf)
-
-    def _light_accel(self, road: RoadAhead) -> FloatArray:
-        p = self._p
-        v = road.v_mps
-        new_light = road.light_index != self._light_seen
-        self._light_seen = self._keep(road.light_index, self._light_seen).copy()
-        decision = np.where(new_light, NO_DECISION, self._decision).astype(np.int8)
-        phase = road.light_phase
-        decision[(phase == 0) & (decision == STOP_DECISION)] = NO_DECISION
-        d_eff = road.light_dist_m - p["stop_standoff_m"]
-        needed = v * v / (2.0 * np.maximum(d_eff, 0.1))
-        yellow_now = (phase == 1) & (decision == NO_DECISION) & (road.light_index >= 0)
-        can_stop = needed <= p["yellow_stop_decel_mps2"]
-        decision[yellow_now & can_stop] = STOP_DECISION
-        decision[yellow_now & ~can_stop] = GO_DECISION
-        decision[(phase == 2) & (decision == NO_DECISION) & (road.light_index >= 0)] = \
-            STOP_DECISION
-        self._decision = self._keep(decision, self._decision)
-        stop = decision == STOP_DECISION
-        a = self._envelope_accel(np.where(stop, d_eff, np.inf), 0.0, v)
-        return np.where(stop, a, np.inf)
-
-    def _pedal(self, f_des: FloatArray, v: FloatArray, w: FloatArray) -> FloatArray:
-        p = self._p
-        f_min, f_max = vehicle_force_limits_n(v, self.vehicle)
-        f_des = np.minimum(np.maximum(f_des, f_min), f_max)
-        tau = np.where(f_des >= 0.0, p["throttle_tau_s"], p["brake_tau_s"])
-        tau = tau * (w + (1.0 - w) * p["inattention_pedal_factor"])
-        f = self._f + (1.0 - np.exp(-self.dt_s / tau)) * (f_des - self._f)
-        return np.minimum(np.maximum(f, f_min), f_max)
+    :raises ValueError: if a field does not hold one value per row
+    """
+    cols = []
+    for name in _ROAD_FIELDS:
+        x = np.ascontiguousarray(getattr(road, name),
+                                 dtype=np.int64 if name in _ROAD_INT_FIELDS else np.float64)
+        if x.shape != (n,):
+            raise ValueError(f"HumanDriver.step: road.{name} must have shape ({n},), got "
+                             f"{x.shape}")
+        cols.append(x)
+    return tuple(cols)
 
 
 def _episode_table(params: Sequence[HumanParams]) -> tuple[FloatArray, FloatArray]:
