@@ -119,7 +119,8 @@ def _check_id(driver_id: int) -> None:
 
 FIT_MODULES = ("koopenv.data.fitting", "koopenv.data.study", "koopenv.data.protocol",
                "koopenv.data.recording", "koopenv.envs.fleet", "koopenv.envs.seats",
-               "koopenv.envs.physics", "koopenv.drivers.human",
+               "koopenv.envs.physics", "koopenv.drivers.human", "koopenv.drivers.person",
+               "koopenv.drivers.npscalar", "koopenv.route.signals",
                "koopenv.drivers.road", "koopenv.drivers.koopman", "koopenv.drivers.lifting",
                "koopenv.drivers.advice_map",
                "koopenv.vehicle.longitudinal", "koopenv.vehicle.params", "koopenv.advisory.dp",
