@@ -88,6 +88,7 @@ import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any, Protocol
 
 import numpy as np
@@ -359,9 +360,6 @@ class HumanDriver:
     def __init__(self, params: Sequence[HumanParams], *, advisory: SpeedProfile | None = None,
                  vehicle: PHEVParams = PACIFICA_HYBRID, dt_s: float = DT_S,
                  seed: int | None = 0) -> None:
-        # the kernel module imports this one's constants: imported here, not at the top
-        from koopenv.drivers import person
-
         self.params = tuple(params)
         if not self.params:
             raise ValueError("HumanDriver: needs at least one HumanParams")
@@ -371,8 +369,7 @@ class HumanDriver:
         self.vehicle = vehicle
         self.dt_s = float(dt_s)
         self.seed = seed
-        self._person = person
-        self._table = person.param_table(self.params, vehicle, self.dt_s)
+        self._table = _person().param_table(self.params, vehicle, self.dt_s)
         self._episodes = _episode_table(self.params)
         self._buffer_len = int(math.ceil(MAX_DELAY_S / self.dt_s)) + 2
         self._cols = np.arange(self.n)
@@ -448,7 +445,7 @@ class HumanDriver:
             self._started = True
         self._f[rows] = np.broadcast_to(np.asarray(f0_n, dtype=float), (m,))
         self._buffer[:, rows] = 0.0
-        noise_std = self._table[:, self._person.P_NOISE_STD]
+        noise_std = self._table[:, _person().P_NOISE_STD]
         for i, rng in zip(rows.tolist(), rngs, strict=True):
             own = np.random.default_rng(int(rng.integers(2 ** 63)))
             self._rngs[i] = own
@@ -537,7 +534,7 @@ class HumanDriver:
         road_cols = _road_columns(road, n)
         v_seen = self._perceive(v_adv_mps, road_cols)
         self.prefetch_noise(rows, 1)
-        self._person.step_rows(rows, v_seen, road_cols, *self.kernel_args())
+        _person().step_rows(rows, v_seen, road_cols, *self.kernel_args())
         return self._f.copy()
 
     def _perceive(self, v_adv_mps: ArrayLike, road_cols: tuple[np.ndarray, ...]) -> FloatArray:
@@ -545,9 +542,17 @@ class HumanDriver:
         if self.advisory is None:
             seen = np.asarray(v_adv_mps, dtype=float)
         else:
-            look = self._person.preview_points(road_cols[1], road_cols[2], self._table)
+            look = _person().preview_points(road_cols[1], road_cols[2], self._table)
             seen = np.asarray(self.advisory.speed_at(look), dtype=float)
         return np.ascontiguousarray(np.broadcast_to(seen, (self.n,)))
+
+
+def _person() -> ModuleType:
+    """The kernel module :mod:`koopenv.drivers.person` (it imports this module's constants, so
+    it is imported on first use, not at the top; not kept on the driver, which must pickle)."""
+    from koopenv.drivers import person
+
+    return person
 
 
 _ROAD_INT_FIELDS = ("light_index", "light_phase")

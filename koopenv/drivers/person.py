@@ -12,6 +12,11 @@ Python: the reference the compiled code is tested against. Its numbers are those
 vectorised numpy model it replaced, bit for bit: the few numpy operations whose scalar forms
 differ (``min``/``max`` with NaN, ``tanh``, ``exp``) go through :mod:`koopenv.drivers.npscalar`.
 
+numba caches the compiled code next to each module (``__pycache__/*.nbi, *.nbc``; elsewhere if
+``NUMBA_CACHE_DIR`` is set or the package folder is read-only) and checks only the source file
+of each cached function: the constants read from :mod:`koopenv.drivers.human` are frozen into
+the cache, so after changing one of them delete the cache (or touch this file).
+
 **Layout.** A driver's arrays (:meth:`HumanDriver.kernel_args
 <koopenv.drivers.human.HumanDriver.kernel_args>` returns them in this order, after the row
 index, the perceived advisory and the road)::
