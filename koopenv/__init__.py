@@ -12,6 +12,10 @@ Pipeline (one subpackage per stage, lower layers never import higher ones)::
 
 __version__ = "0.1.0"
 
+from koopenv.jit import configure_cache  # noqa: E402
+
+configure_cache()  # before any compiled function is defined (koopenv.jit)
+
 from koopenv.envs.registration import register_envs  # noqa: E402
 
 register_envs()  # Gymnasium 1.x reads no entry points: `import koopenv` registers the envs

@@ -36,6 +36,17 @@ _NPY_MAGIC = b"\x93NUMPY"
 T = TypeVar("T")
 
 
+CACHE_ENV_VAR = "KOOPENV_CACHE_DIR"
+"""Environment variable naming koopenv's cache folder (DP profiles, fitted models, compiled
+code)."""
+
+
+def cache_root() -> Path:
+    """``$KOOPENV_CACHE_DIR`` or ``~/.cache/koopenv``."""
+    env = os.environ.get(CACHE_ENV_VAR)
+    return Path(env) if env else Path.home() / ".cache" / "koopenv"
+
+
 class DamagedCacheWarning(UserWarning):
     """A cache file could not be read; it is recomputed and replaced."""
 

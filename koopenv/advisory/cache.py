@@ -31,12 +31,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from koopenv.advisory.profile import FORMAT_VERSION, EcoProfile
-from koopenv.fileio import load_or_miss
+from koopenv.fileio import cache_root, load_or_miss
 
 SOLVER_VERSION = 1
 """Bumped whenever the solver's numerics change, so stale disk entries are not reused."""
-CACHE_ENV_VAR = "KOOPENV_CACHE_DIR"
-"""Environment variable overriding the on-disk cache folder."""
 MEMORY_ENTRIES = 16
 """Profiles kept in memory (a default-route profile is ~0.5 MB)."""
 
@@ -50,8 +48,7 @@ _stats = {"memory_hits": 0, "disk_hits": 0, "misses": 0}
 
 def default_cache_dir() -> Path:
     """The on-disk cache folder: ``$KOOPENV_CACHE_DIR/dp``, by default ``~/.cache/koopenv/dp``."""
-    env = os.environ.get(CACHE_ENV_VAR)
-    return (Path(env) if env else Path.home() / ".cache" / "koopenv") / "dp"
+    return cache_root() / "dp"
 
 
 @functools.lru_cache(maxsize=8)

@@ -43,6 +43,10 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
+
+from koopenv.jit import INLINE, JIT
+from koopenv.npscalar import np_maximum, np_minimum
 
 CAP_LOOKAHEAD_S = 3.0
 """How far ahead a lower cap lowers the wish [s at the current speed, at least
@@ -85,13 +89,38 @@ def take_advice(v_ref: Any, cap: Any, params: Any) -> np.ndarray:
     :return: the advice taken [m/s]
     """
     p = np.asarray(params, dtype=float)
-    u = np.asarray(v_ref, dtype=float)
-    wish = p[..., 0] * np.asarray(cap, dtype=float)
-    cut = wish - u
-    kappa = p[..., 1]
-    below = wish - np.minimum(cut, kappa) - p[..., 2] * np.maximum(cut - kappa, 0.0)
-    above = wish + p[..., 3] * (u - wish)
-    return np.where(u < wish, below, above)
+    u, c, w, k, f, a = np.broadcast_arrays(np.asarray(v_ref, dtype=float),
+                                           np.asarray(cap, dtype=float), p[..., 0], p[..., 1],
+                                           p[..., 2], p[..., 3])
+    out = np.empty(u.shape)
+    _take_all(*(np.ascontiguousarray(x).reshape(-1) for x in (u, c, w, k, f, a)),
+              out.reshape(-1))
+    return out if out.ndim else out[()]
+
+
+@njit(**INLINE)
+def take_advice_row(v_ref: float, cap: float, wish_ratio: float, full_cut_mps: float,
+                    far_share: float, above_share: float) -> float:
+    """:func:`take_advice` of one advice [m/s] (the one implementation of the map; the
+    env's compiled period calls it too).
+
+    :param v_ref: displayed advice [m/s]
+    :param cap: perceived cap [m/s]
+    :param wish_ratio: and the rest: the parameters of :data:`PARAM_NAMES`
+    """
+    wish = wish_ratio * cap
+    cut = wish - v_ref
+    if v_ref < wish:
+        return wish - np_minimum(cut, full_cut_mps) - far_share * np_maximum(
+            cut - full_cut_mps, 0.0)
+    return wish + above_share * (v_ref - wish)
+
+
+@njit(**JIT)
+def _take_all(u, cap, wish_ratio, full_cut, far_share, above_share, out) -> None:
+    for i in range(u.shape[0]):
+        out[i] = take_advice_row(u[i], cap[i], wish_ratio[i], full_cut[i], far_share[i],
+                                 above_share[i])
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ sample by sample without returning to Python; :meth:`HumanDriver.step
 With ``NUMBA_DISABLE_JIT=1`` (or through ``person_row.py_func``) the same code runs as plain
 Python: the reference the compiled code is tested against. Its numbers are those of the
 vectorised numpy model it replaced, bit for bit: the few numpy operations whose scalar forms
-differ (``min``/``max`` with NaN, ``tanh``, ``exp``) go through :mod:`koopenv.drivers.npscalar`.
+differ (``min``/``max`` with NaN, ``tanh``, ``exp``) go through :mod:`koopenv.npscalar`.
 
 numba caches the compiled code next to each module (``__pycache__/*.nbi, *.nbc``; elsewhere if
 ``NUMBA_CACHE_DIR`` is set or the package folder is read-only) and checks only the source file
@@ -70,7 +70,8 @@ from koopenv.drivers.human import (
     TYRE_ROAD_FRICTION,
     HumanParams,
 )
-from koopenv.drivers.npscalar import np_exp, np_interp, np_maximum, np_minimum, np_tanh
+from koopenv.jit import INLINE, JIT
+from koopenv.npscalar import np_exp, np_interp, np_maximum, np_minimum, np_tanh
 from koopenv.route.signals import GREEN, RED, YELLOW
 from koopenv.vehicle import PHEVParams
 
@@ -213,7 +214,7 @@ def param_table(people: Sequence[HumanParams], vehicle: PHEVParams, dt_s: float)
 
 
 # ------------------------------------------------------------------------------ perception
-@njit(cache=True)
+@njit(**INLINE)
 def preview_point(s: float, v: float, preview_s: float) -> float:
     """Where a person reads the advisory: ``s + max(v, v_look) T_p`` [m].
 
@@ -224,7 +225,7 @@ def preview_point(s: float, v: float, preview_s: float) -> float:
     return s + np_maximum(v, PREVIEW_MIN_SPEED_MPS) * preview_s
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def preview_advisory(s_grid: FloatArray, v_grid: FloatArray, s: float, v: float,
                      preview_s: float) -> float:
     """The advisory a person perceives from a profile on a grid, read at their preview point.
@@ -241,7 +242,7 @@ def preview_advisory(s_grid: FloatArray, v_grid: FloatArray, s: float, v: float,
     return np_interp(preview_point(s, v, preview_s), s_grid, v_grid)
 
 
-@njit(cache=True)
+@njit(**JIT)
 def preview_points(s: FloatArray, v: FloatArray, params: FloatArray) -> FloatArray:
     """:func:`preview_point` of every row (what :class:`HumanDriver` passes to a profile).
 
@@ -256,7 +257,7 @@ def preview_points(s: FloatArray, v: FloatArray, params: FloatArray) -> FloatArr
 
 
 # ------------------------------------------------------------------------- model pieces
-@njit(cache=True)
+@njit(**INLINE)
 def _own_speed(ratio: float, cap: float, next_cap: float, next_cap_dist: float,
                stop_decel: float) -> float:
     """``ratio`` times the cap, lowered ahead of a lower cap (a turn) under the person's stop
@@ -266,7 +267,7 @@ def _own_speed(ratio: float, cap: float, next_cap: float, next_cap_dist: float,
     return np_minimum(ratio * cap, ahead)
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def _comply(v_follow: float, wish: float, limit: float, d_s: float, d_f: float,
             margin: float) -> float:
     """The speed the person takes from the advice they would follow, ``v_follow`` [m/s].
@@ -283,7 +284,7 @@ def _comply(v_follow: float, wish: float, limit: float, d_s: float, d_f: float,
     return np_minimum(taken, np_maximum(limit + margin, wish))
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def _envelope_feedforward(b: float, v: float, v_allow: float, v_line: float) -> float:
     """The braking envelope's own deceleration as seen by a car at ``v`` [m/s^2].
 
@@ -300,7 +301,7 @@ def _envelope_feedforward(b: float, v: float, v_allow: float, v_line: float) -> 
     return -b
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def _envelope_accel(p: FloatArray, d_eff: float, v_line: float, v: float) -> float:
     """Acceleration that keeps a person under their braking envelope to a line [m/s^2].
 
@@ -324,7 +325,7 @@ def _envelope_accel(p: FloatArray, d_eff: float, v_line: float, v: float) -> flo
     return -p[P_EMERGENCY_DECEL]
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def _tractive_force(p: FloatArray, v: float, a: float, grade: float) -> float:
     """:func:`koopenv.vehicle.tractive_force_n` for one car [N]: ``m_eff a + F_rl(v) +
     m g sin(theta)``, with the same operations in the same order."""
@@ -334,7 +335,7 @@ def _tractive_force(p: FloatArray, v: float, a: float, grade: float) -> float:
 
 
 # ------------------------------------------------------------------------------ one sample
-@njit(cache=True)
+@njit(**INLINE)
 def person_row(i: int, v_seen: float, road: tuple, params: FloatArray, f: FloatArray,
                buffer: FloatArray, noise: FloatArray, noise_ring: FloatArray,
                noise_drawn: NDArray[np.int64], w: FloatArray, cleared_stop: FloatArray,
@@ -469,7 +470,7 @@ def person_row(i: int, v_seen: float, road: tuple, params: FloatArray, f: FloatA
     return fi
 
 
-@njit(cache=True)
+@njit(**JIT)
 def step_rows(rows: NDArray[np.int64], v_seen: FloatArray, road_cols: tuple,
               params: FloatArray, f: FloatArray, buffer: FloatArray, noise: FloatArray,
               noise_ring: FloatArray, noise_drawn: NDArray[np.int64], w: FloatArray,

@@ -47,7 +47,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from koopenv.drivers.npscalar import (
+from koopenv.jit import INLINE, JIT
+from koopenv.npscalar import (
     np_interp,
     np_minimum,
     searchsorted_left,
@@ -132,7 +133,27 @@ class RoadTables(NamedTuple):
     """Grade at those points [rise/run]."""
 
 
-@njit(cache=True)
+@njit(**INLINE)
+def limit_and_cap(tables: RoadTables, s: float) -> tuple[float, float]:
+    """Posted limit and speed cap at ``s`` [m/s] (``Route.speed_limit_at`` and
+    ``Route.speed_cap_at``, the same numbers).
+
+    :param tables: the route's arrays (:attr:`RoadSensor.tables`)
+    :param s: position along the route [m]
+    """
+    # posted limit: at a boundary the new limit holds
+    i_limit = max(searchsorted_right(tables.limit_starts, s) - 1, 0)
+    limit = tables.limit_values[i_limit]
+    # the cap as Route.speed_cap_at computes it: the limit, then every turn whose closed
+    # zone holds s, in the route's order
+    cap = limit
+    for j in range(tables.turn_pos.size):
+        if abs(s - tables.turn_pos[j]) <= TURN_ZONE_HALF_M:
+            cap = np_minimum(cap, tables.turn_cap[j])
+    return limit, cap
+
+
+@njit(**INLINE)
 def sense_row(tables: RoadTables, t: float, s: float, v: float) -> tuple:
     """What one car perceives of the road: the :class:`RoadAhead` fields as scalars.
 
@@ -145,15 +166,7 @@ def sense_row(tables: RoadTables, t: float, s: float, v: float) -> tuple:
         light_time_to_change_s)``, floats except ``light_index`` and ``light_phase`` (ints);
         units and meaning as in :class:`RoadAhead`
     """
-    # posted limit: at a boundary the new limit holds
-    i_limit = max(searchsorted_right(tables.limit_starts, s) - 1, 0)
-    limit = tables.limit_values[i_limit]
-    # the cap as Route.speed_cap_at computes it: the limit, then every turn whose closed
-    # zone holds s, in the route's order
-    cap = limit
-    for j in range(tables.turn_pos.size):
-        if abs(s - tables.turn_pos[j]) <= TURN_ZONE_HALF_M:
-            cap = np_minimum(cap, tables.turn_cap[j])
+    limit, cap = limit_and_cap(tables, s)
     # the next change of the piecewise-constant cap
     n_caps = tables.cap_values.size
     i_cap = min(max(searchsorted_right(tables.cap_breaks, s) - 1, 0), n_caps - 1)
@@ -180,7 +193,7 @@ def sense_row(tables: RoadTables, t: float, s: float, v: float) -> tuple:
             light_index, light_dist, light_phase, ttc)
 
 
-@njit(cache=True)
+@njit(**JIT)
 def _sense_rows(tables: RoadTables, t: FloatArray, s: FloatArray, v: FloatArray) -> tuple:
     """:func:`sense_row` for every car; the eleven fields after ``v_mps`` as arrays."""
     n = s.size

@@ -27,13 +27,18 @@ from numpy.typing import NDArray
 
 from koopenv.advisory import DP_EQUIVALENCE_FACTOR
 from koopenv.drivers.advice_map import PARAM_NAMES as ADVICE_PARAMS
-from koopenv.drivers.advice_map import (
-    perceived_cap,
-    take_advice,
+from koopenv.envs import bookkeeping, models, sample
+from koopenv.envs.bookkeeping import (
+    ERR_SCALE_MPS,
+    F_SCALE_N,
+    OBS_NAMES,
+    ONLINE_OBS_NAMES,
+    PREVIEW_DISTANCES_M,
+    PREVIEW_MIN_SPEED_MPS,
+    V_SCALE_MPS,
 )
-from koopenv.envs import models, sample
 from koopenv.envs.config import EnvConfig
-from koopenv.envs.physics import DT_S, PeriodEnergy
+from koopenv.envs.physics import DT_S
 from koopenv.envs.seats import (
     BatchSeat,
     GuardParams,
@@ -44,26 +49,11 @@ from koopenv.envs.seats import (
     make_seat,
     road_sensor,
 )
-from koopenv.route.route import TURN_ZONE_HALF_M
 from koopenv.units import MPS_PER_MPH
 from koopenv.vehicle import PACIFICA_HYBRID
 
 FloatArray = NDArray[np.float64]
 
-V_SCALE_MPS = 40.0
-"""Speed normalisation of the observation [m/s] (above every urban limit)."""
-F_SCALE_N = 10_000.0
-"""Force normalisation of the observation [N] (about the minivan's peak tractive force)."""
-D_SCALE_M = 1000.0
-"""Distance normalisation of the observation [m]; farther reads as 1."""
-T_SCALE_S = 120.0
-"""Time-to-change normalisation of the observation [s] (longer than any signal cycle)."""
-ERR_SCALE_MPS = 5.0
-"""Normalisation of the online model's recent prediction error [m/s]."""
-PREVIEW_DISTANCES_M = (0.0, 50.0, 100.0, 200.0, 400.0)
-"""Distances ahead of the car at which the DP profile is shown [m]."""
-PREVIEW_MIN_SPEED_MPS = 3.0
-"""Speed used for the DP look-ahead when slower [m/s] (as the people's preview)."""
 ERROR_MEMORY_STEPS = 10.0
 """Time constant of the online model's recent error, in decision periods [-]."""
 FINISH_ZONE_M = 5.0
@@ -85,11 +75,6 @@ DRIFT_SPEED_RATIO = (1.05, 1.25)
 """Range of the own speed an inattentive driver drifts to, as a fraction of the speed cap
 [-] (the paper's driver 18 drifts to a higher speed)."""
 
-OBS_NAMES = ("position", "speed", "tractive_force", "soc", "limit", "next_limit",
-             "next_limit_distance", "stop_distance", "light_distance", "light_green",
-             "light_yellow", "light_red", "light_time_to_change", "dp_0m", "dp_50m", "dp_100m",
-             "dp_200m", "dp_400m", "last_advisory", "elapsed")
-ONLINE_OBS_NAMES = ("model_speed_prediction", "model_force_prediction", "model_recent_error")
 
 
 class RunawayWarning(RuntimeWarning):
@@ -134,13 +119,9 @@ class Fleet:
         metres = np.arange(int(np.ceil(self.length)) + 3, dtype=float)
         self._grade_tab = np.asarray(self.route.grade_at(metres), dtype=float)
         self._grade_slope = np.append(np.diff(self._grade_tab), 0.0)
-        self._grade_list = self._grade_tab.tolist()
-        self._slope_list = self._grade_slope.tolist()
-        self._limit_list = self._grid_limit.tolist()
         self._recent_limit = self._trailing_max_limit(RUNAWAY_LOOKBACK_M)
         """The highest limit over the last :data:`RUNAWAY_LOOKBACK_M` on the 1 m table [m/s]
         (the runaway guard's yardstick; a metre's rounding is nothing against 15 mph)."""
-        self._recent_limit_list = self._recent_limit.tolist()
         self.max_cycle = max([x.cycle_s for x in self.route.traffic_lights] + [1.0])
         self._build_seats()
         g = self.guard
@@ -155,6 +136,10 @@ class Fleet:
         (:mod:`koopenv.envs.sample`)."""
         self.tables = tuple(self.road)
         """:attr:`road` as the plain tuple the compiled functions take."""
+        self._people = self._compiled_people()
+        """The seat's synthetic people when their periods run compiled (None: the seat is
+        stepped sample by sample, :meth:`_period_by_sample`)."""
+        self._sensor_tables = tuple(self.sensor.tables)
         self.online = config.online_model
         self.obs_dim = len(OBS_NAMES) + (len(ONLINE_OBS_NAMES) if self.online else 0)
         self.obs_low = np.zeros(self.obs_dim, dtype=np.float32)
@@ -162,18 +147,18 @@ class Fleet:
         if self.online:
             self.obs_low[len(OBS_NAMES) + 1] = -1.0
         self.obs_high = np.ones(self.obs_dim, dtype=np.float32)
-        self._obs_low_list = self.obs_low.astype(float).tolist()
-        self._obs_high_list = self.obs_high.astype(float).tolist()
         self._preview_m = np.array(PREVIEW_DISTANCES_M)
-        self.rngs: list[np.random.Generator | None] = [None] * n
-        self._plain = not config.drift and not config.online_model
-        self._mask_one = np.ones(1, dtype=bool)
+        self._prof_s = np.ascontiguousarray(self.profile.s, dtype=float)
+        self._prof_v = np.ascontiguousarray(self.profile.v, dtype=float)
+        self._weights = np.array([config.gamma, self.mdot_norm, config.red_light_penalty,
+                                  config.stop_sign_penalty, config.speeding_penalty,
+                                  config.max_time_s, RUNAWAY_MARGIN_MPS])
+        """The reward's and the episode end's numbers, as :func:`koopenv.envs.bookkeeping.
+        settle` takes them."""
+        self._no_extra = np.zeros((n, 0))
         self._limit_starts_list = [float(x.start_m) for x in self.route.speed_limits]
         self._limit_values_list = [float(x.limit_mps) for x in self.route.speed_limits]
-        self._turns = [(float(x.position_m), float(x.max_speed_mps)) for x in self.route.turns]
-        self._zeros = np.zeros(n)
-        self._full_dt = np.full((n, self.k), self.dt)
-        self._full_dt.setflags(write=False)
+        self.rngs: list[np.random.Generator | None] = [None] * n
         self._alloc()
 
     # ------------------------------------------------------------------------------ set-up
@@ -202,6 +187,18 @@ class Fleet:
             :data:`~koopenv.drivers.advice_map.PARAM_NAMES`; see :attr:`mapped`."""
             self.mapped = np.zeros(self.n, dtype=bool)
             """Envs whose seated model takes the advice through a map."""
+
+    def _compiled_people(self) -> object | None:
+        """The seat's :class:`~koopenv.drivers.human.HumanDriver` if its periods can run
+        compiled: shown the advisory itself (no profile of its own) and noise drawn ahead
+        for a whole period (``K <= NOISE_BLOCK``)."""
+        from koopenv.drivers.human import NOISE_BLOCK, HumanDriver
+
+        driver = getattr(self.batch, "driver", None)
+        if (type(driver) is HumanDriver and driver.advisory is None
+                and self.k <= NOISE_BLOCK and driver.dt_s == self.dt):
+            return driver
+        return None
 
     def _alloc(self) -> None:
         n = self.n
@@ -312,13 +309,19 @@ class Fleet:
         return self._base_advisory(self.s, self.v)
 
     def advisory(self, action: FloatArray) -> FloatArray:
-        """Displayed advisory [m/s] for actions in [-1, 1] at the current states."""
-        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
-        cap = np.asarray(self.route.speed_cap_at(self.s), dtype=float)
-        if self.cfg.action_mode == "absolute":
-            return 0.5 * (a + 1.0) * cap
-        base = self._base_advisory(self.s, self.v)
-        return np.clip(base + a * self.cfg.offset_range_mps, 0.0, cap)
+        """Displayed advisory [m/s] for actions in [-1, 1] at the current states
+        (:func:`koopenv.envs.bookkeeping.display`)."""
+        out = np.empty(self.n)
+        self._display(np.broadcast_to(np.asarray(action, dtype=float), (self.n,)),
+                      np.ones(self.n, dtype=bool), out)
+        return out
+
+    def _display(self, action: FloatArray, mask: NDArray[np.bool_], out: FloatArray) -> None:
+        cfg = self.cfg
+        bookkeeping.display(self._sensor_tables, self._prof_s, self._prof_v,
+                            np.ascontiguousarray(action, dtype=float), self.s, self.v, mask,
+                            cfg.action_mode == "absolute", cfg.offset_range_mps, cfg.preview_s,
+                            out)
 
     # ------------------------------------------------------------------------------ step
     def step(self, action: FloatArray, mask: NDArray[np.bool_]) -> StepResult:
@@ -327,47 +330,29 @@ class Fleet:
         :param action: (N,) actions in [-1, 1] (others ignored)
         :param mask: (N,) envs to step
         """
-        cfg = self.cfg
-        v_adv = np.where(mask, self.advisory(action), self.v_adv)
-        self.v_adv = v_adv
+        n = self.n
+        self._display(action, mask, self.v_adv)
+        v_adv = self.v_adv
         u_seen = self._taken(self._perceived(v_adv, mask))
         run = self._period_closed_form if self.closed_form else self._period_by_sample
         vs, fs, trace_dt, sums = run(u_seen, v_adv, mask)
-        energy = PeriodEnergy(fuel_g=sums[:, 0], batt_j=sums[:, 1], eqf_g=sums[:, 2],
-                              dsoc=sums[:, 3], ice_s=sums[:, 4])
-        self._red_step, self._stop_step, self._speed_step = sums[:, 5], sums[:, 6], sums[:, 7]
-        self.n_red += self._red_step.astype(np.int64)
-        self.n_stop += self._stop_step.astype(np.int64)
-        self.speeding_s += self._speed_step
-        dt_used, gap = sums[:, 8], sums[:, 9]
         self.last_period = (vs, fs, trace_dt)
         """Speeds [m/s] and forces [N] at the K + 1 sample instants of the last period, and
         the K sample durations [s] (0 after an arrival), (N, K + 1), (N, K + 1), (N, K)."""
-        self.soc = np.clip(self.soc + energy.dsoc, 0.0, 1.0)
-        self.fuel_g += energy.fuel_g
-        self.batt_j += energy.batt_j
-        self.eqf_g += energy.eqf_g
-        self.ice_s += energy.ice_s
-        stage = cfg.gamma * energy.eqf_g / self.mdot_norm + (1.0 - cfg.gamma) * dt_used
-        red = self._red_step
-        stop = self._stop_step
-        speeding = self._speed_step
-        terms = {"stage_cost": -stage, "red_light": -cfg.red_light_penalty * red,
-                 "stop_sign": -cfg.stop_sign_penalty * stop,
-                 "speeding": -cfg.speeding_penalty * speeding}
-        reward = terms["stage_cost"] + terms["red_light"] + terms["stop_sign"] + terms["speeding"]
-        reward = np.where(mask, reward, 0.0)
-        self.cost += np.where(mask, stage, 0.0)
-        self.compliance = np.where(mask, gap / np.maximum(dt_used, 1e-9), self.compliance)
+        reward, terms = np.empty(n), np.empty((len(bookkeeping.TERM_NAMES), n))
+        terminated, truncated = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+        before = self.runaway.copy()
+        ran = bookkeeping.settle(sums, mask, vs, self.s, self.t, self.soc, self.fuel_g,
+                                 self.batt_j, self.eqf_g, self.ice_s, self.n_red, self.n_stop,
+                                 self.speeding_s, self.cost, self.compliance, self.arrived,
+                                 self.runaway, self._recent_limit, self._weights, reward, terms,
+                                 terminated, truncated)
+        if ran:
+            self._warn_runaway(self.runaway & ~before)
         if self.online:
-            self._update_online(vs, fs, v_adv, dt_used, mask)
-        terminated = mask & self.arrived
-        over = vs.max(axis=1) - self._recent_limit[np.minimum(
-            self.s.astype(np.int64), self._recent_limit.size - 1)]
-        self._flag_runaway(mask & ~terminated & (over > RUNAWAY_MARGIN_MPS))
-        truncated = mask & ~terminated & ((self.t >= cfg.max_time_s - 1e-9) | self.runaway)
+            self._update_online(vs, fs, v_adv, sums[:, sample.SUM_DT], mask)
         return StepResult(reward=reward, terminated=terminated, truncated=truncated,
-                          terms=terms)
+                          terms=dict(zip(bookkeeping.TERM_NAMES, terms, strict=True)))
 
     def _trailing_max_limit(self, lookback_m: float) -> FloatArray:
         """Per whole metre ``m`` of the route, the highest posted limit on ``[m - lookback_m,
@@ -379,11 +364,8 @@ class Fleet:
             out[lo:hi + 1] = np.maximum(out[lo:hi + 1], seg.limit_mps)
         return out
 
-    def _flag_runaway(self, rows: NDArray[np.bool_]) -> None:
-        """Flag the rows whose driver ran away this period; warn once per fleet."""
-        if not rows.any():
-            return
-        self.runaway |= rows
+    def _warn_runaway(self, rows: NDArray[np.bool_]) -> None:
+        """Warn (once per fleet) that the drivers in ``rows`` ran away this period."""
         if not self._warned_runaway:
             self._warned_runaway = True
             i = int(np.flatnonzero(rows)[0])
@@ -399,14 +381,6 @@ class Fleet:
         i = bisect.bisect_right(self._limit_starts_list, s) - 1
         return values[0 if i < 0 else (i if i < len(values) else len(values) - 1)]
 
-    def _cap_at(self, s: float) -> float:
-        """``route.speed_cap_at(s)`` on a Python float (same comparisons)."""
-        cap = self.limit_at(s)
-        for pos, top in self._turns:
-            if abs(s - pos) <= TURN_ZONE_HALF_M and top < cap:
-                cap = top
-        return cap
-
     def _perceived(self, v_adv: FloatArray, mask: NDArray[np.bool_]) -> FloatArray:
         if not self.cfg.drift:
             return v_adv
@@ -420,8 +394,10 @@ class Fleet:
         """The advice the seated models take (their advice maps; others as seen)."""
         if not self.closed_form or not self.mapped.any():
             return u_seen
-        cap = perceived_cap(self.route, self.s, self.v)
-        return np.where(self.mapped, take_advice(u_seen, cap, self.advice_params), u_seen)
+        out = np.empty(self.n)
+        bookkeeping.advice_taken(self._sensor_tables, u_seen, self.s, self.v, self.mapped,
+                                 self.advice_params, out)
+        return out
 
     def _period_closed_form(self, u_seen: FloatArray, v_adv: FloatArray,
                             mask: NDArray[np.bool_]):
@@ -449,6 +425,8 @@ class Fleet:
         :return: as :meth:`_period_closed_form`
         """
         n, k, g = self.n, self.k, self.guard
+        if self._people is not None:
+            return self._period_people(u_seen, v_adv, mask)
         vs, fs = np.empty((n, k + 1)), np.empty((n, k + 1))
         dts, tf, tv = np.empty((n, k)), np.empty((n, k)), np.empty((n, k))
         counts = np.zeros((n, len(sample.COUNT_FIELDS)))
@@ -465,6 +443,21 @@ class Fleet:
                                     self.guarded, g.dwell_required, self.arrived, vs, fs, dts,
                                     tf, tv, counts)
         sample.settle_period(self.tables, started, tf, tv, dts, self.soc, v_adv, counts, vs, sums)
+        return vs, fs, dts, sums
+
+    def _period_people(self, u_seen: FloatArray, v_adv: FloatArray, mask: NDArray[np.bool_]):
+        """One period of the synthetic people, compiled (:func:`koopenv.envs.sample.
+        person_period`; the same numbers as :meth:`_period_by_sample`).
+
+        :return: as :meth:`_period_closed_form`
+        """
+        n, k, g = self.n, self.k, self.guard
+        vs, fs = np.empty((n, k + 1)), np.empty((n, k + 1))
+        dts, sums = np.empty((n, k)), np.empty((n, len(sample.SUM_FIELDS)))
+        sample.person_period(self.road, self._people, self._sensor_tables, mask, u_seen, v_adv,
+                             self.s, self.v, self.f, self.t, self.clock, self.soc, self.arrived,
+                             g.stop_idx, g.light_idx, g.dwell, g.dwell_required, g.decision,
+                             self.guarded, vs, fs, dts, sums)
         return vs, fs, dts, sums
 
     # ------------------------------------------------------------------------------ online
@@ -525,83 +518,23 @@ class Fleet:
                                                             v_adv[rows])
 
     # ------------------------------------------------------------------------------ output
-    def observe(self, rng_noise: bool = True) -> NDArray[np.float32]:
-        """Observations of all envs, (N, obs_dim) float32 within the bounds."""
-        if self.n == 1 and not self.online:
-            return self._observe_single()[None, :]
-        s, v = self.s, self.v
-        lim = self._grid_limit[np.clip(s.astype(np.int64), 0, self._grid_limit.size - 1)]
-        nxt_pos, nxt_lim = self.route.next_speed_limit(s)
-        g = self.guard
-        d_stop = g.stop_pos[g.stop_idx] - s
-        d_light = g.light_pos[g.light_idx] - s
-        phase, ttc = np.empty(self.n, dtype=np.int64), np.empty(self.n)
-        sample.light_phases(self.tables, g.light_idx, self.t + self.clock, phase, ttc)
-        dp = np.asarray(self.profile.speed_at(s[:, None] + np.array(PREVIEW_DISTANCES_M)))
-        v_obs = v
+    def observe(self) -> NDArray[np.float32]:
+        """Observations of all envs, (N, obs_dim) float32 within the bounds
+        (:func:`koopenv.envs.bookkeeping.observe`)."""
+        v_obs = self.v
         if self.cfg.obs_noise_mps > 0:
-            v_obs = v + self.cfg.obs_noise_mps * self._noise()
-        cols = [s / self.length, v_obs / V_SCALE_MPS, self.f / F_SCALE_N, self.soc,
-                lim / V_SCALE_MPS, nxt_lim / V_SCALE_MPS, (nxt_pos - s) / D_SCALE_M,
-                d_stop / D_SCALE_M, d_light / D_SCALE_M, (phase == 0) * 1.0,
-                (phase == 1) * 1.0, (phase == 2) * 1.0, ttc / T_SCALE_S]
-        cols += [dp[:, j] / V_SCALE_MPS for j in range(dp.shape[1])]
-        cols += [self.v_adv / V_SCALE_MPS, self.t / self.cfg.max_time_s]
+            v_obs = self.v + self.cfg.obs_noise_mps * self._noise()
+        extra = self._no_extra
         if self.online:
-            cols += [self.pred_v / V_SCALE_MPS, self.pred_f / F_SCALE_N,
-                     np.sqrt(self.err2) / ERR_SCALE_MPS]
-        obs = np.stack(cols, axis=1)
-        obs = np.nan_to_num(obs, nan=0.0, posinf=1.0, neginf=-1.0)
-        return np.clip(obs, self.obs_low, self.obs_high).astype(np.float32)
-
-    def _observe_single(self) -> NDArray[np.float32]:
-        """:meth:`observe` of a fleet of one on Python floats (same operations)."""
-        s, v, t = float(self.s[0]), float(self.v[0]), float(self.t[0])
-        idx = int(s)
-        limits = self._limit_list
-        lim = limits[0 if idx < 0 else (idx if idx < len(limits) else len(limits) - 1)]
-        nxt_pos, nxt_lim = self._next_limit(s)
+            extra = np.stack([self.pred_v / V_SCALE_MPS, self.pred_f / F_SCALE_N,
+                              np.sqrt(self.err2) / ERR_SCALE_MPS], axis=1)
         g = self.guard
-        stop_pos, light_pos, cycle, green, yellow, offset = self._guard_tables()
-        si, li = int(g.stop_idx[0]), int(g.light_idx[0])
-        phase, ttc = sample.phase_of(self.tables, li, t + float(self.clock[0]))
-        dp = self.profile.speed_at(s + self._preview_m).tolist()
-        v_obs = v
-        if self.cfg.obs_noise_mps > 0:
-            rng = self.rngs[0]
-            v_obs = v + self.cfg.obs_noise_mps * (rng.standard_normal() if rng is not None
-                                                  else 0.0)
-        cols = [s / self.length, v_obs / V_SCALE_MPS, float(self.f[0]) / F_SCALE_N,
-                float(self.soc[0]), lim / V_SCALE_MPS, nxt_lim / V_SCALE_MPS,
-                (nxt_pos - s) / D_SCALE_M, (stop_pos[si] - s) / D_SCALE_M,
-                (light_pos[li] - s) / D_SCALE_M, 1.0 if phase == 0 else 0.0,
-                1.0 if phase == 1 else 0.0, 1.0 if phase == 2 else 0.0, ttc / T_SCALE_S]
-        cols += [x / V_SCALE_MPS for x in dp]
-        cols += [float(self.v_adv[0]) / V_SCALE_MPS, t / self.cfg.max_time_s]
-        low, high = self._obs_low_list, self._obs_high_list
-        for i, x in enumerate(cols):  # nan_to_num, then clip to the bounds
-            if x != x:
-                x = 0.0
-            x = low[i] if x < low[i] else (high[i] if x > high[i] else x)
-            cols[i] = x
-        return np.array(cols, dtype=np.float32)
-
-    def _next_limit(self, s: float) -> tuple[float, float]:
-        """``route.next_speed_limit(s)`` on a Python float."""
-        starts, values = self._limit_starts_list, self._limit_values_list
-        i = bisect.bisect_right(starts, s) - 1
-        i = (0 if i < 0 else (i if i < len(values) else len(values) - 1)) + 1
-        if s < 0.0:
-            i = 0
-        return ((starts[i], values[i]) if i < len(starts) else (math.inf, values[-1]))
-
-    def _guard_tables(self) -> tuple[list[float], ...]:
-        """The guard's line positions and light timings as lists (for the float paths)."""
-        if not hasattr(self, "_guard_lists"):
-            g = self.guard
-            self._guard_lists = tuple(x.tolist() for x in (g.stop_pos, g.light_pos, g.cycle,
-                                                            g.green, g.yellow, g.offset))
-        return self._guard_lists
+        out = np.empty((self.n, self.obs_dim), dtype=np.float32)
+        bookkeeping.observe(out, self.tables, self._sensor_tables, self._prof_s, self._prof_v,
+                            self._preview_m, self.s, v_obs, self.f, self.soc, self.t, self.v_adv,
+                            g.stop_idx, g.light_idx, self.clock, extra, self.length,
+                            self.cfg.max_time_s, self.obs_low, self.obs_high)
+        return out
 
     def observe_rows(self, obs: NDArray[np.float32], rows: NDArray[np.bool_]) -> NDArray:
         """``obs`` with the rows in ``rows`` replaced by fresh observations (after a reset).

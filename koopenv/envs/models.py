@@ -20,14 +20,11 @@ takes seconds, once per machine (on disk), never per episode:
 from __future__ import annotations
 
 import functools
-import os
 from pathlib import Path
 from typing import Any
 
+from koopenv.fileio import cache_root
 from koopenv.route import Route
-
-CACHE_ENV_VAR = "KOOPENV_CACHE_DIR"
-"""Environment variable naming the cache folder."""
 
 N_STUDY_DRIVERS = 18
 """Number of people in the study the seats come from (the paper's 18)."""
@@ -47,12 +44,6 @@ model (the base of the online RLS model) stays the paper's: one map for 18 peopl
 wishes would be nobody's."""
 
 _FIT_TAG = f"d{KOOPMAN_DEGREE}-p{KOOPMAN_PREVIEW}-v4"
-
-
-def cache_root() -> Path:
-    """``$KOOPENV_CACHE_DIR`` or ``~/.cache/koopenv``."""
-    env = os.environ.get(CACHE_ENV_VAR)
-    return Path(env) if env else Path.home() / ".cache" / "koopenv"
 
 
 def resolve_route(route: Any) -> Route:
@@ -120,7 +111,7 @@ def _check_id(driver_id: int) -> None:
 FIT_MODULES = ("koopenv.data.fitting", "koopenv.data.study", "koopenv.data.protocol",
                "koopenv.data.recording", "koopenv.envs.fleet", "koopenv.envs.seats",
                "koopenv.envs.physics", "koopenv.envs.sample", "koopenv.drivers.human",
-               "koopenv.drivers.person", "koopenv.drivers.npscalar", "koopenv.route.signals",
+               "koopenv.drivers.person", "koopenv.npscalar", "koopenv.route.signals",
                "koopenv.drivers.road", "koopenv.drivers.koopman", "koopenv.drivers.lifting",
                "koopenv.drivers.advice_map",
                "koopenv.vehicle.longitudinal", "koopenv.vehicle.params", "koopenv.advisory.dp",

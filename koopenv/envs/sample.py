@@ -56,6 +56,11 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from koopenv.drivers.person import person_row
+from koopenv.drivers.road import RoadTables, sense_row
+from koopenv.jit import INLINE, JIT
+from koopenv.npscalar import np_interp, np_maximum, np_minimum
+from koopenv.route.signals import signal_phase_row
 from koopenv.vehicle import PACIFICA_HYBRID, PHEVParams
 
 CONSTANT_NAMES = (
@@ -229,32 +234,8 @@ def _dt() -> float:
     return DT_S
 
 
-# ----------------------------------------------------------------------- numpy's arithmetic
-@njit(cache=True)
-def np_max(a: float, b: float) -> float:
-    """``numpy.maximum`` of two floats (NaN wins)."""
-    return a if (a >= b or a != a) else b
-
-
-@njit(cache=True)
-def np_min(a: float, b: float) -> float:
-    """``numpy.minimum`` of two floats (NaN wins)."""
-    return a if (a <= b or a != a) else b
-
-
-@njit(cache=True)
-def np_mod(a: float, b: float) -> float:
-    """numpy's remainder of floats (the sign of the divisor)."""
-    mod = np.fmod(a, b)
-    if mod != 0.0:
-        if (b < 0.0) != (mod < 0.0):
-            mod += b
-    else:
-        mod = math.copysign(0.0, b)
-    return mod
-
-
-@njit(cache=True)
+# ----------------------------------------------------------------------- numpy's sums
+@njit(**INLINE)
 def _block_sum(a: np.ndarray, lo: int, n: int) -> float:
     """``a[lo:lo + n].sum()`` for ``n <= 128`` in numpy's order (8 running sums)."""
     if n < 8:
@@ -282,7 +263,7 @@ def _block_sum(a: np.ndarray, lo: int, n: int) -> float:
     return res
 
 
-@njit(cache=True)
+@njit(**JIT)
 def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
     """``a[lo:lo + n].sum()`` in numpy's pairwise order: blocks of at most 128, halves
     (rounded down to a multiple of 8) added as ``left + right``.
@@ -326,65 +307,29 @@ def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
     return result
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def row_sum(a: np.ndarray) -> float:
     """``a.sum()`` of a 1-D array as numpy's ``sum(axis=1)`` adds one row."""
     return 0.0 + pairwise_sum(a, 0, a.shape[0])
 
 
-@njit(cache=True)
-def interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
-    """``numpy.interp`` at one point (clamped at both ends)."""
-    n = xp.shape[0]
-    if not x >= xp[0]:
-        return x if x != x else fp[0]
-    if x >= xp[n - 1]:
-        return fp[n - 1]
-    lo, hi = 0, n - 1
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if xp[mid] <= x:
-            lo = mid
-        else:
-            hi = mid
-    if x == xp[lo]:
-        return fp[lo]
-    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
-    res = slope * (x - xp[lo]) + fp[lo]
-    if res != res:
-        res = slope * (x - xp[lo + 1]) + fp[lo + 1]
-        if res != res and fp[lo] == fp[lo + 1]:
-            res = fp[lo]
-    return res
-
-
-# ------------------------------------------------------------------------------ the road
-@njit(cache=True)
+@njit(**INLINE)
 def light_phase(road: Road, li: int, t_sig: float) -> tuple[int, float]:
     """Phase (0 green, 1 yellow, 2 red) and time to change [s] of light ``li`` at signal time
-    ``t_sig`` [s] (green for ever past the last light)."""
+    ``t_sig`` [s] (green for ever past the last light; the clock of
+    :func:`koopenv.route.signals.signal_phase_row`)."""
     if li >= road.light_pos.shape[0] - 1:
         return 0, math.inf
-    cyc = road.cycle[li]
-    tau = np_mod(t_sig - road.offset[li], cyc)
-    if tau >= cyc:
-        tau = tau - cyc
-    g = road.green[li]
-    gy = g + road.yellow[li]
-    if tau < g:
-        return 0, g - tau
-    if tau < gy:
-        return 1, gy - tau
-    return 2, cyc - tau
+    return signal_phase_row(t_sig, road.cycle[li], road.green[li], road.yellow[li],
+                            road.offset[li])
 
-
-@njit(cache=True)
+@njit(**JIT)
 def phase_of(tables: tuple, li: int, t_sig: float) -> tuple[int, float]:
     """:func:`light_phase` called from Python (``tables = tuple(road)``)."""
     return light_phase(Road(*tables), li, t_sig)
 
 
-@njit(cache=True)
+@njit(**JIT)
 def light_phases(tables: tuple, li: np.ndarray, t_sig: np.ndarray, phase: np.ndarray,
                  ttc: np.ndarray) -> None:
     """:func:`light_phase` of N cars into ``phase`` (int64) and ``ttc`` [s].
@@ -396,7 +341,7 @@ def light_phases(tables: tuple, li: np.ndarray, t_sig: np.ndarray, phase: np.nda
         phase[i], ttc[i] = light_phase(road, li[i], t_sig[i])
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def grade_force(road: Road, s: float) -> float:
     """``m g sin(theta)`` at ``s`` [N] (grade from the 1 m table)."""
     n = road.grade.shape[0]
@@ -407,12 +352,12 @@ def grade_force(road: Road, s: float) -> float:
 
 
 # ---------------------------------------------------------------------------- the vehicle
-@njit(cache=True)
+@njit(**INLINE)
 def _accel(c: np.ndarray, na: float, v: float) -> float:
     return (na - v * (c[B_RL] + c[C_RL] * v)) * c[INV_M]
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def rk4_speed(c: np.ndarray, v: float, net: float) -> float:
     """Speed after one sample [m/s] from ``v`` under the net force ``F_tr - m g sin(theta)``
     [N] (:func:`koopenv.vehicle.step_speed`: RK4, never negative, held at rest below the
@@ -436,7 +381,7 @@ def rk4_speed(c: np.ndarray, v: float, net: float) -> float:
     return out if out > 0.0 else 0.0
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def deliverable(c: np.ndarray, v: float, f_cmd: float) -> float:
     """The command clipped to what the car can deliver at ``v`` [N]."""
     f_hi = c[P_MAX] / (v if v > 1e-3 else 1e-3)
@@ -445,7 +390,7 @@ def deliverable(c: np.ndarray, v: float, f_cmd: float) -> float:
 
 
 # ------------------------------------------------------------------------------ one sample
-@njit(cache=True)
+@njit(**INLINE)
 def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: float, si: int,
                li: int, dwell: float, dec: int, guarded: bool, dwell_req: float):
     """One car, one sample: limits, stop guard, vehicle, lines crossed, speeding, arrival.
@@ -483,21 +428,21 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
     if phase == 0 and dec == 1:
         dec = 0
     if phase == 1 and dec == 0:
-        dec = 1 if v * v <= 2.0 * c[YTHR] * np_max(d_light, 0.1) else 2
+        dec = 1 if v * v <= 2.0 * c[YTHR] * np_maximum(d_light, 0.1) else 2
     if phase == 2 and dec == 0:
         dec = 1
     if li >= road.light_pos.shape[0] - 1:
         dec = 0
-    d = np_min(d_stop, d_light if dec == 1 else math.inf)
+    d = np_minimum(d_stop, d_light if dec == 1 else math.inf)
     if guarded:  # the creep floor, then the braking envelope's cap
         f_rl = c[A_RL] + v * (c[B_RL] + c[C_RL] * v) if v > 0.0 else 0.0
         if v < c[CREEP_SPEED]:
             floor = c[M_EFF] * (c[K_ENV] * (c[CREEP_SPEED] - v)) + f_rl + fg
-            f_cmd = np_max(f_cmd, floor)
+            f_cmd = np_maximum(f_cmd, floor)
         if d < math.inf:
-            v_allow = math.sqrt(2.0 * c[B_ENV] * np_max(d, 0.0))
+            v_allow = math.sqrt(2.0 * c[B_ENV] * np_maximum(d, 0.0))
             acc = c[K_ENV] * (v_allow - v) - (c[B_ENV] if d > 0.0 else 0.0)
-            acc = np_max(acc, -c[EMERG])
+            acc = np_maximum(acc, -c[EMERG])
             cap = c[M_EFF] * acc + f_rl + fg
             if not v > 0.0 and cap < 0.0:  # at rest the brakes hold the car
                 cap = 0.0
@@ -525,7 +470,7 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
 
 
 # ------------------------------------------------------------------------------ the energy
-@njit(cache=True)
+@njit(**INLINE)
 def _battery_ok(c: np.ndarray, p: float, u2: float, low: bool, high: bool) -> bool:
     """Whether the battery can deliver ``p`` [W] (power limits, OCV-R discriminant, SoC
     window)."""
@@ -537,7 +482,7 @@ def _battery_ok(c: np.ndarray, p: float, u2: float, low: bool, high: bool) -> bo
     return ok
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def sample_energy(c: np.ndarray, f: float, v: float, u_oc: float, low: bool, high: bool):
     """ECMS at one sample: ``(fuel rate [g/s], battery power [W], engine on, battery
     current [A])`` for the force ``f`` [N] at the mean speed ``v`` [m/s].
@@ -550,18 +495,18 @@ def sample_energy(c: np.ndarray, f: float, v: float, u_oc: float, low: bool, hig
     kk = c[S_EQ] / q
     u2 = u_oc * u_oc
     p_wheel = f * v
-    p_trac = np_max(p_wheel, 0.0)
-    p_regen = np_min(p_wheel, 0.0) * c[REGEN_FRACTION]
+    p_trac = np_maximum(p_wheel, 0.0)
+    p_regen = np_minimum(p_wheel, 0.0) * c[REGEN_FRACTION]
     speed = abs(v)
-    fade = np_min(speed * c[INV_REGEN_FADE], 1.0)
-    limit = np_min(speed * c[REGEN_MAX_FORCE] * fade, c[REGEN_MAX_POWER])
-    p_regen = np_max(p_regen, -limit)
+    fade = np_minimum(speed * c[INV_REGEN_FADE], 1.0)
+    limit = np_minimum(speed * c[REGEN_MAX_FORCE] * fade, c[REGEN_MAX_POWER])
+    p_regen = np_maximum(p_regen, -limit)
     # a sample either drives or brakes, so the motor's electric power is
     # p_trac / eta_m + p_regen eta_m (one of the two terms is zero)
     regen_elec = p_regen * eta_m
     pb_off = ((p_trac / eta_m) + regen_elec) + c[AUX]
-    p_eng = np_min(np_max(p_trac / eta_evt + c[CHARGE_P], c[ENG_MIN]), c[ENG_MAX])
-    p_ice_wheel = np_min(p_eng * eta_evt, p_trac)
+    p_eng = np_minimum(np_maximum(p_trac / eta_evt + c[CHARGE_P], c[ENG_MIN]), c[ENG_MAX])
+    p_ice_wheel = np_minimum(p_eng * eta_evt, p_trac)
     p_drive_on = p_trac - p_ice_wheel
     p_gen = (p_eng - p_ice_wheel / eta_evt) * c[GEN_EFF]
     pb_on = (((p_drive_on / eta_m) + regen_elec) - p_gen) + c[AUX]
@@ -573,11 +518,11 @@ def sample_energy(c: np.ndarray, f: float, v: float, u_oc: float, low: bool, hig
     # the engine runs where only it is feasible, where it is cheaper, or where neither is
     on = ((pb_on * kk + fuel_on) < pb_off * kk and ok_on) or not ok_off
     p_batt = pb_on if on else pb_off
-    disc = math.sqrt(np_max(u2 - p_batt * (4.0 * c[R_BATT]), 0.0)) + u_oc
+    disc = math.sqrt(np_maximum(u2 - p_batt * (4.0 * c[R_BATT]), 0.0)) + u_oc
     return (fuel_on * 1.0 if on else fuel_on * 0.0), p_batt, on, (p_batt * 2.0) / disc
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def car_energy(road: Road, tf: np.ndarray, tv: np.ndarray, tdt: np.ndarray, soc: float,
                work: np.ndarray, sums: np.ndarray) -> None:
     """A car's period energy into ``sums`` (:data:`SUM_FIELDS` fuel..ice) from its samples.
@@ -589,7 +534,7 @@ def car_energy(road: Road, tf: np.ndarray, tv: np.ndarray, tdt: np.ndarray, soc:
     :param work: scratch, (4, K)
     """
     c = road.c
-    u_oc = interp(soc, road.ocv_soc, road.ocv_v)
+    u_oc = np_interp(soc, road.ocv_soc, road.ocv_v)
     low = soc <= c[SOC_MIN]
     high = soc >= c[SOC_MAX]
     for j in range(tf.shape[0]):
@@ -609,7 +554,7 @@ def car_energy(road: Road, tf: np.ndarray, tv: np.ndarray, tdt: np.ndarray, soc:
     sums[SUM_ICE] = row_sum(work[1, :k])
 
 
-@njit(cache=True)
+@njit(**JIT)
 def energy_of_samples(tables: tuple, f: np.ndarray, v: np.ndarray, dt: np.ndarray,
                       soc: np.ndarray, out: np.ndarray) -> None:
     """:func:`car_energy` of every row of ``(N, K)`` samples into ``out`` (N, 5).
@@ -625,7 +570,7 @@ def energy_of_samples(tables: tuple, f: np.ndarray, v: np.ndarray, dt: np.ndarra
 
 
 # ------------------------------------------------------------------------- a whole period
-@njit(cache=True)
+@njit(**INLINE)
 def _power(x: float, n: int) -> float:
     """``x ** n`` as repeated products ``x, x x, (x x) x, ...`` (1 for ``n = 0``)."""
     if n == 0:
@@ -636,7 +581,7 @@ def _power(x: float, n: int) -> float:
     return p
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def lift_scaled(road: Road, v: float, f: float, psi: np.ndarray) -> None:
     """The scaled observables ``v^a F^b`` of a measured state into ``psi`` (n_obs,)."""
     vs = v * road.c[INV_SV]
@@ -649,7 +594,7 @@ def lift_scaled(road: Road, v: float, f: float, psi: np.ndarray) -> None:
             psi[j] = _power(fs, b) if b else 1.0
 
 
-@njit(cache=True)
+@njit(**JIT)
 def _car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
                 DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, work):
     """Car ``i``'s period (commands from its lifted state, K samples, energy); returns
@@ -714,7 +659,7 @@ def _car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, ar
     return li != li0
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def _settle_car(road, i, tf, tv, soc, v_adv, red, stops, speeding, VS, DTS, SUMS, gap,
                 work) -> None:
     """Car ``i``'s sums of the period (:data:`SUM_FIELDS`)."""
@@ -729,12 +674,12 @@ def _settle_car(road, i, tf, tv, soc, v_adv, red, stops, speeding, VS, DTS, SUMS
     SUMS[i, SUM_SPEEDING] = speeding
 
 
-@njit(cache=True)
+@njit(**JIT)
 def _work(k: int, n_obs: int) -> np.ndarray:
     return np.zeros((9, max(k, n_obs)))
 
 
-@njit(cache=True)
+@njit(**JIT)
 def _closed_form_serial(tables, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived,
                         SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS) -> int:
     road = Road(*tables)
@@ -747,7 +692,7 @@ def _closed_form_serial(tables, mask, u, v_adv, rows, gains, S, V, F, T, clock, 
     return crossed
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True, **JIT)
 def _closed_form_parallel(tables, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived,
                           SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS) -> int:
     road = Road(*tables)
@@ -800,7 +745,7 @@ def closed_form_period(road: Road, mask, u, v_adv, rows, gains, s, v, f, t, cloc
                    stop_idx, light_idx, dwell, dwell_req, decision, guarded, vs, fs, dts, sums))
 
 
-@njit(cache=True)
+@njit(**JIT)
 def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DEC, guarded,
                      dwell_req, arrived, VS, FS, DTS, TF, TV, counts) -> int:
     """Sample ``j`` of a period of sample-by-sample seats, given every car's command.
@@ -848,7 +793,7 @@ def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DE
     return crossed
 
 
-@njit(cache=True)
+@njit(**JIT)
 def settle_period(tables, started, TF, TV, DTS, soc, v_adv, counts, VS, SUMS) -> None:
     """The sums (:data:`SUM_FIELDS`) of a period of sample-by-sample seats.
 
@@ -865,3 +810,128 @@ def settle_period(tables, started, TF, TV, DTS, soc, v_adv, counts, VS, SUMS) ->
             continue
         _settle_car(road, i, TF[i], TV[i], soc[i], v_adv[i], counts[i, 0], counts[i, 1],
                     counts[i, 2], VS, DTS, SUMS, gap, work)
+
+
+# ------------------------------------------------------------------- people, compiled too
+@njit(**JIT)
+def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW,
+                dwell_req, DEC, guarded, VS, FS, DTS, SUMS, params, pf, buffer, noise,
+                noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen, decision, kk,
+                ep_start, ep_end, work) -> bool:
+    """Person ``i``'s period (each sample: the road, the person's command, the car); returns
+    whether the car passed a light."""
+    k = DTS.shape[1]
+    tf, tv, gap = work[6, :k], work[7, :k], work[8, :k]
+    dt = road.c[DT]
+    s, v, f, t = S[i], V[i], F[i], T[i]
+    VS[i, 0] = v
+    FS[i, 0] = f
+    if not mask[i] or arrived[i]:
+        for j in range(k):
+            VS[i, j + 1] = v
+            FS[i, j + 1] = f
+            DTS[i, j] = 0.0
+        SUMS[i, :] = 0.0
+        return False
+    si, li, li0, dw, dec = SI[i], LI[i], LI[i], DW[i], DEC[i]
+    red = 0.0
+    stops = 0.0
+    speeding = 0.0
+    active = True
+    for j in range(k):
+        if not active:
+            VS[i, j + 1] = v
+            FS[i, j + 1] = f
+            tf[j] = 0.0
+            tv[j] = 0.0
+            DTS[i, j] = 0.0
+            continue
+        seen = sense_row(sensor, t + clock[i], s, v)
+        f_cmd = person_row(i, u[i], seen, params, pf, buffer, noise, noise_ring, noise_drawn,
+                           w, cleared_stop, dwell_p, light_seen, decision, kk, ep_start,
+                           ep_end)
+        if not math.isfinite(f_cmd):  # as BatchSeat does with any driver's output
+            f_cmd = 0.0
+        s_new, v_new, f, si, li, dw, dec, ran_stop, ran_red, exc, done = car_sample(
+            road, f_cmd, s, v, t, clock[i], si, li, dw, dec, guarded[i], dwell_req[i])
+        stops += 1.0 if ran_stop else 0.0
+        red += 1.0 if ran_red else 0.0
+        speeding += exc
+        tf[j] = f
+        tv[j] = 0.5 * (v + v_new)
+        DTS[i, j] = dt
+        s, v, t = s_new, v_new, t + dt
+        VS[i, j + 1] = v
+        FS[i, j + 1] = f
+        if done:
+            arrived[i] = True
+            active = False
+    _settle_car(road, i, tf, tv, soc[i], v_adv[i], red, stops, speeding, VS, DTS, SUMS, gap,
+                work)
+    S[i], V[i], F[i], T[i] = s, v, f, t
+    SI[i], LI[i], DW[i], DEC[i] = si, li, dw, dec
+    return li != li0
+
+
+@njit(**JIT)
+def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI,
+                   LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, params, pf, buffer,
+                   noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
+                   decision, kk, ep_start, ep_end) -> int:
+    road = Road(*tables)
+    sensor = RoadTables(*sensor_tables)
+    work = _work(DTS.shape[1], 1)
+    crossed = 0
+    for i in range(mask.shape[0]):
+        crossed += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived,
+                               SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, params,
+                               pf, buffer, noise, noise_ring, noise_drawn, w, cleared_stop,
+                               dwell_p, light_seen, decision, kk, ep_start, ep_end, work)
+    return crossed
+
+
+@njit(parallel=True, **JIT)
+def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived,
+                     SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, params, pf,
+                     buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p,
+                     light_seen, decision, kk, ep_start, ep_end) -> int:
+    road = Road(*tables)
+    sensor = RoadTables(*sensor_tables)
+    n = mask.shape[0]
+    chunk = 16
+    n_chunks = (n + chunk - 1) // chunk
+    crossed = 0
+    for b in prange(n_chunks):  # chunks of cars as threads come free
+        work = _work(DTS.shape[1], 1)
+        part = 0
+        for i in range(b * chunk, min(n, (b + 1) * chunk)):
+            part += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc,
+                                arrived, SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS,
+                                SUMS, params, pf, buffer, noise, noise_ring, noise_drawn, w,
+                                cleared_stop, dwell_p, light_seen, decision, kk, ep_start,
+                                ep_end, work)
+        crossed += part
+    return crossed
+
+
+def person_period(road: Road, people: object, sensor_tables: tuple, mask, u, v_adv, s, v, f,
+                  t, clock, soc, arrived, stop_idx, light_idx, dwell, dwell_req, decision,
+                  guarded, vs, fs, dts, sums) -> int:
+    """One decision period of N synthetic people (:class:`koopenv.drivers.human.HumanDriver`
+    rows shown the advisory itself, no profile), compiled: each sample the car's road
+    (:func:`koopenv.drivers.road.sense_row`), the person's command
+    (:func:`koopenv.drivers.person.person_row`), then :func:`car_sample`; the same numbers as
+    stepping the driver object sample by sample (:meth:`Fleet._period_by_sample
+    <koopenv.envs.fleet.Fleet._period_by_sample>`).
+
+    :param people: the seat's :class:`~koopenv.drivers.human.HumanDriver` (one row per car)
+    :param sensor_tables: ``tuple(RoadSensor.tables)``
+    Other parameters: as :func:`closed_form_period`.
+    """
+    rows = np.flatnonzero(mask & ~arrived)
+    if rows.size:
+        people.prefetch_noise(rows, dts.shape[1])
+    run = _person_parallel if mask.shape[0] >= PARALLEL_MIN_CARS else _person_serial
+    return int(run(tuple(road), sensor_tables, mask, u, v_adv, s, v, f, t, clock,
+                              soc, arrived, stop_idx, light_idx, dwell, dwell_req, decision,
+                              guarded, vs, fs, dts, sums, *people.kernel_args()))

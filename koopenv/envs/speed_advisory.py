@@ -162,7 +162,8 @@ class SpeedAdvisoryEnv(gym.Env):
         self._started = True
         self.fleet.reset(0, self.np_random)
         self._history = []
-        record_history(self._history, self.fleet)
+        if self.render_mode is not None:  # the HUD's trace; nothing else reads it
+            record_history(self._history, self.fleet)
         obs = self.fleet.observe()[0]
         if self.render_mode == "human":
             self.render()
@@ -173,7 +174,8 @@ class SpeedAdvisoryEnv(gym.Env):
             raise RuntimeError("SpeedAdvisoryEnv.step: call reset() first")
         a = check_actions(action, 1)
         res = self.fleet.step(a, self._mask)
-        record_history(self._history, self.fleet)
+        if self.render_mode is not None:
+            record_history(self._history, self.fleet)
         obs = self.fleet.observe()[0]
         info = self.fleet.info(0, res.terms)
         if self.render_mode == "human":

@@ -21,6 +21,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from koopenv.jit import INLINE
+from koopenv.npscalar import np_mod
+
 GREEN = 0
 """Phase code for green."""
 YELLOW = 1
@@ -49,14 +52,13 @@ def fixed_time_phase(t_s: np.ndarray, cycle_s: np.ndarray, green_s: np.ndarray,
     return phase.astype(np.int64), change_at - tau
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def signal_phase_row(t_s: float, cycle_s: float, green_s: float, yellow_s: float,
                      offset_s: float) -> tuple[int, float]:
     """:func:`fixed_time_phase` for one signal at one time (compiled; same numbers).
 
-    ``tau`` is the floating remainder of Python and numba, which is numpy's (``np.mod``: C
-    ``fmod``, moved into the divisor's sign), so the phases agree with the array version to the
-    last bit.
+    ``tau`` is numpy's remainder (:func:`koopenv.npscalar.np_mod`), so the phases
+    agree with the array version to the last bit.
 
     :param t_s: time [s]
     :param cycle_s: cycle length [s], > 0
@@ -65,8 +67,7 @@ def signal_phase_row(t_s: float, cycle_s: float, green_s: float, yellow_s: float
     :param offset_s: start of a green [s]
     :return: ``(phase, time_to_change_s)``
     """
-    # Python's float remainder is numpy's: C fmod, moved into the divisor's sign
-    tau = (t_s - offset_s) % cycle_s
+    tau = np_mod(t_s - offset_s, cycle_s)
     if tau >= cycle_s:
         tau = tau - cycle_s
     end_yellow = green_s + yellow_s

@@ -1,4 +1,4 @@
-"""numpy's semantics for one scalar at a time (koopenv.drivers.npscalar), compiled and not."""
+"""numpy's semantics for one scalar at a time (koopenv.npscalar), compiled and not."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from koopenv.drivers.npscalar import (
+from koopenv.npscalar import (
     np_exp,
     np_interp,
     np_maximum,

@@ -132,12 +132,14 @@ def test_numba_disable_jit_runs_the_same_numbers(tmp_path):
 def _period(tables, s_grid, v_grid, s, v, t, args, out):
     """A compiled decision period as an env would run it: car by car, sample by sample, on
     recorded positions, speeds and times (T, N)."""
-    params = args[0]
+    (params, f, buffer, noise, ring, drawn, w, cleared, dwell, light_seen, decision, k,
+     ep_start, ep_end) = args  # person_row is inlined, and numba inlines no *args call
     for j in range(s.shape[0]):
         for i in range(s.shape[1]):
             road = sense_row(tables, t[j, i], s[j, i], v[j, i])
             v_seen = preview_advisory(s_grid, v_grid, s[j, i], v[j, i], params[i, P_PREVIEW])
-            out[j, i] = person_row(i, v_seen, road, *args)
+            out[j, i] = person_row(i, v_seen, road, params, f, buffer, noise, ring, drawn, w,
+                                   cleared, dwell, light_seen, decision, k, ep_start, ep_end)
 
 
 def test_a_compiled_period_with_prefetched_noise_equals_step():

@@ -12,6 +12,7 @@ import warnings
 import numpy as np
 import pytest
 
+from koopenv import fileio
 from koopenv.drivers.koopman import KoopmanDriverModel
 from koopenv.envs import models
 from koopenv.fileio import DamagedCacheWarning
@@ -24,7 +25,7 @@ THETA = np.array([[0.95, 0.02, 0.03], [-0.01, 0.9, 0.05]])
 @pytest.fixture
 def fits(tmp_path, monkeypatch):
     """Cache under ``tmp_path``; the fit counts its calls and returns a tiny model."""
-    monkeypatch.setenv(models.CACHE_ENV_VAR, str(tmp_path))
+    monkeypatch.setenv(fileio.CACHE_ENV_VAR, str(tmp_path))
     calls = []
 
     def cheap_fit(study, driver_ids, *, route, personal=True):

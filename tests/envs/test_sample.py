@@ -240,13 +240,8 @@ def test_lift_equals_the_monomials():
         np.testing.assert_array_max_ulp(psi, np.array(cols), maxulp=4)
 
 
-def test_pairwise_sum_and_interp_are_numpys():
+def test_pairwise_sum_is_numpys():
     rng = np.random.default_rng(6)
-    for n in (0, 1, 7, 8, 9, 40, 128, 129, 300, 1000):
+    for n in (0, 1, 7, 8, 9, 40, 128, 129, 300, 1000, 2400):
         a = rng.normal(size=n) * 10.0 ** rng.integers(-3, 6, n)
         assert sample.row_sum(a) == a.sum()
-    xp, fp = np.sort(rng.uniform(0, 1, 20)), rng.normal(size=20)
-    for x in np.concatenate([rng.uniform(-0.2, 1.2, 200), xp, [np.nan]]):
-        want = np.interp(x, xp, fp)
-        got = sample.interp(x, xp, fp)
-        assert (got == want) or (np.isnan(got) and np.isnan(want))

@@ -27,6 +27,7 @@ With ``NUMBA_DISABLE_JIT=1`` every function here runs as the plain-Python (numpy
 from __future__ import annotations
 
 import ctypes
+import math
 
 import llvmlite.binding as llvm
 import numpy as np
@@ -35,9 +36,11 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic, overload
 
+from koopenv.jit import INLINE
+
 
 # ------------------------------------------------------------------------ min, max, search
-@njit(cache=True)
+@njit(**INLINE)
 def np_minimum(a: float, b: float) -> float:
     """``np.minimum(a, b)`` for two floats: a NaN wins; on a tie ``b``.
 
@@ -47,7 +50,7 @@ def np_minimum(a: float, b: float) -> float:
     return a if (a < b or a != a) else b
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def np_maximum(a: float, b: float) -> float:
     """``np.maximum(a, b)`` for two floats: a NaN wins; on a tie ``b``.
 
@@ -57,7 +60,25 @@ def np_maximum(a: float, b: float) -> float:
     return a if (a > b or a != a) else b
 
 
-@njit(cache=True)
+@njit(**INLINE)
+def np_mod(a: float, b: float) -> float:
+    """``np.mod(a, b)`` (Python's ``a % b``) for two floats: C ``fmod`` moved into the
+    divisor's sign, a zero carrying the divisor's sign. Written out because numba's ``%``
+    also computes the quotient, a division more per call.
+
+    :param a: dividend
+    :param b: divisor
+    """
+    mod = np.fmod(a, b)
+    if mod != 0.0:
+        if (b < 0.0) != (mod < 0.0):
+            mod += b
+    else:
+        mod = math.copysign(0.0, b)
+    return mod
+
+
+@njit(**INLINE)
 def searchsorted_left(a: np.ndarray, x: float) -> int:
     """``np.searchsorted(a, x, side="left")``: the number of elements of ``a`` below ``x``.
 
@@ -74,7 +95,7 @@ def searchsorted_left(a: np.ndarray, x: float) -> int:
     return lo
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def searchsorted_right(a: np.ndarray, x: float) -> int:
     """``np.searchsorted(a, x, side="right")``: the number of elements of ``a`` at or below
     ``x``.
@@ -92,7 +113,7 @@ def searchsorted_right(a: np.ndarray, x: float) -> int:
     return lo
 
 
-@njit(cache=True)
+@njit(**INLINE)
 def np_interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
     """``np.interp(x, xp, fp)`` for one point, with numpy's cases and arithmetic.
 
@@ -168,7 +189,7 @@ def _float64_loop(ufunc: np.ufunc, probe: np.ndarray) -> int:
     """
     head = _UFuncHead.from_address(id(ufunc))
     if head.name != ufunc.__name__.encode() or head.ntypes != ufunc.ntypes or head.nargs != 2:
-        raise ImportError(f"koopenv.drivers.npscalar: numpy {np.__version__}'s ufunc layout "
+        raise ImportError(f"koopenv.npscalar: numpy {np.__version__}'s ufunc layout "
                           f"is not the expected one (np.{ufunc.__name__})")
     code = chr(np.dtype(np.float64).num)
     want = ufunc(probe)
@@ -180,7 +201,7 @@ def _float64_loop(ufunc: np.ufunc, probe: np.ndarray) -> int:
         got = _call_loop(head.functions[j], probe)
         if np.array_equal(got.view(np.int64), want.view(np.int64)):
             return int(head.functions[j])
-    raise ImportError(f"koopenv.drivers.npscalar: no float64 loop of np.{ufunc.__name__} "
+    raise ImportError(f"koopenv.npscalar: no float64 loop of np.{ufunc.__name__} "
                       "gives numpy's numbers")
 
 
