@@ -1,94 +1,185 @@
-"""Benchmark of koopenv/SpeedAdvisory-v0 (prints numbers; no assertions).
+"""Benchmark of koopenv/SpeedAdvisory-v0 against the speed targets (prints numbers; no
+assertions).
 
-Measured in one process: single-env steps/s (a step is 1 s of driving = 40 samples) with
-random actions next to CartPole-v1's and their ratio; the vector env's env-steps/s at
-N = 1024; the median ``reset`` time. Targets: >= 5,000 steps/s and >= 0.1x CartPole,
->= 300,000 env-steps/s, reset <= 5 ms. For Koopman seats the same two envs on the numpy
-reference path (``fleet.use_kernel = False``) show what the compiled kernel
-(:mod:`koopenv.envs.kernel`) buys; last, the vector env with the online RLS model on.
+Measured in one process, each against its target (a step is one decision period, 1 s of
+driving = 40 samples of 25 ms):
 
-    python scripts/bench_env.py [--driver koopman:17] [--seconds 3] [--num-envs 1024]
+* ``koopman:<id>`` single env under Gymnasium's ``benchmark_step``, as a ratio to CartPole-v1
+  measured the same way in the same process (target >= 0.3x); its vector env of 1024 under
+  ``benchmark_vector_step`` (target >= 600k env-steps/s);
+* ``human:<id>`` (the synthetic person) single env (>= 5,000 steps/s) and vector env of 1024
+  (>= 100k env-steps/s);
+* a custom driver object working on arrays (a proportional speed tracker, as light as IDM)
+  in a vector env of 256 (>= 20k env-steps/s), and the IDM seat likewise;
+* the env's share of SB3 PPO's training time (16 envs, ``n_steps`` 256, MlpPolicy; target
+  <= 10 %): the time spent in the vector env's ``step_wait`` and ``reset`` over the time of
+  ``learn``;
+* first use: the time to the first step in a fresh process with an empty numba cache
+  (compilation) and with the cache this run filled (:mod:`koopenv.jit`).
+
+    python scripts/bench_env.py [--seconds 3] [--koopman koopman:17] [--human human:18]
+        [--out results/bench/env.md]
+
+Machines are noisy: run it two or three times and quote the medians.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.utils.performance import benchmark_step, benchmark_vector_step
 
-from koopenv.envs import kernel
 from koopenv.envs.registration import ENV_ID, register_envs
 from koopenv.envs.vector import SpeedAdvisoryVectorEnv
 
 
-def steps_per_s(env, seconds: float) -> float:
+@dataclass
+class Settings:
+    """What to measure."""
+
+    seconds: float = 3.0
+    """Duration of each throughput measurement [s]."""
+    koopman: str = "koopman:17"
+    """The Koopman seat measured."""
+    human: str = "human:18"
+    """The synthetic person measured."""
+    vector_n: int = 1024
+    """Size of the Koopman and people vector envs."""
+    custom_n: int = 256
+    """Size of the custom-driver and IDM vector envs."""
+    ppo_steps: int = 16 * 256 * 3
+    """Environment steps of the PPO measurement (three rollouts of 16 x 256)."""
+    out: str | None = None
+    """Also write the table as Markdown here."""
+
+
+class Tracker:
+    """A custom batched driver: force proportional to the speed error, on arrays."""
+
+    batched = True
+
+    def reset(self, v0_mps, f0_n, *, rng=None):
+        self.gain = 400.0 if rng is None else rng.uniform(300.0, 500.0)
+
+    def step(self, v_adv_mps, road):
+        return self.gain * (np.asarray(v_adv_mps) - road.v_mps) + 350.0
+
+
+def single(driver, seconds: float) -> float:
+    env = gym.make(ENV_ID, driver=driver)
     env.reset(seed=0)
-    env.action_space.seed(0)
-    actions = [env.action_space.sample() for _ in range(4096)]
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        for _ in range(256):
-            _, _, te, tr, _ = env.step(actions[n % 4096])
-            n += 1
-            if te or tr:
-                env.reset()
-    return n / (time.perf_counter() - t0)
+    env.step(env.action_space.sample())  # compile / load outside the measurement
+    return benchmark_step(env, target_duration=seconds, seed=0)
 
 
-def vector_steps_per_s(n_envs: int, driver: str, seconds: float,
-                       use_kernel: bool = True, **config) -> float:
-    venv = SpeedAdvisoryVectorEnv(n_envs, driver=driver, **config)
-    venv.fleet.use_kernel = venv.fleet.use_kernel and use_kernel
-    venv.reset(seed=0)
-    rng = np.random.default_rng(0)
-    act = rng.uniform(-1, 1, (n_envs, 1)).astype(np.float32)
-    calls, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        venv.step(act)
-        calls += 1
-    return calls * n_envs / (time.perf_counter() - t0)
+def vector(n: int, driver, seconds: float) -> float:
+    venv = SpeedAdvisoryVectorEnv(n, driver=driver)
+    return benchmark_vector_step(venv, target_duration=seconds, seed=0)
 
 
-def reset_ms(env, n: int = 200) -> float:
-    times = []
-    for i in range(n):
-        t0 = time.perf_counter()
-        env.reset(seed=i)
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+def ppo_share(total_steps: int) -> tuple[float, float]:
+    """(env share of PPO's learn time, learn time [s])."""
+    from stable_baselines3 import PPO
+
+    from koopenv.envs.sb3 import SB3SpeedAdvisoryVecEnv
+
+    venv = SB3SpeedAdvisoryVecEnv(16, driver="koopman:17")
+    spent = [0.0]
+    for name in ("step_wait", "reset"):
+        inner = getattr(venv, name)
+
+        def timed(*a, _inner=inner, **kw):
+            t0 = time.perf_counter()
+            try:
+                return _inner(*a, **kw)
+            finally:
+                spent[0] += time.perf_counter() - t0
+
+        setattr(venv, name, timed)
+    model = PPO("MlpPolicy", venv, n_steps=256, batch_size=1024, seed=0, device="cpu",
+                verbose=0)
+    model.learn(16 * 256)  # warm-up rollout (allocation, first compiled calls)
+    spent[0] = 0.0
+    t0 = time.perf_counter()
+    model.learn(total_steps, reset_num_timesteps=False)
+    learn = time.perf_counter() - t0
+    return spent[0] / learn, learn
+
+
+def first_use_s(cache: str | None) -> float:
+    """Seconds to the first step of a Koopman env and a person env in a fresh process."""
+    code = ("import time; t0 = time.perf_counter(); import numpy as np; "
+            "from koopenv.envs import SpeedAdvisoryEnv; "
+            "[(e.reset(seed=0), e.step(np.zeros(1, np.float32))) for e in "
+            "(SpeedAdvisoryEnv(driver='koopman:17'), SpeedAdvisoryEnv(driver='human:18'))]; "
+            "print(time.perf_counter() - t0)")
+    env = dict(os.environ)
+    if cache is not None:
+        env["NUMBA_CACHE_DIR"] = cache
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--driver", default="koopman:17")
-    parser.add_argument("--seconds", type=float, default=3.0)
-    parser.add_argument("--num-envs", type=int, default=1024)
-    args = parser.parse_args()
+    for name, value in vars(Settings()).items():
+        kind = type(value) if value is not None else str
+        parser.add_argument(f"--{name.replace('_', '-')}", type=kind, default=value,
+                            help=f"(default: {value})")
+    cfg = Settings(**vars(parser.parse_args()))
     register_envs()
-    env = gym.make(ENV_ID, driver=args.driver)
-    env.reset(seed=0)  # models and profile load here, once
-    ours = steps_per_s(env, args.seconds)
-    cart = steps_per_s(gym.make("CartPole-v1"), args.seconds)
-    vec = vector_steps_per_s(args.num_envs, args.driver, args.seconds)
-    print(f"driver: {args.driver}")
-    print(f"single env      : {ours:10.0f} steps/s  (target >= 5000)")
-    print(f"CartPole-v1     : {cart:10.0f} steps/s")
-    print(f"ratio           : {ours / cart:10.3f}        (target >= 0.1)")
-    print(f"vector N={args.num_envs:<5d}: {vec:10.0f} env-steps/s  (target >= 300000; "
-          f"{kernel.threads()} kernel thread(s), OMP_NUM_THREADS)")
-    print(f"reset median    : {reset_ms(env):10.3f} ms  (target <= 5)")
-    if env.unwrapped.fleet.use_kernel:
-        env.unwrapped.fleet.use_kernel = False
-        ref = steps_per_s(env, args.seconds)
-        ref_vec = vector_steps_per_s(args.num_envs, args.driver, args.seconds, use_kernel=False)
-        print(f"numpy reference : {ref:10.0f} steps/s single ({ours / ref:.1f}x slower), "
-              f"{ref_vec:.0f} env-steps/s vector ({vec / ref_vec:.1f}x slower)")
-    else:
-        print("(this seat is stepped sample by sample in Python: no compiled kernel)")
-    online = vector_steps_per_s(args.num_envs, args.driver, args.seconds, online_model=True)
-    print(f"vector, online model (online_model=True): {online:.0f} env-steps/s")
+    rows = []
+
+    def row(what, value, unit, target, ok):
+        rows.append((what, value, unit, target, "yes" if ok else "no"))
+        print(f"{what:<48s} {value:>12s} {unit:<14s} target {target:<12s} met: "
+              f"{'yes' if ok else 'no'}", flush=True)
+
+    cart = benchmark_step(gym.make("CartPole-v1"), target_duration=cfg.seconds, seed=0)
+    k1 = single(cfg.koopman, cfg.seconds)
+    cart2 = benchmark_step(gym.make("CartPole-v1"), target_duration=cfg.seconds, seed=0)
+    cart = float(np.median([cart, cart2]))
+    row(f"{cfg.koopman} single env / CartPole-v1", f"{k1 / cart:.3f}x",
+        f"({k1:.0f} / {cart:.0f})", ">= 0.3x", k1 / cart >= 0.3)
+    kv = vector(cfg.vector_n, cfg.koopman, cfg.seconds)
+    row(f"{cfg.koopman} vector env, N = {cfg.vector_n}", f"{kv:.0f}", "env-steps/s",
+        ">= 600000", kv >= 600_000)
+    h1 = single(cfg.human, cfg.seconds)
+    row(f"{cfg.human} single env", f"{h1:.0f}", "steps/s", ">= 5000", h1 >= 5000)
+    hv = vector(cfg.vector_n, cfg.human, cfg.seconds)
+    row(f"{cfg.human} vector env, N = {cfg.vector_n}", f"{hv:.0f}", "env-steps/s",
+        ">= 100000", hv >= 100_000)
+    cv = vector(cfg.custom_n, Tracker(), cfg.seconds)
+    row(f"custom array driver, vector env N = {cfg.custom_n}", f"{cv:.0f}", "env-steps/s",
+        ">= 20000", cv >= 20_000)
+    iv = vector(cfg.custom_n, "idm", cfg.seconds)
+    row(f"idm, vector env N = {cfg.custom_n}", f"{iv:.0f}", "env-steps/s", "(reference)", True)
+    share, learn = ppo_share(cfg.ppo_steps)
+    row(f"env share of PPO learn ({cfg.ppo_steps} steps, {learn:.1f} s)", f"{100 * share:.1f}",
+        "%", "<= 10 %", share <= 0.10)
+    with tempfile.TemporaryDirectory() as empty:
+        cold = first_use_s(empty)
+    warm = first_use_s(None)
+    row("first use: import to first steps, empty numba cache", f"{cold:.1f}", "s",
+        "(stated)", True)
+    row("first use: the same with the cache filled", f"{warm:.1f}", "s", "(stated)", True)
+    if cfg.out:
+        path = Path(cfg.out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        lines = ["| measurement | value | unit | target | met |", "|---|---|---|---|---|"]
+        lines += ["| " + " | ".join(r) + " |" for r in rows]
+        path.write_text("\n".join(lines) + "\n")
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -1,18 +1,21 @@
 """The batched simulation behind both envs: N cars on one route, one decision period a step.
 
 :class:`Fleet` holds the state of N independent episodes as arrays and advances those in a
-mask by one decision period (``K`` samples of 0.025 s): advisory from the action, the seated
-driver's force commands (closed form for Koopman seats, sample by sample otherwise), the stop
-guard, the vehicle model (:mod:`koopenv.envs.physics`), violations, energy, reward and
-observation. :class:`~koopenv.envs.speed_advisory.SpeedAdvisoryEnv` is a fleet of one and
-:class:`~koopenv.envs.vector.SpeedAdvisoryVectorEnv` a fleet of N; every episode draws its
-randomness from its own Generator, so env ``i`` of a fleet seeded ``seed + i`` is the single
-env seeded ``seed + i``.
+mask by one decision period (``K`` samples of 0.025 s): the display from the action, the
+seated driver's force commands (closed form for Koopman seats, compiled for the synthetic
+people, sample by sample for other driver objects), the stop guard, the vehicle, violations,
+energy, reward and observation. :class:`~koopenv.envs.speed_advisory.SpeedAdvisoryEnv` is a
+fleet of one and :class:`~koopenv.envs.vector.SpeedAdvisoryVectorEnv` a fleet of N; every
+episode draws its randomness from its own Generator, so env ``i`` of a fleet seeded
+``seed + i`` is the single env seeded ``seed + i``.
 
-The numpy code here (:meth:`Fleet._plan`, :meth:`Fleet._integrate`) is the reference. For
-Koopman seats the period runs in the compiled kernel (:mod:`koopenv.envs.kernel`), which does
-the same operations in the same order; a fleet of one also keeps its per-period bookkeeping
-on Python floats. Tests check all paths give the same bits.
+The rules themselves are written once and compiled (numba): a sample in
+:mod:`koopenv.envs.sample`, the display, reward and observation in
+:mod:`koopenv.envs.bookkeeping`. The fleet holds the state and picks the period: closed form
+(:func:`~koopenv.envs.sample.closed_form_period`), people
+(:func:`~koopenv.envs.sample.person_period`) or a driver object asked once per sample
+(:meth:`Fleet._period_by_sample`). ``NUMBA_DISABLE_JIT=1`` runs the same code as Python,
+the reference the tests compare against.
 """
 
 from __future__ import annotations
@@ -573,6 +576,11 @@ class Fleet:
             "violations": {"red_light": int(self.n_red[i]), "stop_sign": int(self.n_stop[i]),
                            "speeding_excess_m": float(self.speeding_s[i])},
             "runaway": bool(self.runaway[i]),
-            "driver": getattr(self.seats[i], "name", "custom") if not isinstance(
-                self.seats[i], PopulationSeat) else self.seats[i].current.name,
+            "driver": self.driver_name(i),
         }
+
+    def driver_name(self, i: int) -> str:
+        """The seat specification of env ``i``'s driver (the drawn one for a population)."""
+        seat = self.seats[i]
+        return seat.current.name if isinstance(seat, PopulationSeat) else getattr(
+            seat, "name", "custom")

@@ -1,26 +1,19 @@
-r"""Vehicle physics of one decision period, batched: speed, position, stops and energy.
+r"""The sample time and the energy of a batch of samples, for callers outside the env's loop.
 
-Every seated driver only commands a net tractive force ``F_tr``; what happens to the car is
-computed here from :mod:`koopenv.vehicle`, so speed, position and energy stay physically
-consistent whoever sits in the seat.
-
-**Speed.** :func:`koopenv.vehicle.step_speed` (RK4 on
-``m_eff dv/dt = F_tr - (A + B v + C v^2) - m g sin(theta)``, never negative, held at rest
-below the breakaway force) with ``dt = 0.025 s``; position by the trapezoid
-``s += (v_k + v_{k+1}) dt / 2``, as in the study's simulator (:mod:`koopenv.data.study`).
-:class:`SpeedStepper` is the same on preallocated arrays for the batched path (a test checks
-it equals ``step_speed`` bit for bit), and ``_kernel.c`` the same in C
-(:mod:`koopenv.envs.kernel`).
+The physics of a sample -- force limits, stop guard, RK4 vehicle step on
+``m_eff dv/dt = F_tr - (A + B v + C v^2) - m g sin(theta)``, the trapezoid for the position,
+lines crossed, ECMS energy -- is written once, in :mod:`koopenv.envs.sample`, and every seat
+goes through it. This module keeps the sample time and :func:`period_energy`, the ECMS rule
+of :func:`koopenv.envs.sample.car_energy` on ``(N, K)`` arrays of samples (the MPC advisor
+scores its candidate plans with it; a test checks it against
+:func:`koopenv.vehicle.power_flow`'s equations written out plainly).
 
 **Energy management (ECMS).** Each 40 Hz sample the engine runs in the mode, off or on, with
 the smaller equivalent fuel rate ``mdot_f + s P_batt / Q_lhv`` among the feasible ones (the
 engine is on when neither is feasible, it relieves the battery most). With the DP's
 equivalence factor ``s`` this is the per-sample minimiser of the fuel term of the reward.
-:func:`period_energy` evaluates :func:`koopenv.vehicle.power_flow`'s equations (regeneration
-share and limits, the ICE-on operating rule, Willans fuel line, OCV-R battery) on the
-``(N, K)`` samples of a period in one pass; a test checks it against ``power_flow``,
-``equivalent_fuel_rate_gps`` and ``soc_rate_per_s``. The battery's open-circuit voltage and
-SoC window are read at the SoC of the period's start (the SoC moves < 1e-3 in a second).
+The battery's open-circuit voltage and SoC window are read at the SoC of the period's start
+(the SoC moves < 1e-3 in a second).
 """
 
 from __future__ import annotations

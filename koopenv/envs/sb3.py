@@ -156,17 +156,23 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
     :param num_envs: number of episodes
     :param config: base :class:`EnvConfig`; keyword arguments override its fields
     :param render_mode: None or ``"rgb_array"`` (the head-up display)
+    :param full_infos: give every env the full info dict at every step; by default an env
+        gets it at the step its episode ends (with ``episode``, ``terminal_observation``),
+        and otherwise only ``{"driver": ...}``: SB3 reads infos at episode ends only, and
+        building N full dicts every step was a quarter of the env's time in PPO training
     """
 
     _per_env_attrs = frozenset({"np_random"})
 
     def __init__(self, num_envs: int = 1, config: EnvConfig | None = None, *,
-                 render_mode: str | None = None, **kwargs: Any) -> None:
+                 render_mode: str | None = None, full_infos: bool = False,
+                 **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode {render_mode!r} is not one of {list(RENDER_MODES)}")
         self.config = EnvConfig.from_kwargs(config, **kwargs)
         self.fleet = Fleet(self.config, num_envs)
         self.render_mode = render_mode
+        self.full_infos = full_infos
         # What gym.make(ENV_ID, ...) records for the single env, so gym.make(spec) rebuilds it
         make_kwargs = {**({} if config is None else {"config": config}), **kwargs}
         if render_mode is not None:
@@ -226,7 +232,9 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
             for i in range(self.num_envs):
                 record_history(self._histories[i], self.fleet, i)
         done = res.terminated | res.truncated
-        infos = [self.fleet.info(i, res.terms) for i in range(self.num_envs)]
+        full = self.full_infos
+        infos = [self.fleet.info(i, res.terms) if full or done[i] else
+                 {"driver": self.fleet.driver_name(i)} for i in range(self.num_envs)]
         for i in np.flatnonzero(done):
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = bool(res.truncated[i] and not res.terminated[i])

@@ -206,3 +206,25 @@ def test_a_config_seed_gives_env_i_seed_plus_i():
     oa, ob = a.reset(), b.reset()
     assert np.array_equal(oa, ob)
     assert not np.array_equal(oa[0], oa[1])  # not three copies of one episode
+
+
+def test_full_infos_at_episode_ends_and_a_cheap_one_between():
+    import numpy as np
+
+    from koopenv.envs.sb3 import SB3SpeedAdvisoryVecEnv
+
+    for full in (False, True):
+        venv = SB3SpeedAdvisoryVecEnv(3, driver="koopman:17", max_time_s=20.0, seed=0,
+                                      full_infos=full)
+        venv.reset()
+        steps = 0
+        while steps < 20:
+            _, _, done, infos = venv.step(np.zeros((3, 1), np.float32))
+            steps += 1
+            for i, info in enumerate(infos):
+                assert info["driver"] == "koopman:17"
+                if done[i] or full:
+                    assert "fuel_g" in info and "violations" in info
+                else:
+                    assert set(info) == {"driver"}
+        assert done.all()  # the 20 s time limit, at the 20th step
