@@ -14,9 +14,11 @@ Usage::
     model = PPO("MlpPolicy", venv).learn(10_000)     # logs rollout/ep_rew_mean
     mean, std = evaluate_policy(model, SB3SpeedAdvisoryVecEnv(4, driver="koopman:population"))
 
-``infos[i]`` of a step holds :meth:`~koopenv.envs.fleet.Fleet.info` of env ``i`` (fuel,
-battery, elapsed time, position, speed, advisory, cost, the reward's terms ``rewards`` and the
-counted ``violations``); on the step that ends an episode also
+On the step that ends an episode ``infos[i]`` holds :meth:`~koopenv.envs.fleet.Fleet.info`
+of env ``i`` (fuel, battery, elapsed time, position, speed, advisory, cost, the reward's terms
+``rewards`` and the counted ``violations``); on the other steps only ``{"driver": ...}``, unless
+the adapter is built with ``full_infos=True`` (full dicts at every step cost a quarter of the
+env's time in PPO training). On the step that ends an episode also
 
 * ``terminal_observation``: the episode's last observation;
 * ``TimeLimit.truncated``: True when the time limit ended it (not the arrival);
