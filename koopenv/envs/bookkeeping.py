@@ -32,10 +32,24 @@ from koopenv.drivers.advice_map import (
     CAP_LOOKAHEAD_S,
     take_advice_row,
 )
+from koopenv.drivers.human import PREVIEW_MIN_SPEED_MPS  # the display reads ahead as people do
 from koopenv.drivers.road import RoadTables, limit_and_cap
-from koopenv.envs.sample import SUM_FIELDS, Road, light_phase
+from koopenv.envs.sample import (
+    SUM_BATT,
+    SUM_DSOC,
+    SUM_DT,
+    SUM_EQF,
+    SUM_FUEL,
+    SUM_GAP,
+    SUM_ICE,
+    SUM_RED,
+    SUM_SPEEDING,
+    SUM_STOP,
+    Road,
+    light_phase,
+)
 from koopenv.jit import JIT
-from koopenv.npscalar import np_interp, np_maximum, np_minimum
+from koopenv.npscalar import np_interp, np_maximum, np_minimum, searchsorted_right
 
 V_SCALE_MPS = 40.0
 """Speed normalisation of the observation [m/s] (above every urban limit)."""
@@ -49,8 +63,6 @@ ERR_SCALE_MPS = 5.0
 """Normalisation of the online model's recent prediction error [m/s]."""
 PREVIEW_DISTANCES_M = (0.0, 50.0, 100.0, 200.0, 400.0)
 """Distances ahead of the car at which the DP profile is shown [m]."""
-PREVIEW_MIN_SPEED_MPS = 3.0
-"""Speed used for the DP look-ahead when slower [m/s] (as the people's preview)."""
 
 OBS_NAMES = ("position", "speed", "tractive_force", "soc", "limit", "next_limit",
              "next_limit_distance", "stop_distance", "light_distance", "light_green",
@@ -61,8 +73,6 @@ ONLINE_OBS_NAMES = ("model_speed_prediction", "model_force_prediction", "model_r
 TERM_NAMES = ("stage_cost", "red_light", "stop_sign", "speeding")
 """The reward's terms, rows of :func:`settle`'s ``terms`` (``info["rewards"]``)."""
 
-(SUM_FUEL, SUM_BATT, SUM_EQF, SUM_DSOC, SUM_ICE, SUM_RED, SUM_STOP, SUM_SPEEDING, SUM_DT,
- SUM_GAP) = range(len(SUM_FIELDS))
 
 
 @njit(**JIT)
@@ -193,14 +203,7 @@ def observe(out, tables, sensor_tables, prof_s, prof_v, preview_m, s, v_obs, f, 
         # next limit strictly ahead (Route.next_speed_limit)
         nxt = 0
         if not si < 0.0:
-            lo, hi = 0, n_seg
-            while lo < hi:  # searchsorted right
-                mid = (lo + hi) // 2
-                if starts[mid] <= si:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            nxt = min(max(lo - 1, 0), n_seg - 1) + 1
+            nxt = min(max(searchsorted_right(starts, si) - 1, 0), n_seg - 1) + 1
         nxt_pos = starts[nxt] if nxt < n_seg else math.inf
         nxt_lim = limits[nxt] if nxt < n_seg else limits[n_seg - 1]
         li = light_idx[i]

@@ -58,6 +58,7 @@ from numba import njit, prange
 
 from koopenv.drivers.person import person_row
 from koopenv.drivers.road import RoadTables, sense_row
+from koopenv.envs.physics import DT_S
 from koopenv.jit import INLINE, JIT
 from koopenv.npscalar import np_interp, np_maximum, np_minimum
 from koopenv.route.signals import signal_phase_row
@@ -168,7 +169,7 @@ def make_road(*, grade: np.ndarray, slope: np.ndarray, limits: np.ndarray,
     veh = vehicle
     weight = veh.mass_kg * veh.gravity_mps2
     values = {
-        "DT": _dt(), "A_RL": veh.road_load_a_n, "B_RL": veh.road_load_b_n_per_mps,
+        "DT": DT_S, "A_RL": veh.road_load_a_n, "B_RL": veh.road_load_b_n_per_mps,
         "C_RL": veh.road_load_c_n_per_mps2, "INV_M": 1.0 / veh.m_eff_kg, "M_EFF": veh.m_eff_kg,
         "MG": weight, "F_MIN": -TYRE_ROAD_FRICTION * weight,
         "F_ADH": TYRE_ROAD_FRICTION * DRIVE_AXLE_WEIGHT_SHARE * weight,
@@ -226,12 +227,6 @@ def vehicle_road(vehicle: PHEVParams, equivalence_factor: float) -> Road:
                      cycle=one, green=one, yellow=zero, offset=zero, length_m=math.inf,
                      finish_zone_m=0.0, tolerance_mps=0.0, guard=GuardParams(),
                      equivalence_factor=equivalence_factor, vehicle=vehicle)
-
-
-def _dt() -> float:
-    from koopenv.envs.physics import DT_S
-
-    return DT_S
 
 
 # ----------------------------------------------------------------------- numpy's sums
@@ -322,24 +317,6 @@ def light_phase(road: Road, li: int, t_sig: float) -> tuple[int, float]:
         return 0, math.inf
     return signal_phase_row(t_sig, road.cycle[li], road.green[li], road.yellow[li],
                             road.offset[li])
-
-@njit(**JIT)
-def phase_of(tables: tuple, li: int, t_sig: float) -> tuple[int, float]:
-    """:func:`light_phase` called from Python (``tables = tuple(road)``)."""
-    return light_phase(Road(*tables), li, t_sig)
-
-
-@njit(**JIT)
-def light_phases(tables: tuple, li: np.ndarray, t_sig: np.ndarray, phase: np.ndarray,
-                 ttc: np.ndarray) -> None:
-    """:func:`light_phase` of N cars into ``phase`` (int64) and ``ttc`` [s].
-
-    :param tables: ``tuple(road)`` of a :class:`Road`
-    """
-    road = Road(*tables)
-    for i in range(li.shape[0]):
-        phase[i], ttc[i] = light_phase(road, li[i], t_sig[i])
-
 
 @njit(**INLINE)
 def grade_force(road: Road, s: float) -> float:
@@ -594,6 +571,46 @@ def lift_scaled(road: Road, v: float, f: float, psi: np.ndarray) -> None:
             psi[j] = _power(fs, b) if b else 1.0
 
 
+@njit(**INLINE)
+def _idle_period(i, v, f, VS, FS, DTS, SUMS) -> None:
+    """Car ``i`` is not stepped (not in the mask, or arrived): it holds its state for the
+    period, which lasts 0 s and adds nothing."""
+    VS[i, 0] = v
+    FS[i, 0] = f
+    for j in range(DTS.shape[1]):
+        VS[i, j + 1] = v
+        FS[i, j + 1] = f
+        DTS[i, j] = 0.0
+    SUMS[i, :] = 0.0
+
+
+@njit(**INLINE)
+def _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv) -> None:
+    """Sample ``j`` of car ``i`` after it arrived: no time, no energy, the state held."""
+    VS[i, j + 1] = v
+    FS[i, j + 1] = f
+    tf[j] = 0.0
+    tv[j] = 0.0
+    DTS[i, j] = 0.0
+
+
+@njit(**INLINE)
+def _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req,
+                  VS, FS, DTS, tf, tv):
+    """Sample ``j`` of car ``i`` under the command ``f_cmd`` (:func:`car_sample`), recorded
+    in the period's arrays; returns ``(s, v, f, t, si, li, dwell, dec, ran_stop, ran_red,
+    speeding_m, arrived)`` after it."""
+    dt = road.c[DT]
+    s_new, v_new, f, si, li, dwell, dec, ran_stop, ran_red, exc, done = car_sample(
+        road, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req)
+    tf[j] = f
+    tv[j] = 0.5 * (v + v_new)
+    DTS[i, j] = dt
+    VS[i, j + 1] = v_new
+    FS[i, j + 1] = f
+    return s_new, v_new, f, t + dt, si, li, dwell, dec, ran_stop, ran_red, exc, done
+
+
 @njit(**JIT)
 def _car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
                 DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, work):
@@ -607,15 +624,11 @@ def _car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, ar
     tv = work[7, :k]
     gap = work[8, :k]
     s, v, f, t = S[i], V[i], F[i], T[i]
+    if not mask[i] or arrived[i]:
+        _idle_period(i, v, f, VS, FS, DTS, SUMS)
+        return False
     VS[i, 0] = v
     FS[i, 0] = f
-    if not mask[i] or arrived[i]:
-        for j in range(k):
-            VS[i, j + 1] = v
-            FS[i, j + 1] = f
-            DTS[i, j] = 0.0
-        SUMS[i, :] = 0.0
-        return False
     lift_scaled(road, v, f, psi)
     us = u[i] * road.c[INV_SV]
     for j in range(k):  # rows @ psi_0, summed over the observables in order
@@ -629,26 +642,16 @@ def _car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, ar
     stops = 0.0
     speeding = 0.0
     active = True
-    dt = road.c[DT]
     for j in range(k):
         if not active:
-            VS[i, j + 1] = v
-            FS[i, j + 1] = f
-            tf[j] = 0.0
-            tv[j] = 0.0
-            DTS[i, j] = 0.0
+            _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
             continue
-        s_new, v_new, f, si, li, dwell, dec, ran_stop, ran_red, exc, done = car_sample(
-            road, plan[j], s, v, t, clock[i], si, li, dwell, dec, guarded[i], dwell_req[i])
+        s, v, f, t, si, li, dwell, dec, ran_stop, ran_red, exc, done = _drive_sample(
+            road, i, j, plan[j], s, v, t, clock[i], si, li, dwell, dec, guarded[i],
+            dwell_req[i], VS, FS, DTS, tf, tv)
         stops += 1.0 if ran_stop else 0.0
         red += 1.0 if ran_red else 0.0
         speeding += exc
-        tf[j] = f
-        tv[j] = 0.5 * (v + v_new)
-        DTS[i, j] = dt
-        s, v, t = s_new, v_new, t + dt
-        VS[i, j + 1] = v
-        FS[i, j + 1] = f
         if done:
             arrived[i] = True
             active = False
@@ -761,32 +764,20 @@ def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DE
     :return: number of cars that passed a light
     """
     road = Road(*tables)
-    dt = road.c[DT]
     crossed = 0
     for i in range(active.shape[0]):
-        s, v = S[i], V[i]
         if not active[i]:
-            VS[i, j + 1] = v
-            FS[i, j + 1] = F[i]
-            TF[i, j] = 0.0
-            TV[i, j] = 0.0
-            DTS[i, j] = 0.0
+            _hold_sample(i, j, V[i], F[i], VS, FS, DTS, TF[i], TV[i])
             continue
         li0 = LI[i]
-        s_new, v_new, f, si, li, dwell, dec, ran_stop, ran_red, exc, done = car_sample(
-            road, f_cmd[i], s, v, T[i], clock[i], SI[i], li0, DW[i], DEC[i], guarded[i],
-            dwell_req[i])
+        (S[i], V[i], F[i], T[i], SI[i], LI[i], DW[i], DEC[i], ran_stop, ran_red, exc,
+         done) = _drive_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i], li0,
+                               DW[i], DEC[i], guarded[i], dwell_req[i], VS, FS, DTS, TF[i],
+                               TV[i])
         counts[i, 0] += 1.0 if ran_red else 0.0
         counts[i, 1] += 1.0 if ran_stop else 0.0
         counts[i, 2] += exc
-        TF[i, j] = f
-        TV[i, j] = 0.5 * (v + v_new)
-        DTS[i, j] = dt
-        S[i], V[i], F[i], T[i] = s_new, v_new, f, T[i] + dt
-        SI[i], LI[i], DW[i], DEC[i] = si, li, dwell, dec
-        VS[i, j + 1] = v_new
-        FS[i, j + 1] = f
-        crossed += li != li0
+        crossed += LI[i] != li0
         if done:
             arrived[i] = True
             active[i] = False
@@ -822,17 +813,12 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
     whether the car passed a light."""
     k = DTS.shape[1]
     tf, tv, gap = work[6, :k], work[7, :k], work[8, :k]
-    dt = road.c[DT]
     s, v, f, t = S[i], V[i], F[i], T[i]
+    if not mask[i] or arrived[i]:
+        _idle_period(i, v, f, VS, FS, DTS, SUMS)
+        return False
     VS[i, 0] = v
     FS[i, 0] = f
-    if not mask[i] or arrived[i]:
-        for j in range(k):
-            VS[i, j + 1] = v
-            FS[i, j + 1] = f
-            DTS[i, j] = 0.0
-        SUMS[i, :] = 0.0
-        return False
     si, li, li0, dw, dec = SI[i], LI[i], LI[i], DW[i], DEC[i]
     red = 0.0
     stops = 0.0
@@ -840,11 +826,7 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
     active = True
     for j in range(k):
         if not active:
-            VS[i, j + 1] = v
-            FS[i, j + 1] = f
-            tf[j] = 0.0
-            tv[j] = 0.0
-            DTS[i, j] = 0.0
+            _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
             continue
         seen = sense_row(sensor, t + clock[i], s, v)
         f_cmd = person_row(i, u[i], seen, params, pf, buffer, noise, noise_ring, noise_drawn,
@@ -852,17 +834,12 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
                            ep_end)
         if not math.isfinite(f_cmd):  # as BatchSeat does with any driver's output
             f_cmd = 0.0
-        s_new, v_new, f, si, li, dw, dec, ran_stop, ran_red, exc, done = car_sample(
-            road, f_cmd, s, v, t, clock[i], si, li, dw, dec, guarded[i], dwell_req[i])
+        s, v, f, t, si, li, dw, dec, ran_stop, ran_red, exc, done = _drive_sample(
+            road, i, j, f_cmd, s, v, t, clock[i], si, li, dw, dec, guarded[i], dwell_req[i],
+            VS, FS, DTS, tf, tv)
         stops += 1.0 if ran_stop else 0.0
         red += 1.0 if ran_red else 0.0
         speeding += exc
-        tf[j] = f
-        tv[j] = 0.5 * (v + v_new)
-        DTS[i, j] = dt
-        s, v, t = s_new, v_new, t + dt
-        VS[i, j + 1] = v
-        FS[i, j + 1] = f
         if done:
             arrived[i] = True
             active = False

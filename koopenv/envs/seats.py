@@ -148,7 +148,6 @@ class StopGuard:
         self.green = np.array([x.green_s for x in lights] + [1.0])
         self.yellow = np.array([x.yellow_s for x in lights] + [0.0])
         self.offset = np.array([x.offset_s for x in lights] + [0.0])
-        self.n_lights = len(lights)
         self.dwell_required = np.full(n, params.dwell_s)
         """Time at rest that serves a stop sign, per car [s]: the guard's dwell for the cars it
         holds; 0 for the unguarded (people, who keep their own dwell), for whom a stop is
