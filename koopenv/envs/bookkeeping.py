@@ -48,7 +48,7 @@ from koopenv.envs.sample import (
     Road,
     light_phase,
 )
-from koopenv.jit import JIT
+from koopenv.jit import INLINE, JIT
 from koopenv.npscalar import np_interp, np_maximum, np_minimum, searchsorted_right
 
 V_SCALE_MPS = 40.0
@@ -75,6 +75,22 @@ TERM_NAMES = ("stage_cost", "red_light", "stop_sign", "speeding")
 
 
 
+@njit(**INLINE)
+def dp_reference_row(prof_s: np.ndarray, prof_v: np.ndarray, s: float, v: float,
+                     preview_s: float) -> float:
+    """The DP profile read ``preview_s`` ahead of a car at ``s`` [m], ``v`` [m/s] (no slower
+    than :data:`~koopenv.drivers.human.PREVIEW_MIN_SPEED_MPS`): what offset 0 shows [m/s]."""
+    return np_interp(s + np_maximum(v, PREVIEW_MIN_SPEED_MPS) * preview_s, prof_s, prof_v)
+
+
+@njit(**JIT)
+def dp_reference(prof_s: np.ndarray, prof_v: np.ndarray, s: np.ndarray, v: np.ndarray,
+                 preview_s: float, out: np.ndarray) -> None:
+    """:func:`dp_reference_row` of N cars into ``out`` [m/s]."""
+    for i in range(s.shape[0]):
+        out[i] = dp_reference_row(prof_s, prof_v, s[i], v[i], preview_s)
+
+
 @njit(**JIT)
 def display(sensor_tables: tuple, prof_s: np.ndarray, prof_v: np.ndarray,
             action: np.ndarray, s: np.ndarray, v: np.ndarray, mask: np.ndarray,
@@ -98,8 +114,7 @@ def display(sensor_tables: tuple, prof_s: np.ndarray, prof_v: np.ndarray,
         if absolute:
             v_adv[i] = 0.5 * (a + 1.0) * cap
         else:
-            look = s[i] + np_maximum(v[i], PREVIEW_MIN_SPEED_MPS) * preview_s
-            base = np_interp(look, prof_s, prof_v)
+            base = dp_reference_row(prof_s, prof_v, s[i], v[i], preview_s)
             v_adv[i] = np_minimum(np_maximum(base + a * offset_range, 0.0), cap)
 
 

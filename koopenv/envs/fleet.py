@@ -37,7 +37,6 @@ from koopenv.envs.bookkeeping import (
     OBS_NAMES,
     ONLINE_OBS_NAMES,
     PREVIEW_DISTANCES_M,
-    PREVIEW_MIN_SPEED_MPS,
     V_SCALE_MPS,
 )
 from koopenv.envs.config import EnvConfig
@@ -303,8 +302,10 @@ class Fleet:
 
     # ------------------------------------------------------------------------------ action
     def _base_advisory(self, s: FloatArray, v: FloatArray) -> FloatArray:
-        look = s + np.maximum(v, PREVIEW_MIN_SPEED_MPS) * self.cfg.preview_s
-        return np.asarray(self.profile.speed_at(look), dtype=float)
+        out = np.empty(s.shape[0])
+        bookkeeping.dp_reference(self._prof_s, self._prof_v, np.ascontiguousarray(s),
+                                 np.ascontiguousarray(v), self.cfg.preview_s, out)
+        return out
 
     def reference_advisory(self) -> FloatArray:
         """The DP reference of every env now [m/s]: the profile read ``preview_s`` ahead,
