@@ -246,7 +246,7 @@ class MPCAdvisor:
             if p == 0:
                 change = st.change_cost * np.abs(u - float(obs[_IDX["advisory"]]) * V_SCALE_MPS)
             if self.model is not None and self.model.advice_map_ is not None:
-                u = self.model.advice_map_(u, perceived_cap(self.route, s, v))
+                u = self.model.advice_map_(u, perceived_cap(self.route, s))
             psi = lift.lift_scaled(np.stack([v / sv, f / lift.force_scale], axis=1))
             x = psi @ rows2
             vk = np.maximum((x[:, :k] + (u / sv)[:, None] * gains[0]) * sv, 0.0)

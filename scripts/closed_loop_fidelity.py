@@ -133,6 +133,10 @@ def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: 
         f"{runaway.max_over_limit_mps.max() / MPS_PER_MPH:.1f} mph | <= "
         f"{RUNAWAY_MARGIN_MPS / MPS_PER_MPH:.0f} mph | "
         f"{mark[bool(runaway.ok.all())]} |",
+        f"| the same, above the cap (the limit, lowered at turns) | "
+        f"{runaway.max_over_cap_mps.max() / MPS_PER_MPH:.1f} mph | <= "
+        f"{RUNAWAY_MARGIN_MPS / MPS_PER_MPH:.0f} mph | "
+        f"{mark[bool((runaway.max_over_cap_mps <= RUNAWAY_MARGIN_MPS).all())]} |",
         f"| every surrogate trip finished | {_fmt(finished)} | yes | {mark[finished]} |",
         "",
         f"DP advice: speed RMSE along the route median {dp.speed_rmse_mph.median():.2f} mph "
@@ -141,14 +145,15 @@ def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: 
         "## Fidelity score per driver",
         "",
         "| driver | same sign | correlation | DP ratio | mean \\|dJ error\\| "
-        "| runaway: max over the limit [mph] |",
-        "|---|---|---|---|---|---|",
+        "| runaway: max over the limit [mph] | max over the cap [mph] |",
+        "|---|---|---|---|---|---|---|",
     ]
     run = runaway.set_index("driver")
     for i, sc in acc["per_driver"].items():
         lines.append(f"| {i} | {_fmt(sc['same_sign'])} | {_fmt(sc['correlation'])} | "
                      f"{100 * sc['dp_ratio']:+.1f} % | {sc['mean_abs_effect_error']:.1f} | "
-                     f"{run.max_over_limit_mps.loc[i] / MPS_PER_MPH:.1f} |")
+                     f"{run.max_over_limit_mps.loc[i] / MPS_PER_MPH:.1f} | "
+                     f"{run.max_over_cap_mps.loc[i] / MPS_PER_MPH:.1f} |")
     cols = ["driver", "offset", "J_person", "J_surrogate", "dJ_person", "dJ_surrogate",
             "same_sign", "speed_rmse_mph", "trip_time_s_person", "trip_time_s_surrogate",
             "red_light_person", "red_light_surrogate"]

@@ -139,12 +139,13 @@ def main(argv=None) -> dict:
         "open_loop_rmse_mps": model.advice_map_rmse_,
         "open_loop_rmse_without_map_mps": model.advice_map_rmse_start_,
         "runaway_max_over_limit_mps": float(runaway.max_over_limit_mps.iloc[0]),
+        "runaway_max_over_cap_mps": float(runaway.max_over_cap_mps.iloc[0]),
         "runaway_ok": bool(runaway.ok.iloc[0]),
         "fit_minutes": check.fit_minutes, "n_trips": check.n_trips,
     }
     model.save(model_path)
     print(f"fitted in {fit_s:.0f} s: look-ahead {model.preview_s_:g} s, {model.advice_map_}; "
-          f"open-loop speed RMSE (30 s runs) {model.advice_map_rmse_:.2f} m/s "
+          f"speed RMSE of re-lifted 30 s runs {model.advice_map_rmse_:.2f} m/s "
           f"({model.advice_map_rmse_start_:.2f} without the advice map); runaway check "
           f"{'passed' if runaway.ok.iloc[0] else 'FAILED'}")
 
@@ -211,11 +212,12 @@ def write_report(out: Path, st: PersonaliseSettings, check, model, ev: pd.DataFr
              f"* data: {check.n_trips} trips, {check.fit_minutes:.0f} min of advisory response; "
              f"advice differs by up to {check.advice_spread_mps:.1f} m/s between trips",
              f"* look-ahead {model.preview_s_:g} s; advice map {model.advice_map_}",
-             f"* open-loop speed RMSE (30 s runs) {model.advice_map_rmse_:.2f} m/s "
+             f"* speed RMSE of 30 s runs (re-lifted) {model.advice_map_rmse_:.2f} m/s "
              f"({model.advice_map_rmse_start_:.2f} m/s with the advice as shown)",
              f"* runaway check (constant offsets -1..+1): largest speed above the limit "
              f"{model.fidelity_['runaway_max_over_limit_mps']:.1f} m/s "
-             f"({'passed' if model.fidelity_['runaway_ok'] else '**failed**'})",
+             f"({'passed' if model.fidelity_['runaway_ok'] else '**failed**'}); above the "
+             f"cap (lower at turns) {model.fidelity_['runaway_max_over_cap_mps']:.1f} m/s",
              f"* fit time {summary['fit_s']:.0f} s", "",
              "## Advisors on held-out episodes", "",
              f"Seeds {summary['seeds'][0]}-{summary['seeds'][-1]}; J in the env's cost units "

@@ -6,10 +6,15 @@ Every field of :class:`agents.training.TrainSettings` is an option (``--driver``
 advisor, then PPO fine-tuning; see :mod:`agents.training`), which are retrained by::
 
     python scripts/train_advisor.py --driver 18 --out runs/ppo_driver18
-    cp runs/ppo_driver18/ppo_final.zip agents/policies/ppo_driver18.zip
+    python scripts/select_policy.py --run runs/ppo_driver18 --driver 18
+    cp runs/ppo_driver18/selected.zip agents/policies/ppo_driver18.zip
     python scripts/train_advisor.py --driver population --timesteps 600000 --gamma 0.999 \\
         --out runs/ppo_population
-    cp runs/ppo_population/ppo_final.zip agents/policies/ppo_population.zip
+    python scripts/select_policy.py --run runs/ppo_population --driver population
+    cp runs/ppo_population/selected.zip agents/policies/ppo_population.zip
+
+(``select_policy.py`` keeps the better of the warm start and the PPO fine-tuning by the trip
+cost J on the training seats; ``agents/policies/README.md``.)
 
 ``--warm-start none`` trains PPO from a random policy instead (and SAC needs it).
 

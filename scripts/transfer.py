@@ -136,8 +136,12 @@ def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings) -> Non
             g_p = val("person", "dp") - val("person", adv)
             viol = (val("person", adv, "red_light") + val("person", adv, "stop_sign"),
                     val("person", "dp", "red_light") + val("person", "dp", "stop_sign"))
-            share = g_p / g_s if g_s > 0 else float("nan")
-            ok = g_s > 0 and g_p >= 0.5 * g_s and viol[0] <= viol[1]
+            if adv == "personalised":  # the target: half of the surrogate's gain, or more
+                share = g_p / g_s if g_s > 0 else float("nan")
+                ok = g_s > 0 and g_p >= 0.5 * g_s and viol[0] <= viol[1]
+            else:  # the population policy's target: no person's J raised
+                share = float("nan")
+                ok = g_p >= 0.0 and viol[0] <= viol[1]
             lines.append(f"| {i} | {adv} | {g_s:+.1f} | {g_p:+.1f} | "
                          f"{'' if np.isnan(share) else f'{100 * share:.0f} %'} | "
                          f"{viol[0]:.2f} vs {viol[1]:.2f} | {'yes' if ok else '**no**'} |")

@@ -167,6 +167,9 @@ class Episode:
     """``t_s, s_m, v_mps, v_adv_mps, limit_mps`` at each decision (when recorded)."""
     max_over_limit_mps: float = float("nan")
     """Largest speed above the posted limit within the trip [m/s] (:func:`run_episodes`)."""
+    max_over_cap_mps: float = float("nan")
+    """Largest speed above the speed cap (the limit, lowered at turns) within the trip [m/s]
+    (:func:`run_episodes`): the yardstick of the surrogates' runaway check."""
 
 
 def run_episode(advisor: Any, env: gym.Env, seed: int, *, record: bool = False) -> Episode:
@@ -331,7 +334,8 @@ def run_episodes(advisor: Any, driver: Any, seeds: Sequence[int], *, record: boo
     """:func:`run_episode` for every seed at once: one vector env, a row per seed (the same
     episodes, step for step: the vector env equals N single envs). Each episode also gets its
     largest speed above the posted limit (``max_over_limit_mps``: every sample of a period
-    against the larger limit at its two ends).
+    against the larger limit at its two ends) and above the speed cap (``max_over_cap_mps``,
+    likewise with the cap, which is lower at turns).
 
     :param advisor: object with SB3's ``predict`` on a batch of observations (and optionally
         ``action_mode``, ``online_model``, ``bind``, as for :func:`make_env`)
@@ -356,6 +360,7 @@ def run_episodes(advisor: Any, driver: Any, seeds: Sequence[int], *, record: boo
     done = np.zeros(n, dtype=bool)
     ret = np.zeros(n)
     over = np.full(n, -np.inf)
+    over_cap = np.full(n, -np.inf)
     gaps: list[list[float]] = [[] for _ in range(n)]
     rows = [[(float(fleet.t[i]), float(fleet.s[i]), float(fleet.v[i]), float(fleet.v_adv[i]))]
             for i in range(n)]
@@ -368,8 +373,11 @@ def run_episodes(advisor: Any, driver: Any, seeds: Sequence[int], *, record: boo
                                                    .reshape(n, -1))
             limit = np.maximum(np.asarray(route.speed_limit_at(s_before), dtype=float),
                                np.asarray(route.speed_limit_at(fleet.s), dtype=float))
-            over = np.where(done, over, np.maximum(over, fleet.last_period[0].max(axis=1)
-                                                   - limit))
+            vs, _, dts = fleet.last_period
+            top = vs.max(axis=1)
+            over = np.where(done, over, np.maximum(over, top - limit))
+            over_cap = np.where(done, over_cap,
+                                np.maximum(over_cap, period_over_cap(route, s_before, vs, dts)))
             live = np.flatnonzero(~done)
             ret[live] += reward[live]
             for i in live:
@@ -385,6 +393,7 @@ def run_episodes(advisor: Any, driver: Any, seeds: Sequence[int], *, record: boo
         env.close()
     for i, ep in enumerate(out):
         ep.max_over_limit_mps = float(over[i])
+        ep.max_over_cap_mps = float(over_cap[i])
         if record:
             arr = np.asarray(rows[i])
             ep.trace = {"t_s": arr[:, 0], "s_m": arr[:, 1], "v_mps": arr[:, 2],
@@ -392,6 +401,17 @@ def run_episodes(advisor: Any, driver: Any, seeds: Sequence[int], *, record: boo
                         "limit_mps": np.asarray(route.speed_limit_at(
                             np.minimum(arr[:, 1], route.length_m)))}
     return out
+
+
+def period_over_cap(route: Route, s0: np.ndarray, vs: np.ndarray, dts: np.ndarray) -> np.ndarray:
+    """Each car's largest speed above the cap at the sample instants of a period [m/s] (the
+    positions by the env's trapezoid rule from ``s0``; a turn zone is 20 m, shorter than a
+    period's travel at speed, so the period's ends alone could miss it)."""
+    s = s0[:, None] + np.concatenate([np.zeros((len(s0), 1)),
+                                      np.cumsum(0.5 * (vs[:, :-1] + vs[:, 1:]) * dts, axis=1)],
+                                     axis=1)
+    cap = np.asarray(route.speed_cap_at(np.minimum(s, route.length_m)), dtype=float)
+    return (vs - cap).max(axis=1)
 
 
 SPREAD_COLUMNS = ("J", "trip_time_s", "eq_fuel_g")

@@ -11,10 +11,11 @@ reports per row
 * ``J``, trip time, equivalent fuel, red-light and stop-sign violations of each seat;
 * ``dJ_surrogate``, ``dJ_person`` -- the effect of the advice, ``J(a) - J(0)``: an advisor
   learns from the surrogate's ``dJ``; ``same_sign`` says whether the person's goes the same way;
-* ``over_limit_surrogate_mps`` -- the surrogate's largest speed above the speed limit (the
-  runaway check: it must stay below :data:`RUNAWAY_MARGIN_MPS`; the limit, not the cap at
-  turns, so that taking a turn too fast counts as a fidelity error, not as a runaway), and
-  whether it finished;
+* ``over_limit_surrogate_mps`` -- the surrogate's largest speed above the posted limit (the
+  runaway check: it must stay below :data:`RUNAWAY_MARGIN_MPS`, 15 mph, the env's own
+  runaway guard), ``over_cap_surrogate_mps`` the same above the speed cap (the limit,
+  lowered at turns: how fast turns are taken, which the people themselves take up to 20 mph
+  above the cap), and whether it finished;
 * ``speed_rmse_mph`` -- RMS difference of the two speed traces *along the route*
   (:func:`speed_rmse_along_route`).
 
@@ -102,7 +103,8 @@ def rollout_rows(driver: Any, actions: Sequence[float] | None, seeds: Sequence[i
     :param action_mode: the env's action mode of the constant actions
     :param config: further env configuration
     :return: one row of metrics per episode (``J``, ``trip_time_s``, ``eq_fuel_g``,
-        ``finished``, ``red_light``, ``stop_sign``, ``over_limit_mps``) and each episode's
+        ``finished``, ``red_light``, ``stop_sign``, ``over_limit_mps``, ``over_cap_mps``) and
+        each episode's
         trace (``s_m``, ``v_mps``, ``v_adv_mps`` at the reset and every decision instant)
     """
     if advisor is None and (actions is None or len(actions) != len(seeds)) or not len(seeds):
@@ -117,7 +119,8 @@ def rollout_rows(driver: Any, actions: Sequence[float] | None, seeds: Sequence[i
         "seed": np.asarray(seeds, dtype=int),
         **{k: [ep.metrics[k] for ep in eps] for k in keys},
         "finished": [bool(ep.metrics["finished"]) for ep in eps],
-        "over_limit_mps": [ep.max_over_limit_mps for ep in eps]})
+        "over_limit_mps": [ep.max_over_limit_mps for ep in eps],
+        "over_cap_mps": [ep.max_over_cap_mps for ep in eps]})
     return table, [ep.trace for ep in eps]
 
 
@@ -160,6 +163,7 @@ def compare_seats(driver_ids: Sequence[int], offsets: Sequence[float], seeds: Se
             part[f"{col}_surrogate"] = sub[col]
             part[f"{col}_person"] = ppl[col]
         part["over_limit_surrogate_mps"] = sub.over_limit_mps
+        part["over_cap_surrogate_mps"] = sub.over_cap_mps
         part["speed_rmse_mph"] = [
             speed_rmse_along_route(sur_traces[k], person_traces[j]) / MPS_PER_MPH
             for k, j in enumerate(rows)]
@@ -200,6 +204,7 @@ def per_driver_offset(table: pd.DataFrame) -> pd.DataFrame:
     cols = [c for c in table.columns if c not in ("driver", "offset", "seed")]
     agg = {c: "mean" for c in cols}
     agg["over_limit_surrogate_mps"] = "max"
+    agg["over_cap_surrogate_mps"] = "max"
     agg["finished_surrogate"] = "min"
     return table.groupby(["driver", "offset"], as_index=False).agg(agg)
 
@@ -208,9 +213,10 @@ def acceptance(table: pd.DataFrame, criteria: Acceptance = ACCEPTANCE) -> dict[s
     """The fidelity figures of a :func:`compare_seats` table, on the means over seeds.
 
     :return: ``same_sign`` (share), ``n_cases`` (cases with ``|dJ_person| >= MIN_EFFECT``),
-        ``correlation``, ``dp_ratio_median`` and ``dp_ratio_max``, ``max_over_limit_mps``,
-        ``all_finished``, ``passed`` (all criteria met), ``per_driver`` (each driver's
-        sign share, correlation and DP ratio: its fidelity score)
+        ``correlation``, ``dp_ratio_median`` and ``dp_ratio_max``, ``max_over_limit_mps``
+        (and ``max_over_cap_mps``), ``all_finished``, ``passed`` (all criteria met),
+        ``per_driver`` (each driver's sign share, correlation and DP ratio: its fidelity
+        score)
     """
     per = per_driver_offset(table)
     moved = per[per.offset != 0.0]
@@ -225,6 +231,7 @@ def acceptance(table: pd.DataFrame, criteria: Acceptance = ACCEPTANCE) -> dict[s
         "dp_ratio_median": float(ratio.median()),
         "dp_ratio_max": float(ratio.max()),
         "max_over_limit_mps": float(table.over_limit_surrogate_mps.max()),
+        "max_over_cap_mps": float(table.over_cap_surrogate_mps.max()),
         "all_finished": bool(table.finished_surrogate.all()),
     }
     out["passed"] = bool(out["same_sign"] >= criteria.same_sign
@@ -258,10 +265,11 @@ def runaway_check(driver_ids: Sequence[int], offsets: Sequence[float], seeds: Se
                   surrogate: Callable[[int], Any] | None = None, **config: Any
                   ) -> pd.DataFrame:
     """The surrogates alone under constant offsets spanning the action range: does any run
-    away (speed above the limit by more than :data:`RUNAWAY_MARGIN_MPS`) or not finish?
+    away (speed above the posted limit by more than :data:`RUNAWAY_MARGIN_MPS`) or not
+    finish? The excess over the cap (lower at turns) is reported beside it.
 
-    :return: one row per driver: ``max_over_limit_mps``, ``worst_offset``, ``all_finished``,
-        ``ok``
+    :return: one row per driver: ``max_over_limit_mps``, ``max_over_cap_mps``,
+        ``worst_offset`` (of the limit's excess), ``all_finished``, ``ok``
     """
     surrogate = surrogate or (lambda i: f"koopman:{i}")
     grid = [(a, int(s)) for a in offsets for s in seeds]
@@ -270,6 +278,7 @@ def runaway_check(driver_ids: Sequence[int], offsets: Sequence[float], seeds: Se
         tab, _ = rollout_rows(surrogate(i), [a for a, _ in grid], [s for _, s in grid], **config)
         worst = int(np.argmax(tab.over_limit_mps.to_numpy()))
         rows.append({"driver": i, "max_over_limit_mps": float(tab.over_limit_mps.max()),
+                     "max_over_cap_mps": float(tab.over_cap_mps.max()),
                      "worst_offset": float(tab.action.iloc[worst]),
                      "all_finished": bool(tab.finished.all())})
     out = pd.DataFrame(rows)

@@ -80,7 +80,7 @@ def segment_caps(df: pd.DataFrame, route: Route, *, exclude_signal_stops: bool =
                  dt_s: float = 0.025) -> list[np.ndarray]:
     """The perceived cap [m/s] (:func:`koopenv.drivers.advice_map.perceived_cap`) along the
     pieces of :func:`advisory_segments` (same arguments, same pieces)."""
-    cap = perceived_cap(route, df["s_m"].to_numpy(dtype=float), df["v_mps"].to_numpy(dtype=float))
+    cap = perceived_cap(route, df["s_m"].to_numpy(dtype=float))
     pieces = _advisory_pieces(df, route, exclude_signal_stops, keep_departures, min_segment_s,
                               dt_s)
     return [cap[a:b] for a, b in pieces]
@@ -279,17 +279,43 @@ def fit_advice_map(xs: list[np.ndarray], us: list[np.ndarray], caps: list[np.nda
     (:mod:`koopenv.drivers.advice_map`), operator and map fitted together.
 
     For a candidate map the operator is the EDMD least-squares fit on the mapped input; the
-    map's four numbers minimise the speed RMSE of open-loop runs of that operator,
-    re-initialised from the measurement every ``horizon_s`` (Nelder-Mead within
+    map's four numbers minimise the speed RMSE of runs of that operator, re-initialised from
+    the measurement every ``horizon_s`` (Nelder-Mead within
     :data:`~koopenv.drivers.advice_map.PARAM_BOUNDS`). One-step error cannot choose them:
     it barely depends on the input, while how far a held advice moves the speed is what an
     advisor learns from. The look-ahead is the template's.
 
-    Tried and not kept (measured with ``scripts/closed_loop_fidelity.py`` on the default
-    study): choosing the map and the look-ahead by *seat replays* (the model driving the
-    logged road as the environment's seat does, through the vehicle model) instead of
-    open-loop runs; it helped some drivers and hurt others, and over all 18 the effect
-    correlation fell from 0.75 to 0.70.
+    The runs **re-lift** the predicted state every sample (its state clipped to the logged
+    domain, :data:`DOMAIN_SPEED_FACTOR`), because that is how the environment's seat uses
+    the model: it lifts the measured state at every decision period, and within a period the
+    predictions differ from per-sample re-lifting by a few hundredths of a m/s. Evolving the
+    lifted state instead (``psi <- A psi + B u`` for 30 s) is a *linear* system in the
+    input, while the re-lifted polynomial model is not: on study driver 18 under a held
+    9.7 m/s the evolved run settles at 8.6 m/s and the re-lifted one at 5.7 m/s, which is
+    what the seat drove. Choosing the map on evolved runs left the seated surrogates driving
+    25 mph zones far slower than their people under slow advice.
+
+    Measured with the acceptance of ``scripts/closed_loop_fidelity.py`` (18 drivers, offsets
+    +-0.3 / +-0.6, held-out seeds 2000-2003; sign agreement / correlation of ``dJ`` / DP-cost
+    ratio median), seated models with the map:
+
+    ==============================================  =========  ===========  =====
+    model and map objective                         same sign  correlation  DP
+    ==============================================  =========  ===========  =====
+    degree 3, evolved runs (the earlier seats)      87 %       0.75         2.0 %
+    degree 3, re-lifted runs                        90 %       0.77         2.2 %
+    degree 1 (linear), re-lifted runs               64 %       -0.02        5.9 %
+    degree 2, re-lifted runs                        92 %       0.82         1.2 %
+    degree 2, re-lifted runs clipped to the domain  90 %       0.86         1.2 %
+    the same, perceived cap under a braking         92 %       0.87         1.1 %
+    envelope instead of 3 s ahead
+    ==============================================  =========  ===========  =====
+
+    The seats take the last row (:data:`koopenv.envs.models.SEAT_DEGREE`,
+    :func:`koopenv.drivers.advice_map.perceived_cap_row`); without the domain clip the
+    searches of two or three drivers could not leave their start. Also tried
+    and not kept: choosing the map and the look-ahead by *seat replays* (the model driving the
+    logged road through the vehicle model): correlation 0.70.
 
     :param xs: states of the pieces (:func:`study_trajectories`)
     :param us: displayed advice of the pieces
@@ -320,8 +346,15 @@ def fit_advice_map(xs: list[np.ndarray], us: list[np.ndarray], caps: list[np.nda
     return model
 
 
+DOMAIN_SPEED_FACTOR = 1.2
+"""How far above the fastest logged speed a run of :func:`fit_advice_map` may go before its
+state is clipped for the re-lift [-]. Without the clip a cubic model's re-lifted run from an
+unusual state can diverge, the objective is infinite for every candidate and the search stays
+at :data:`MAP_START` (study drivers 9 and 12 in the first measurement)."""
+
+
 class _MapObjective:
-    """Speed RMSE of re-initialised open-loop runs for a candidate map (fit_advice_map).
+    """Speed RMSE of re-initialised, re-lifted runs for a candidate map (fit_advice_map).
 
     The lifted regressors and the runs' windows are built once; a candidate changes only the
     input column of the regression and the runs' inputs.
@@ -351,6 +384,13 @@ class _MapObjective:
                 valid.append(s0 + k < length)
             offset += length
         self.x_all = np.concatenate(xs)
+        sc = template.lifting.state_scale
+        self.domain = (np.array([0.0, self.x_all[:, 1].min()]) / sc,
+                       np.array([DOMAIN_SPEED_FACTOR * self.x_all[:, 0].max(),
+                                 self.x_all[:, 1].max()]) / sc)
+        """Scaled bounds the runs' states are clipped to before they are re-lifted: speed in
+        ``[0, DOMAIN_SPEED_FACTOR x the fastest logged]``, force within the logged range
+        (the seat's car never goes backwards and cannot exceed its force limits)."""
         self.u_all = np.concatenate(us)
         self.c_all = np.concatenate(caps)
         self.starts = np.array(starts)
@@ -391,7 +431,8 @@ class _MapObjective:
             return np.inf
         scale = model.lifting.state_scale
         sim = rollout_scaled(model.A_scaled_, model.B_scaled_[:, 0], model.lifting,
-                             self.x_all[self.starts] / scale, u_runs / model.speed_scale)
+                             self.x_all[self.starts] / scale, u_runs / model.speed_scale,
+                             relift=True, clip=self.domain)
         err = sim[:, :, 0] * scale[0] - self.x_all[self.x_idx, 0]
         with np.errstate(invalid="ignore", over="ignore"):
             val = float(np.sqrt(np.mean(err[self.valid] ** 2)))

@@ -38,6 +38,7 @@ shows, before the operator's input term (:class:`koopenv.envs.fleet.Fleet`).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -45,17 +46,9 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from koopenv.drivers.road import RoadSensor, RoadTables, limit_and_cap
 from koopenv.jit import INLINE, JIT
-from koopenv.npscalar import np_maximum, np_minimum
-
-CAP_LOOKAHEAD_S = 3.0
-"""How far ahead a lower cap lowers the wish [s at the current speed, at least
-:data:`CAP_LOOKAHEAD_MIN_SPEED_MPS`]: about the time a driver takes to ease off for a lower
-limit or a turn they can see coming. Design choice."""
-
-CAP_LOOKAHEAD_MIN_SPEED_MPS = 3.0
-"""Speed below which the look-ahead distance stops shrinking [m/s] (so a car at rest still
-sees the cap a few metres ahead)."""
+from koopenv.npscalar import np_maximum, np_minimum, searchsorted_right
 
 PARAM_NAMES = ("wish_ratio", "full_cut_mps", "far_share", "above_share")
 """The map's parameters, in the order of :meth:`AdviceMap.as_array`."""
@@ -64,20 +57,56 @@ PARAM_BOUNDS = ((0.5, 2.0), (0.0, 20.0), (0.0, 1.5), (0.0, 1.5))
 """Bounds of the fitted parameters: a wish between half and twice the cap [-], a fully taken
 cut up to 20 m/s [m/s], shares up to 1.5 [-] (people may over-react to advice)."""
 
+CAP_ENVELOPE_DECEL_MPS2 = 1.9
+"""Deceleration of the braking envelope under which a lower cap ahead (a turn, a lower
+limit) lowers the cap a driver heeds [m/s^2]: the planned-stop deceleration of the study's
+average style (:data:`koopenv.drivers.human.STYLE_TABLE`; Treiber & Kesting, *Traffic Flow
+Dynamics*, 2013: comfortable 1.5-2 m/s^2). The people lower their wish the same way, each
+under their own stop deceleration."""
 
-def perceived_cap(route: Any, s_m: Any, v_mps: Any) -> np.ndarray:
-    """The cap a driver heeds [m/s]: the lower of the cap here and the cap
-    :data:`CAP_LOOKAHEAD_S` ahead (``route.speed_cap_at``: the limit, lowered at turns).
 
-    :param route: a :class:`koopenv.route.Route`
-    :param s_m: positions [m]
-    :param v_mps: speeds [m/s], same shape
+@njit(**INLINE)
+def perceived_cap_row(tables: RoadTables, s: float) -> float:
+    """The cap a driver heeds at ``s`` [m/s]: the cap here (``Route.speed_cap_at``: the
+    limit, lowered at turns), lowered to ``sqrt(c_j^2 + 2 b d_j)`` for every lower cap
+    ``c_j`` at distance ``d_j`` ahead (``b`` = :data:`CAP_ENVELOPE_DECEL_MPS2`): the speed
+    from which a comfortable braking still reaches it.
+
+    :param tables: the route's arrays (:attr:`koopenv.drivers.road.RoadSensor.tables`)
+    :param s: position [m]
     """
+    cap = limit_and_cap(tables, s)[1]
+    two_b = 2.0 * CAP_ENVELOPE_DECEL_MPS2
+    j = searchsorted_right(tables.cap_breaks, s)  # the first change of the cap ahead
+    while j < tables.cap_values.size:
+        d = tables.cap_breaks[j] - s
+        if two_b * d >= cap * cap:  # no cap further ahead can lower it
+            break
+        c = tables.cap_values[j]
+        cap = np_minimum(cap, math.sqrt(c * c + two_b * d))
+        j += 1
+    return cap
+
+
+@njit(**JIT)
+def _perceived_all(sensor_tables: tuple, s: np.ndarray, out: np.ndarray) -> None:
+    tables = RoadTables(*sensor_tables)
+    for i in range(s.shape[0]):
+        out[i] = perceived_cap_row(tables, s[i])
+
+
+@functools.lru_cache(maxsize=8)
+def _route_tables(route: Any) -> tuple:
+    return tuple(RoadSensor(route).tables)
+
+
+def perceived_cap(route: Any, s_m: Any) -> np.ndarray:
+    """:func:`perceived_cap_row` at positions ``s_m`` [m] of ``route`` (a
+    :class:`koopenv.route.Route`) [m/s], same shape."""
     s = np.asarray(s_m, dtype=float)
-    ahead = s + np.maximum(np.asarray(v_mps, dtype=float), CAP_LOOKAHEAD_MIN_SPEED_MPS) \
-        * CAP_LOOKAHEAD_S
-    return np.minimum(np.asarray(route.speed_cap_at(s), dtype=float),
-                      np.asarray(route.speed_cap_at(ahead), dtype=float))
+    out = np.empty(s.shape)
+    _perceived_all(_route_tables(route), np.ascontiguousarray(s).reshape(-1), out.reshape(-1))
+    return out
 
 
 def take_advice(v_ref: Any, cap: Any, params: Any) -> np.ndarray:

@@ -210,7 +210,8 @@ def preview_input(u: np.ndarray, steps: int) -> np.ndarray:
 
 
 def rollout_scaled(a_s: np.ndarray, b_s: np.ndarray, lifting: PolynomialLifting,
-                   xs0: np.ndarray, u_s: np.ndarray, *, relift: bool = False) -> np.ndarray:
+                   xs0: np.ndarray, u_s: np.ndarray, *, relift: bool = False,
+                   clip: tuple | None = None) -> np.ndarray:
     """Open-loop rollout in scaled coordinates, batched over runs.
 
     :param a_s: ``(N, N)`` shared or ``(n, N, N)`` per-run scaled ``A``.
@@ -219,6 +220,8 @@ def rollout_scaled(a_s: np.ndarray, b_s: np.ndarray, lifting: PolynomialLifting,
     :param xs0: ``(n, 2)`` scaled initial states.
     :param u_s: ``(n, H)`` scaled model inputs (look-ahead already applied).
     :param relift: re-lift the predicted state each step.
+    :param clip: ``(lo, hi)`` scaled state bounds ``(2,)`` each: with ``relift``, the state
+        is clipped to them before it is re-lifted, and returned clipped.
     :return: ``(n, H + 1, 2)`` scaled states; diverging runs give inf/nan, silently.
     """
     n, h = u_s.shape
@@ -233,7 +236,8 @@ def rollout_scaled(a_s: np.ndarray, b_s: np.ndarray, lifting: PolynomialLifting,
             lin = np.matmul(psi[:, None, :], at)[:, 0] if per_run else psi @ at
             psi = lin + u_s[:, k, None] * b
             if relift:
-                psi = lifting.lift_scaled(psi[:, :2])
+                x = psi[:, :2] if clip is None else np.clip(psi[:, :2], clip[0], clip[1])
+                psi = lifting.lift_scaled(x)
             out[:, k + 1] = psi[:, :2]
     return out
 

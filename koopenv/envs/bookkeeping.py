@@ -9,8 +9,8 @@ the rules of the period itself, in one implementation for the single and the vec
   read ``preview_s`` ahead plus ``action * offset_range``, clipped to ``[0, cap]``;
   ``absolute``: ``(action + 1) / 2 * cap``);
 * :func:`advice_taken`: what a seated model with an advice map takes of it
-  (:func:`koopenv.drivers.advice_map.take_advice_row` at the cap it heeds, the lower of the
-  cap here and :data:`~koopenv.drivers.advice_map.CAP_LOOKAHEAD_S` ahead);
+  (:func:`koopenv.drivers.advice_map.take_advice_row` at the cap it heeds,
+  :func:`~koopenv.drivers.advice_map.perceived_cap_row`);
 * :func:`settle`: the period's energy, violations and time into the episode's totals; the
   reward ``-(gamma eqf / mdot_norm + (1 - gamma) dt) - w_red n_red - w_stop n_stop -
   w_speed speeding``; compliance; arrival, time limit and the runaway guard;
@@ -27,11 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-from koopenv.drivers.advice_map import (
-    CAP_LOOKAHEAD_MIN_SPEED_MPS,
-    CAP_LOOKAHEAD_S,
-    take_advice_row,
-)
+from koopenv.drivers.advice_map import perceived_cap_row, take_advice_row
 from koopenv.drivers.human import PREVIEW_MIN_SPEED_MPS  # the display reads ahead as people do
 from koopenv.drivers.road import RoadTables, limit_and_cap
 from koopenv.envs.sample import (
@@ -119,8 +115,8 @@ def display(sensor_tables: tuple, prof_s: np.ndarray, prof_v: np.ndarray,
 
 
 @njit(**JIT)
-def advice_taken(sensor_tables: tuple, u_seen: np.ndarray, s: np.ndarray, v: np.ndarray,
-                 mapped: np.ndarray, params: np.ndarray, out: np.ndarray) -> None:
+def advice_taken(sensor_tables: tuple, u_seen: np.ndarray, s: np.ndarray, mapped: np.ndarray,
+                 params: np.ndarray, out: np.ndarray) -> None:
     """The advice each seated model takes [m/s] into ``out``: through its advice map where
     ``mapped``, as seen elsewhere.
 
@@ -132,10 +128,8 @@ def advice_taken(sensor_tables: tuple, u_seen: np.ndarray, s: np.ndarray, v: np.
         if not mapped[i]:
             out[i] = u_seen[i]
             continue
-        ahead = s[i] + np_maximum(v[i], CAP_LOOKAHEAD_MIN_SPEED_MPS) * CAP_LOOKAHEAD_S
-        cap = np_minimum(limit_and_cap(tables, s[i])[1], limit_and_cap(tables, ahead)[1])
-        out[i] = take_advice_row(u_seen[i], cap, params[i, 0], params[i, 1], params[i, 2],
-                                 params[i, 3])
+        out[i] = take_advice_row(u_seen[i], perceived_cap_row(tables, s[i]), params[i, 0],
+                                 params[i, 1], params[i, 2], params[i, 3])
 
 
 @njit(**JIT)

@@ -399,7 +399,7 @@ class Fleet:
         if not self.closed_form or not self.mapped.any():
             return u_seen
         out = np.empty(self.n)
-        bookkeeping.advice_taken(self._sensor_tables, u_seen, self.s, self.v, self.mapped,
+        bookkeeping.advice_taken(self._sensor_tables, u_seen, self.s, self.mapped,
                                  self.advice_params, out)
         return out
 

@@ -30,7 +30,15 @@ N_STUDY_DRIVERS = 18
 """Number of people in the study the seats come from (the paper's 18)."""
 
 KOOPMAN_DEGREE = 3
-"""Degree of the seated Koopman models' polynomial observables (the paper's)."""
+"""Degree of the population model's polynomial observables (the paper's; the base of the
+online RLS model)."""
+
+SEAT_DEGREE = 2
+"""Degree of the per-driver seated models' observables [-]: chosen by closed-loop
+counterfactual fidelity (:func:`koopenv.data.fitting.fit_advice_map` tables the candidates:
+degree 2 agreed with the people's effect of changed advice at correlation 0.86 against 0.77
+for the paper's degree 3 and -0.02 for a linear model, on held-out episode seeds; 0.87 with
+the perceived cap under a braking envelope)."""
 
 KOOPMAN_PREVIEW = "auto"
 """Input look-ahead of the seated models: chosen by validation error (DESIGN.md: people
@@ -43,7 +51,7 @@ ADVICE_MAP = True
 model (the base of the online RLS model) stays the paper's: one map for 18 people of different
 wishes would be nobody's."""
 
-_FIT_TAG = f"d{KOOPMAN_DEGREE}-p{KOOPMAN_PREVIEW}-v4"
+_FIT_TAG = f"d{KOOPMAN_DEGREE}s{SEAT_DEGREE}-p{KOOPMAN_PREVIEW}-v5"
 
 
 def resolve_route(route: Any) -> Route:
@@ -160,8 +168,9 @@ def fit_seated_model(study: Any, driver_ids: Any, *, route: Route, personal: boo
     from koopenv.data.fitting import fit_study_model
 
     seat = personal and ADVICE_MAP
-    return fit_study_model(study, driver_ids, degree=KOOPMAN_DEGREE, preview_s=KOOPMAN_PREVIEW,
-                           route=route, advice_map=seat, keep_departures=seat)
+    return fit_study_model(study, driver_ids, degree=SEAT_DEGREE if seat else KOOPMAN_DEGREE,
+                           preview_s=KOOPMAN_PREVIEW, route=route, advice_map=seat,
+                           keep_departures=seat)
 
 
 def _cached_fit(route: Route, seed: int, key: str, ids: tuple[int, ...]) -> Any:

@@ -86,7 +86,7 @@ def _table(d_person, d_surr, j_person=600.0, j_surr=600.0):
         for a, jp, js in ((0.0, j_person, j_surr), (0.5, j_person + dp, j_surr + ds)):
             rows.append({"driver": i + 1, "offset": a, "seed": 0, "J_person": jp,
                          "J_surrogate": js, "finished_surrogate": True,
-                         "over_limit_surrogate_mps": 1.0})
+                         "over_limit_surrogate_mps": 1.0, "over_cap_surrogate_mps": 1.0})
     return add_effects(pd.DataFrame(rows))
 
 
@@ -105,6 +105,22 @@ def test_acceptance_figures_of_a_known_table():
 
 def test_runaway_check_flags_a_model_far_above_the_limit():
     out = runaway_check([17], [1.0], [3], max_time_s=60.0)
-    assert out.columns.tolist() == ["driver", "max_over_limit_mps", "worst_offset",
-                                    "all_finished", "ok"]
+    assert out.columns.tolist() == ["driver", "max_over_limit_mps", "max_over_cap_mps",
+                                    "worst_offset", "all_finished", "ok"]
     assert out.max_over_limit_mps.iloc[0] < RUNAWAY_MARGIN_MPS
+    assert out.max_over_cap_mps.iloc[0] >= out.max_over_limit_mps.iloc[0]  # cap <= limit
+
+
+def test_the_speed_over_the_cap_is_read_at_every_sample_of_a_period():
+    from agents.common import period_over_cap
+    from koopenv.route import Route
+
+    route = Route.default()
+    turn = route.turns[0]
+    vs = np.full((2, 41), 20.0)            # 20 m/s for 40 samples of 25 ms: 20 m
+    dts = np.full((2, 40), 0.025)
+    # the first ends on the turn zone's edge, the second 1 m short of it
+    s0 = turn.position_m - 10.0 - 20.0 + np.array([0.0, -1.0])
+    over = period_over_cap(route, s0, vs, dts)
+    limit = float(route.speed_limit_at(s0[1]))
+    np.testing.assert_allclose(over, [20.0 - turn.max_speed_mps, 20.0 - limit])

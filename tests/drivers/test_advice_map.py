@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from koopenv.drivers.advice_map import (
-    CAP_LOOKAHEAD_S,
+    CAP_ENVELOPE_DECEL_MPS2,
     PARAM_NAMES,
     AdviceMap,
     perceived_cap,
@@ -58,12 +58,17 @@ def test_round_trips_and_clear_errors():
         AdviceMap.from_array([1.0, 2.0])
 
 
-def test_the_perceived_cap_is_lowered_ahead_of_a_lower_cap():
+def test_the_perceived_cap_is_lowered_ahead_of_a_lower_cap_under_a_braking_envelope():
     route = Route.default()
     s = np.arange(0.0, route.length_m, 5.0)
-    v = np.full_like(s, 10.0)
     here = np.asarray(route.speed_cap_at(s))
-    ahead = np.asarray(route.speed_cap_at(s + 10.0 * CAP_LOOKAHEAD_S))
-    seen = perceived_cap(route, s, v)
-    np.testing.assert_array_equal(seen, np.minimum(here, ahead))
-    assert np.any(seen < here)  # the default route has lower caps to see coming
+    seen = perceived_cap(route, s)
+    # brute force on a fine grid ahead: the lowest sqrt(cap(x)^2 + 2 b (x - s))
+    b = CAP_ENVELOPE_DECEL_MPS2
+    grid = np.arange(0.0, route.length_m + 0.25, 0.25)
+    cap = np.asarray(route.speed_cap_at(grid))
+    brute = np.array([min(h, np.min(np.sqrt(cap[grid > x] ** 2 + 2.0 * b * (grid[grid > x] - x)),
+                                    initial=np.inf)) for x, h in zip(s, here, strict=True)])
+    np.testing.assert_allclose(seen, brute, atol=0.15)  # the grid's 0.25 m step
+    assert np.all(seen <= here)
+    assert np.any(seen < here - 3.0)  # the default route's turns are seen well ahead

@@ -12,6 +12,7 @@ from koopenv.drivers.koopman import (
     KoopmanDriverModel,
     KoopmanFitWarning,
     preview_input,
+    rollout_scaled,
 )
 from koopenv.drivers.lifting import PolynomialLifting
 
@@ -328,3 +329,25 @@ def test_period_plan_is_the_models_own_force_prediction(model, data):
         p = model.A_scaled_ @ p + model.B_scaled_[:, 0] * u_s
         expect.append(p[1] * model.force_scale)
     np.testing.assert_allclose(plan, expect, rtol=1e-10, atol=1e-6)
+
+
+def test_relifted_rollout_is_clipped_to_its_domain_before_each_lift():
+    # an operator whose re-lifted run blows up (cubic growth of v): with the clip, each
+    # predicted state is clipped before it is re-lifted, so the run stays in the domain
+    lifting = PolynomialLifting(3, False, 35.0, 1e4)
+    n = lifting.n_obs
+    a = np.zeros((n, n))
+    a[0, list(map(tuple, lifting.exponents)).index((3, 0))] = 2.0   # v_{k+1} = 2 v_k^3
+    a[1, 1] = 1.0
+    b = np.zeros(n)
+    x0 = np.array([[1.0, 0.0]])
+    u = np.zeros((1, 30))
+    wild = rollout_scaled(a, b, lifting, x0, u, relift=True)
+    assert not np.isfinite(wild[0, -1, 0])
+    lo, hi = np.array([0.0, -1.0]), np.array([1.5, 1.0])
+    tame = rollout_scaled(a, b, lifting, x0, u, relift=True, clip=(lo, hi))
+    assert np.all(np.isfinite(tame))
+    np.testing.assert_allclose(tame[0, 1:, 0], 1.5)  # 2 v^3 > 1.5: held at the bound
+    np.testing.assert_array_equal(rollout_scaled(a, b, lifting, x0, u, relift=False),
+                                  rollout_scaled(a, b, lifting, x0, u, relift=False,
+                                                 clip=(lo, hi)))  # only re-lifts are clipped

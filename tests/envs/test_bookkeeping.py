@@ -41,8 +41,8 @@ def test_advice_taken_is_the_fitted_map_at_the_perceived_cap():
     params[::2, 0] = 0.9
     mapped = np.array([True, True, False, True, True, True])
     out = np.empty(fleet.n)
-    bookkeeping.advice_taken(fleet._sensor_tables, u, fleet.s, fleet.v, mapped, params, out)
-    cap = perceived_cap(fleet.route, fleet.s, fleet.v)
+    bookkeeping.advice_taken(fleet._sensor_tables, u, fleet.s, mapped, params, out)
+    cap = perceived_cap(fleet.route, fleet.s)
     wish = params[:, 0] * cap
     cut = wish - u
     plain = np.where(u < wish, wish - np.minimum(cut, params[:, 1])

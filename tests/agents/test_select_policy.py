@@ -1,0 +1,42 @@
+"""Choosing the shipped advisor of a training run (scripts/select_policy.py)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "select_policy.py"
+
+
+@pytest.fixture(scope="module")
+def select():
+    spec = importlib.util.spec_from_file_location("select_policy_script", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_lower_validation_j_is_chosen_and_ties_keep_the_warm_start(select):
+    assert select.choose({"bc_init": 629.0, "ppo_final": 660.0}) == "bc_init"
+    assert select.choose({"bc_init": 617.5, "ppo_final": 601.6}) == "ppo_final"
+    assert select.choose({"bc_init": 610.0, "ppo_final": 610.0}) == "bc_init"
+    assert select.choose({"bc_init": float("nan"), "ppo_final": 640.0}) == "ppo_final"
+    with pytest.raises(ValueError, match="no candidate"):
+        select.choose({"bc_init": float("inf"), "ppo_final": float("nan")})
+
+
+def test_the_population_is_validated_on_its_training_drivers_only(select):
+    from agents.training import HELD_OUT_DRIVERS
+
+    seats = select.seats("population")
+    assert len(seats) == 18 - len(HELD_OUT_DRIVERS)
+    assert not {f"koopman:{i}" for i in HELD_OUT_DRIVERS} & set(seats)
+    assert select.seats("18") == ["koopman:18"]
+
+
+def test_a_run_without_both_policies_is_a_clear_error(select, tmp_path):
+    (tmp_path / "bc_init.zip").write_bytes(b"")
+    with pytest.raises(SystemExit, match="ppo_final.zip"):
+        select.main(["--run", str(tmp_path), "--driver", "18"])
