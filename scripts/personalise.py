@@ -12,7 +12,9 @@
    then driven alone over the whole action range (the runaway check). ``OUT/model.npz``,
    with these figures in its metadata (``fidelity_``).
 3. **Advisor**: PPO against the surrogate, warm-started by behaviour cloning of the MPC
-   advisor that predicts with the same surrogate (``agents.training``). ``OUT/advisor.zip``
+   advisor that predicts with the same surrogate (``agents.training``); the better of the
+   warm start and the fine-tuned PPO by J on the surrogate over validation seeds is shipped
+   (:mod:`agents.selection`; ``advisor.json`` names it). ``OUT/advisor.zip``
    and ``OUT/advisor.json`` (read by ``agents.load_advisor(OUT)``), ``OUT/train/`` (logs,
    checkpoints).
 4. **Report**: J of the DP advice, the MPC with the surrogate and the personalised advisor
@@ -103,6 +105,7 @@ def main(argv=None) -> dict:
     from agents.common.advisors import ADVISOR_META, load_advisor
     from agents.common.fidelity import acceptance, compare_seats, rollout_rows, runaway_check
     from agents.mpc import MPCAdvisor
+    from agents.selection import select_run_policy
     from agents.training import train
     from koopenv.data import LogValidationError, load_logs
     from koopenv.data.identification import IdentificationError, check_identification
@@ -156,12 +159,15 @@ def main(argv=None) -> dict:
                               checkpoint_every=max(st.timesteps // 4, 1),
                               out=str(out / "train"), progress=st.progress), **config)
     train_s = time.perf_counter() - t0
-    write_atomic(out / "advisor.zip", Path(res.policy_path).read_bytes())
+    # ship the better of warm start and PPO by J on the surrogate (validation seeds)
+    selection = select_run_policy(out / "train", [str(model_path)], **config)
+    write_atomic(out / "advisor.zip", Path(selection["path"]).read_bytes())
     write_atomic(out / ADVISOR_META, json.dumps({
         "format_version": 1, "name": f"ppo_{Path(st.out).name}", "action_mode": "offset",
         "algo": "ppo", "driver_model": "model.npz", "driver_id": check.driver_id,
         "logs": list(st.logs), "timesteps": res.timesteps, "seed": st.seed,
-        "train_wall_s": train_s}, indent=2) + "\n")
+        "train_wall_s": train_s, "selected": selection["chosen"],
+        "validation_J": selection["mean_J"]}, indent=2) + "\n")
 
     stage("4/4 report: held-out episodes")
     seeds = list(range(st.eval_seed, st.eval_seed + st.eval_episodes))

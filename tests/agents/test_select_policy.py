@@ -1,4 +1,4 @@
-"""Choosing the shipped advisor of a training run (scripts/select_policy.py)."""
+"""Choosing the shipped advisor of a training run (agents.selection, scripts/select_policy.py)."""
 
 from __future__ import annotations
 
@@ -18,13 +18,15 @@ def select():
     return module
 
 
-def test_the_lower_validation_j_is_chosen_and_ties_keep_the_warm_start(select):
-    assert select.choose({"bc_init": 629.0, "ppo_final": 660.0}) == "bc_init"
-    assert select.choose({"bc_init": 617.5, "ppo_final": 601.6}) == "ppo_final"
-    assert select.choose({"bc_init": 610.0, "ppo_final": 610.0}) == "bc_init"
-    assert select.choose({"bc_init": float("nan"), "ppo_final": 640.0}) == "ppo_final"
+def test_the_lower_validation_j_is_chosen_and_ties_keep_the_warm_start():
+    from agents.selection import choose
+
+    assert choose({"bc_init": 629.0, "ppo_final": 660.0}) == "bc_init"
+    assert choose({"bc_init": 617.5, "ppo_final": 601.6}) == "ppo_final"
+    assert choose({"bc_init": 610.0, "ppo_final": 610.0}) == "bc_init"
+    assert choose({"bc_init": float("nan"), "ppo_final": 640.0}) == "ppo_final"
     with pytest.raises(ValueError, match="no candidate"):
-        select.choose({"bc_init": float("inf"), "ppo_final": float("nan")})
+        choose({"bc_init": float("inf"), "ppo_final": float("nan")})
 
 
 def test_the_population_is_validated_on_its_training_drivers_only(select):

@@ -1,0 +1,94 @@
+"""Choosing the advisor to ship from a training run: its warm start or its PPO fine-tuning.
+
+PPO fine-tuning (:mod:`agents.training`) optimises a discounted, shaped reward with a price on
+changes of the shown advice; what the project judges an advisor by is the trip cost ``J``. On
+a slow-answering surrogate the two part ways (study driver 18: the fine-tuned policy raised
+its own surrogate's J from 629 to 660 on the validation episodes, its warm start lowered it
+from 639). So a run's two policies, ``bc_init.zip`` and ``ppo_final.zip``, are compared by the
+mean J **on the training seats** over validation episodes (seeds :data:`VALIDATION_SEED`
+onwards, used by no evaluation, fidelity, transfer or personalisation report), and the lower
+one is shipped. The people are never consulted: it is the choice a lab can make before
+trying the advisor on the person.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+VALIDATION_SEED = 100
+"""First seed of the validation episodes (evaluation uses 1000+, fidelity 2000+, transfer
+3000+, personalisation reports 5000+)."""
+
+CANDIDATES = ("bc_init", "ppo_final")
+"""The run's policies that are compared (file stems in the run folder)."""
+
+
+def choose(scores: dict[str, float]) -> str:
+    """The candidate with the lowest mean J (the first listed on a tie).
+
+    :param scores: candidate name -> mean J on the validation episodes
+    :raises ValueError: if no score is finite
+    """
+    finite = {k: v for k, v in scores.items() if np.isfinite(v)}
+    if not finite:
+        raise ValueError(f"no candidate has a finite validation J: {scores}")
+    order = list(scores)
+    return min(finite, key=lambda k: (finite[k], order.index(k)))
+
+
+def validation_j(advisor_path: Path | None, seats: Sequence[Any], episodes: int,
+                 **config: Any) -> float:
+    """Mean J over ``episodes`` validation seeds per seat (the DP advice for ``None``).
+
+    :param advisor_path: an SB3 zip, or None for the DP advisor
+    :param seats: the training seats (any ``driver=`` of the env)
+    :param episodes: validation seeds per seat
+    :param config: further env configuration (the run's)
+    """
+    from agents import load_advisor
+    from agents.common.fidelity import rollout_rows
+
+    seeds = list(range(VALIDATION_SEED, VALIDATION_SEED + episodes))
+    values = []
+    for seat in seats:
+        if advisor_path is None:
+            tab, _ = rollout_rows(seat, [0.0] * len(seeds), seeds, **config)
+        else:
+            tab, _ = rollout_rows(seat, None, seeds, advisor=load_advisor(advisor_path),
+                                  **config)
+        values.append(float(tab.J.mean()))
+    return float(np.mean(values))
+
+
+def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 10,
+                      **config: Any) -> dict[str, Any]:
+    """Score a run's candidates on its training seats and copy the chosen one to
+    ``<run>/selected.zip``.
+
+    :param run: a finished ``scripts/train_advisor.py`` output folder
+    :param seats: its training seats
+    :param episodes: validation seeds per seat
+    :param config: further env configuration
+    :return: ``{"mean_J": {"dp": ..., "bc_init": ..., "ppo_final": ...}, "chosen": name,
+        "path": <run>/selected.zip, ...}``
+    :raises FileNotFoundError: naming the candidates the run lacks
+    """
+    run = Path(run)
+    missing = [f"{c}.zip" for c in CANDIDATES if not (run / f"{c}.zip").is_file()]
+    if missing:
+        raise FileNotFoundError(f"{run}: no {', '.join(missing)} (a finished "
+                                "scripts/train_advisor.py run has both)")
+    scores = {"dp": validation_j(None, seats, episodes, **config)}
+    scores.update({c: validation_j(run / f"{c}.zip", seats, episodes, **config)
+                   for c in CANDIDATES})
+    chosen = choose({c: scores[c] for c in CANDIDATES})
+    path = run / "selected.zip"
+    shutil.copyfile(run / f"{chosen}.zip", path)
+    return {"seats": [str(s) for s in seats], "seeds_per_seat": episodes,
+            "first_seed": VALIDATION_SEED, "mean_J": scores, "chosen": chosen,
+            "path": str(path)}
