@@ -287,8 +287,9 @@ def fit_advice_map(xs: list[np.ndarray], us: list[np.ndarray], caps: list[np.nda
 
     The runs **re-lift** the predicted state every sample (its state clipped to the logged
     domain, :data:`DOMAIN_SPEED_FACTOR`), because that is how the environment's seat uses
-    the model: it lifts the measured state at every decision period, and within a period the
-    predictions differ from per-sample re-lifting by a few hundredths of a m/s. Evolving the
+    the model: it lifts the measured state at every decision period, and re-lifting every
+    1 s or every sample gave runs within 0.4 m/s of each other (driver 18, held inputs of
+    9.7 and 15 m/s for 120 s; within 0.06 m/s for driver 17). Evolving the
     lifted state instead (``psi <- A psi + B u`` for 30 s) is a *linear* system in the
     input, while the re-lifted polynomial model is not: on study driver 18 under a held
     9.7 m/s the evolved run settles at 8.6 m/s and the re-lifted one at 5.7 m/s, which is
