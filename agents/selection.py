@@ -54,13 +54,13 @@ def validation_j(advisor_path: Path | None, seats: Sequence[Any], episodes: int,
     from agents.common.fidelity import rollout_rows
 
     seeds = list(range(VALIDATION_SEED, VALIDATION_SEED + episodes))
+    advisor = None if advisor_path is None else load_advisor(advisor_path)  # once, all seats
     values = []
     for seat in seats:
-        if advisor_path is None:
+        if advisor is None:
             tab, _ = rollout_rows(seat, [0.0] * len(seeds), seeds, **config)
         else:
-            tab, _ = rollout_rows(seat, None, seeds, advisor=load_advisor(advisor_path),
-                                  **config)
+            tab, _ = rollout_rows(seat, None, seeds, advisor=advisor, **config)
         values.append(float(tab.J.mean()))
     return float(np.mean(values))
 
