@@ -2,8 +2,11 @@
 
 Both seats of every study driver under the same constant-offset advisors and episode seeds
 (:mod:`agents.common.fidelity`), on seeds that no fit or model choice used; then the
-surrogates alone over the whole action range (the runaway check). Writes
-``OUT/fidelity.csv`` (every pair of rollouts), ``OUT/runaway.csv``, ``OUT/fidelity.md``
+surrogates alone over the whole action range (the runaway check); then both seats under
+advice that alternates every few seconds (:func:`agents.common.fidelity.compare_fast_advice`,
+reported beside the acceptance, not in it). Writes
+``OUT/fidelity.csv`` (every pair of rollouts), ``OUT/runaway.csv``, ``OUT/fast_advice.csv``,
+``OUT/fidelity.md``
 (acceptance, per driver, per driver and offset), ``OUT/fidelity.json`` (the acceptance
 figures and each driver's fidelity score), ``OUT/effect_surrogate_vs_person.png`` and
 ``OUT/speed_driver18.png``. The committed ``results/fidelity/`` is::
@@ -11,8 +14,8 @@ figures and each driver's fidelity score), ``OUT/effect_surrogate_vs_person.png`
     python scripts/closed_loop_fidelity.py
 
 (all 18 drivers, offsets -0.6, -0.3, +0.3, +0.6 and 0, seeds 2000-2003; runaway check at
-offsets -1, -0.5, 0, +0.5, +1 on seed 2000; about 2 minutes on 2 cores, plus the fits of the
-surrogates on the first use).
+offsets -1, -0.5, 0, +0.5, +1 on seed 2000; the alternating advice on seeds 2000-2003; about
+2 minutes on 2 cores, plus the fits of the surrogates on the first use).
 """
 
 from __future__ import annotations
@@ -34,10 +37,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents.common import MPS_PER_MPH  # noqa: E402
 from agents.common.fidelity import (  # noqa: E402
     ACCEPTANCE,
+    FAST_ADVICE,
     MIN_EFFECT,
     RUNAWAY_MARGIN_MPS,
     acceptance,
+    compare_fast_advice,
     compare_seats,
+    fast_advice_summary,
     per_driver_offset,
     runaway_check,
 )
@@ -59,6 +65,10 @@ class FidelitySettings:
     """Offsets of the surrogates-only runaway check."""
     runaway_seeds: str = "2000"
     """Seeds of the runaway check."""
+    fast_advice: bool = True
+    """Also drive both seats under advice alternating every 1 and 3 decision periods
+    (:data:`agents.common.fidelity.FAST_ADVICE`), on the same seeds: ``OUT/fast_advice.csv``
+    and a section of ``OUT/fidelity.md`` (not part of the acceptance)."""
     out: str = "results/fidelity"
     """Output folder."""
 
@@ -99,7 +109,7 @@ def _fmt(x) -> str:
 
 
 def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: Path,
-                   st: FidelitySettings) -> None:
+                   st: FidelitySettings, fast: pd.DataFrame | None = None) -> None:
     per = per_driver_offset(table)
     dp = per[per.offset == 0.0]
     mark = {True: "met", False: "**not met**"}
@@ -154,6 +164,8 @@ def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: 
                      f"{100 * sc['dp_ratio']:+.1f} % | {sc['mean_abs_effect_error']:.1f} | "
                      f"{run.max_over_limit_mps.loc[i] / MPS_PER_MPH:.1f} | "
                      f"{run.max_over_cap_mps.loc[i] / MPS_PER_MPH:.1f} |")
+    if fast is not None:
+        lines += fast_advice_lines(fast, acc["fast_advice"])
     cols = ["driver", "offset", "J_person", "J_surrogate", "dJ_person", "dJ_surrogate",
             "same_sign", "speed_rmse_mph", "trip_time_s_person", "trip_time_s_surrogate",
             "red_light_person", "red_light_surrogate"]
@@ -163,6 +175,27 @@ def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: 
         cells = [f"{int(r.driver)}", f"{r.offset:+.2f}"] + [_fmt(x) for x in r.iloc[2:]]
         lines.append("| " + " | ".join(cells) + " |")
     path.write_text("\n".join(lines) + "\n")
+
+
+def fast_advice_lines(fast: pd.DataFrame, summary: dict) -> list[str]:
+    """The section of ``fidelity.md`` on alternating advice."""
+    per = fast.groupby(["driver", "advisor"], as_index=False).mean(numeric_only=True)
+    holds = " and ".join(f"+-{a:g} every {h} period{'s' * (h > 1)}" for a, h in FAST_ADVICE)
+    lines = ["", "## Fast-changing advice (not in the acceptance)", "",
+             f"The offset alternates ({holds}; x `offset_range_mps`), as an advisor that "
+             "changes its advice every decision period shows it. Same seeds, `dJ` against "
+             "the DP advice of the same seat and seed. "
+             f"Same sign in {100 * summary['same_sign']:.0f} % of {summary['n_cases']} cases "
+             f"with \\|dJ_person\\| >= {MIN_EFFECT:g}; correlation "
+             f"{summary['correlation']:.2f}; mean dJ {summary['mean_dJ_surrogate']:+.1f} on "
+             f"the surrogates, {summary['mean_dJ_person']:+.1f} on the people.", "",
+             "| driver | advice | dJ person | dJ surrogate | eq. fuel person [g] "
+             "| eq. fuel surrogate [g] |", "|---|---|---|---|---|---|"]
+    for _, r in per.iterrows():
+        lines.append(f"| {int(r.driver)} | {r.advisor} | {r.dJ_person:+.1f} | "
+                     f"{r.dJ_surrogate:+.1f} | {r.eq_fuel_g_person:.1f} | "
+                     f"{r.eq_fuel_g_surrogate:.1f} |")
+    return lines
 
 
 def plot_effects(table: pd.DataFrame, path: Path) -> None:
@@ -235,13 +268,18 @@ def main(argv=None) -> dict:
     runaway = runaway_check(ids, parse_floats(st.runaway_offsets, "runaway-offsets"),
                             [int(x) for x in parse_floats(st.runaway_seeds, "runaway-seeds")])
     acc = acceptance(table)
+    fast = None
+    if st.fast_advice:
+        fast = compare_fast_advice(ids, seeds, table)
+        fast.to_csv(out / "fast_advice.csv", index=False)
+        acc["fast_advice"] = fast_advice_summary(fast)
     table.to_csv(out / "fidelity.csv", index=False)
     runaway.to_csv(out / "runaway.csv", index=False)
     acc["runaway_ok"] = bool(runaway.ok.all())
     acc["passed"] = acc["passed"] and acc["runaway_ok"]
     acc["seeds"] = seeds
     (out / "fidelity.json").write_text(json.dumps(acc, indent=2) + "\n")
-    write_markdown(table, runaway, acc, out / "fidelity.md", st)
+    write_markdown(table, runaway, acc, out / "fidelity.md", st, fast)
     plot_effects(table, out / "effect_surrogate_vs_person.png")
     record = 18 if 18 in ids else ids[0]
     plot_speed(traces, record, seeds[0], out / f"speed_driver{record}.png")

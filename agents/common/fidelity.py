@@ -22,6 +22,11 @@ reports per row
 :func:`acceptance` condenses the table into the figures the surrogate is judged by
 (:data:`ACCEPTANCE`): the sign agreement where the person's effect is at least
 :data:`MIN_EFFECT` , the correlation of the effects, the DP-advice cost ratio, runaways.
+
+Constant offsets are not all an advisor can show. A learned advisor that changes its advice
+every decision period asks the surrogate a question the constant offsets never put:
+:func:`compare_fast_advice` drives both seats under advice that alternates around the DP
+profile (:class:`AlternatingOffsetAdvisor`, :data:`FAST_ADVICE`) and reports the same effects.
 """
 
 from __future__ import annotations
@@ -59,6 +64,43 @@ class Acceptance:
 
 ACCEPTANCE = Acceptance()
 """The figures of the fidelity acceptance (see the README's fidelity row)."""
+
+FAST_ADVICE = ((0.4, 1), (0.4, 3))
+"""``(amplitude, hold)`` of the alternating advisors of :func:`compare_fast_advice`: offset
+``+-amplitude`` (x ``offset_range_mps``: +-2 m/s with the defaults) switched every ``hold``
+decision periods. One period is what a policy that dithers its advice does; three is still
+well below the 8-20 s holds of the identification protocol."""
+
+
+class AlternatingOffsetAdvisor:
+    """Offset ``+amplitude`` for ``hold`` decision periods, then ``-amplitude``, and so on,
+    from the reset (an SB3-style ``predict`` for :func:`agents.common.run_episodes`).
+
+    :param amplitude: the offset's size, in [0, 1] (x ``offset_range_mps``)
+    :param hold: decision periods each sign is held, >= 1
+    """
+
+    action_mode = "offset"
+
+    def __init__(self, amplitude: float, hold: int) -> None:
+        if not 0.0 <= amplitude <= 1.0 or int(hold) != hold or hold < 1:
+            raise ValueError(f"AlternatingOffsetAdvisor: need amplitude in [0, 1] and a whole "
+                             f"hold >= 1, got {amplitude!r}, {hold!r}")
+        self.amplitude, self.hold = float(amplitude), int(hold)
+        self.name = f"alternating {self.amplitude:+.1f}/{self.hold}"
+        self._period = 0
+
+    def bind(self, env: Any) -> None:
+        """Start a new schedule (called once per vector env, before its reset)."""
+        self._period = 0
+
+    def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """The same action for every row of ``obs``; each call is one decision period."""
+        sign = 1.0 if (self._period // self.hold) % 2 == 0 else -1.0
+        self._period += 1
+        n = np.asarray(obs).shape[0] if np.ndim(obs) > 1 else 1
+        return np.full((n, 1), sign * self.amplitude, dtype=np.float32), None
 
 
 def speed_rmse_along_route(a: dict[str, np.ndarray], b: dict[str, np.ndarray],
@@ -174,6 +216,57 @@ def compare_seats(driver_ids: Sequence[int], offsets: Sequence[float], seeds: Se
             progress(1)
     table = pd.concat(parts, ignore_index=True)
     return add_effects(table), traces
+
+
+def compare_fast_advice(driver_ids: Sequence[int], seeds: Sequence[int], dp: pd.DataFrame, *,
+                        advice: Sequence[tuple[float, int]] = FAST_ADVICE,
+                        surrogate: Callable[[int], Any] | None = None,
+                        person: Callable[[int], Any] | None = None,
+                        **config: Any) -> pd.DataFrame:
+    """Surrogate and person of every driver under the alternating advisors of ``advice``.
+
+    :param driver_ids: study driver ids
+    :param seeds: episode seeds (those of ``dp``)
+    :param dp: a :func:`compare_seats` table with the offset-0 rows of these drivers and
+        seeds (the reference ``J(0)`` of the effects)
+    :param advice: ``(amplitude, hold)`` of each advisor (:class:`AlternatingOffsetAdvisor`)
+    :param surrogate: driver id -> the surrogate's ``driver=`` (default ``koopman:<id>``)
+    :param person: driver id -> the person's ``driver=`` (default ``human:<id>``)
+    :param config: further env configuration
+    :return: one row per driver, advisor and seed: ``J``, ``eq_fuel_g``, ``trip_time_s`` of
+        each seat and the effects ``dJ_surrogate``, ``dJ_person`` against the DP advice
+    """
+    surrogate = surrogate or (lambda i: f"koopman:{i}")
+    person = person or (lambda i: f"human:{i}")
+    ref = dp[dp.offset == 0.0].set_index(["driver", "seed"])
+    parts = []
+    for i in driver_ids:
+        for amplitude, hold in advice:
+            part = pd.DataFrame({"driver": i, "advisor": f"+-{amplitude:g}/{hold}",
+                                 "seed": np.asarray(seeds, dtype=int)})
+            for who, seat in (("surrogate", surrogate(i)), ("person", person(i))):
+                tab, _ = rollout_rows(seat, None, seeds,
+                                      advisor=AlternatingOffsetAdvisor(amplitude, hold), **config)
+                for col in ("J", "eq_fuel_g", "trip_time_s"):
+                    part[f"{col}_{who}"] = tab[col].to_numpy()
+                j0 = ref[f"J_{who}"].loc[[(i, int(s)) for s in seeds]].to_numpy()
+                part[f"dJ_{who}"] = part[f"J_{who}"].to_numpy() - j0
+            parts.append(part)
+    return pd.concat(parts, ignore_index=True)
+
+
+def fast_advice_summary(table: pd.DataFrame) -> dict[str, Any]:
+    """Means over seeds of a :func:`compare_fast_advice` table, condensed like
+    :func:`acceptance`: ``same_sign`` (cases with ``|dJ_person| >= MIN_EFFECT``),
+    ``n_cases``, ``correlation``, and the mean effects of both seats."""
+    per = table.groupby(["driver", "advisor"], as_index=False).mean(numeric_only=True)
+    big = per[per.dJ_person.abs() >= MIN_EFFECT]
+    return {"same_sign": float(np.mean(np.sign(big.dJ_surrogate) == np.sign(big.dJ_person)))
+            if len(big) else float("nan"),
+            "n_cases": int(len(big)),
+            "correlation": _corr(per.dJ_surrogate, per.dJ_person),
+            "mean_dJ_surrogate": float(per.dJ_surrogate.mean()),
+            "mean_dJ_person": float(per.dJ_person.mean())}
 
 
 def _study_people(study_seed: int) -> Callable[[list[int]], Any]:

@@ -10,9 +10,12 @@ from agents.baselines import ConstantActionAdvisor, DPAdvisor
 from agents.common import make_env, run_episode
 from agents.common.fidelity import (
     RUNAWAY_MARGIN_MPS,
+    AlternatingOffsetAdvisor,
     acceptance,
     add_effects,
+    compare_fast_advice,
     compare_seats,
+    fast_advice_summary,
     rollout_rows,
     runaway_check,
     speed_rmse_along_route,
@@ -124,3 +127,56 @@ def test_the_speed_over_the_cap_is_read_at_every_sample_of_a_period():
     over = period_over_cap(route, s0, vs, dts)
     limit = float(route.speed_limit_at(s0[1]))
     np.testing.assert_allclose(over, [20.0 - turn.max_speed_mps, 20.0 - limit])
+
+
+def test_alternating_advisor_switches_sign_every_hold_periods_from_each_bind():
+    adv = AlternatingOffsetAdvisor(0.4, 2)
+    got = [float(adv.predict(np.zeros((3, 5)))[0][0, 0]) for _ in range(6)]
+    assert got == pytest.approx([0.4, 0.4, -0.4, -0.4, 0.4, 0.4])
+    adv.bind(None)
+    assert adv.predict(np.zeros(5))[0].shape == (1, 1)
+    assert float(adv.predict(np.zeros(5))[0][0, 0]) == pytest.approx(0.4)
+
+
+@pytest.mark.parametrize("amplitude, hold", [(1.5, 1), (0.4, 0), (0.4, 1.5)])
+def test_alternating_advisor_rejects_bad_settings(amplitude, hold):
+    with pytest.raises(ValueError, match="AlternatingOffsetAdvisor"):
+        AlternatingOffsetAdvisor(amplitude, hold)
+
+
+def test_fast_advice_effects_are_against_the_dp_rows_of_the_same_seat_and_seed():
+    table, _ = compare_seats([17], [], [3, 4], max_time_s=60.0)
+    fast = compare_fast_advice([17], [3, 4], table, advice=((0.4, 1),), max_time_s=60.0)
+    assert list(fast.seed) == [3, 4] and set(fast.advisor) == {"+-0.4/1"}
+    for _, row in fast.iterrows():
+        ref = table[(table.offset == 0.0) & (table.seed == row.seed)].iloc[0]
+        assert row.dJ_person == pytest.approx(row.J_person - ref.J_person)
+        assert row.dJ_surrogate == pytest.approx(row.J_surrogate - ref.J_surrogate)
+    # the alternating rows are the same episodes as the advisor run alone
+    alone, _ = rollout_rows("human:17", None, [3, 4], advisor=AlternatingOffsetAdvisor(0.4, 1),
+                            max_time_s=60.0)
+    np.testing.assert_allclose(fast.J_person, alone.J, rtol=1e-12)
+    summary = fast_advice_summary(fast)
+    assert set(summary) == {"same_sign", "n_cases", "correlation", "mean_dJ_surrogate",
+                            "mean_dJ_person"}
+
+
+def test_the_fidelity_script_reports_fast_advice_beside_the_acceptance(tmp_path, monkeypatch):
+    import importlib.util
+    import json
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "closed_loop_fidelity.py"
+    spec = importlib.util.spec_from_file_location("closed_loop_fidelity", path)
+    mod = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, mod)  # its dataclass looks its module up
+    spec.loader.exec_module(mod)
+    acc = mod.main(["--drivers", "17", "--offsets", "0.3", "--seeds", "3",
+                    "--runaway-offsets", "1", "--out", str(tmp_path)])
+    saved = json.loads((tmp_path / "fidelity.json").read_text())
+    assert saved["fast_advice"] == pytest.approx(acc["fast_advice"], nan_ok=True)
+    fast = pd.read_csv(tmp_path / "fast_advice.csv")
+    assert len(fast) == 2 and set(fast.advisor) == {"+-0.4/1", "+-0.4/3"}
+    assert "## Fast-changing advice (not in the acceptance)" in (
+        tmp_path / "fidelity.md").read_text()
