@@ -22,6 +22,12 @@ transfer test of policies trained against the Koopman surrogate.
 SAC, told apart by the zip itself) or a ``scripts/personalise.py`` folder, as its own row
 labelled ``NAME`` (default: the zip's file stem, or the folder's name). The advisors ``ppo``
 and ``ppo_pop`` always run the shipped policies.
+
+Each advisor x driver pair (and each driver's ``perfect`` row) is one task
+(:func:`evaluate_pair`, :mod:`agents.common.executor`): one after the other here
+(``--executor serial``, the default) or one Ray task each (``--executor ray``, on a local Ray
+or the cluster at ``--address``), with the same rows either way. A pair that fails is named
+and left out of the tables, the others are written, and the exit status is 1.
 """
 
 from __future__ import annotations
@@ -50,6 +56,13 @@ from agents.common import (  # noqa: E402
     summarise,
 )
 from agents.common.advisors import ADVISOR_NAMES, make_advisor, policy_label  # noqa: E402
+from agents.common.executor import (  # noqa: E402
+    Task,
+    add_executor_arguments,
+    check_executor_arguments,
+    failure_summary,
+    run_tasks,
+)
 from koopenv.envs.seat_specs import parse_seat  # noqa: E402
 from koopenv.route import Route  # noqa: E402
 
@@ -108,10 +121,59 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "shipped agents/policies/ppo_population.zip")
     p.add_argument("--no-perfect", action="store_true",
                    help="skip the perfect follower (gap_closed is then n/a)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
+                   help="a progress bar over the advisor x driver pairs")
+    add_executor_arguments(p, what="advisor x driver pair")
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error("--episodes must be at least 1")
+    check_executor_arguments(args.executor, args.address, args.task_threads)
     return args
+
+
+def evaluate_pair(advisor: str, driver: str, *, episodes: int, seed: int, record: bool,
+                  population_policy: str | None = None,
+                  policy: str | None = None) -> tuple[pd.DataFrame, dict | None]:
+    """One advisor with one driver for ``episodes`` seeds: the function every task of this
+    script runs, with either executor (:func:`agents.common.evaluate` on the pair).
+
+    :param advisor: a built-in advisor's name, a ``--policy`` label (with ``policy``) or
+        ``perfect`` (the perfect follower in the driver's stead)
+    :param driver: the seat specification
+    :param episodes: episodes (seeds ``seed ..``)
+    :param seed: first episode seed
+    :param record: keep the first episode's trace
+    :param population_policy: ``--population-policy``
+    :param policy: the policy file of a ``--policy`` label
+    :return: the per-episode rows and the first episode's trace (None unless ``record``)
+    """
+    if advisor == "perfect":
+        factories = {}
+    elif policy is not None:
+        factories = {advisor: lambda spec: make_advisor(advisor, spec, policy=Path(policy))}
+    else:
+        factories = {advisor: lambda spec: make_advisor(advisor, spec,
+                                                        population_policy=population_policy)}
+    per_ep, traces = evaluate(factories, [driver], episodes, seed=seed,
+                              perfect=advisor == "perfect",
+                              record_driver=driver if record else None, progress=False)
+    return per_ep, traces.get(advisor)
+
+
+def pair_tasks(names: list[str], policies: dict[str, Path], drivers: list[str], args,
+               record: str) -> list[Task]:
+    """The tasks of a run: every advisor and policy with every driver, then each driver's
+    ``perfect`` row (the order of the tables)."""
+    jobs = [(n, d, None) for d in drivers for n in names]
+    jobs += [(label, d, str(path)) for d in drivers for label, path in policies.items()]
+    jobs.sort(key=lambda j: drivers.index(j[1]))  # driver-major, as the tables read
+    if not args.no_perfect:
+        jobs += [("perfect", d, None) for d in drivers]
+    return [Task(f"{name} @ {drv}", "scripts.evaluate:evaluate_pair",
+                 {"advisor": name, "driver": drv, "episodes": args.episodes, "seed": args.seed,
+                  "record": drv == record, "population_policy": args.population_policy,
+                  "policy": policy})
+            for name, drv, policy in jobs]
 
 
 def parse_policies(entries: list[str] | None, advisors: list[str]) -> dict[str, Path]:
@@ -401,14 +463,14 @@ def main(argv=None) -> pd.DataFrame:
         except (FileNotFoundError, ValueError) as err:
             raise SystemExit(f"--policy {label}={path}: {err}") from None
     record = next((d for d in drivers if driver_id(d) == 18), drivers[0])
-    factories = {n: (lambda spec, n=n: make_advisor(n, spec,
-                                                     population_policy=args.population_policy))
-                 for n in names}
-    factories |= {label: (lambda spec, label=label, path=path: make_advisor(label, spec,
-                                                                            policy=path))
-                  for label, path in policies.items()}
-    per_ep, traces = evaluate(factories, drivers, args.episodes, seed=args.seed,
-                              perfect=not args.no_perfect, record_driver=record)
+    tasks = pair_tasks(names, policies, drivers, args, record)
+    results = run_tasks(tasks, executor=args.executor, address=args.address,
+                        threads=args.task_threads, progress=args.progress, desc="pairs")
+    done = [(t, r) for t, r in zip(tasks, results, strict=True) if r.ok]
+    if not done:
+        raise SystemExit(failure_summary(results))
+    per_ep = pd.concat([r.value[0] for _, r in done], ignore_index=True)
+    traces = {t.kwargs["advisor"]: r.value[1] for t, r in done if r.value[1] is not None}
     if "policy" in per_ep:
         per_ep["policy"] = per_ep["policy"].map(shown_path)
     table = add_gap_closed(summarise(per_ep), per_ep)
@@ -421,6 +483,9 @@ def main(argv=None) -> pd.DataFrame:
     plot_j(table, out / "J_by_driver.png")
     plot_speed(traces, record, out / f"speed_driver{driver_id(record) or ''}.png")
     print((out / "results.md").read_text())
+    failed = failure_summary(results)
+    if failed:
+        raise SystemExit(f"{failed}; the tables in {out} hold the other pairs")
     return table
 
 

@@ -26,6 +26,27 @@
 
 The defaults take about 4 minutes on 2 cores (most of it training: the shipped policies'
 recipe, ``agents/policies/README.md``).
+
+Several people in one call
+--------------------------
+::
+
+    python scripts/personalise.py --drivers 1-4,7 --out runs/people [--executor ray]
+    python scripts/personalise.py --logs-dir logs --out runs/people [--executor ray]
+
+``--drivers`` takes study people (ids 1..18 as ranges and lists): each person's logs are
+recorded first, the way ``scripts/record_protocol.py --driver human:<id>`` records them, into
+``OUT/p<id>/logs/``, and the advisors are also tried on the person (``--person human:<id>``).
+``--logs-dir DIR`` takes one subfolder of ``DIR`` per person, holding that person's log files
+(``*.csv``, ``*.parquet``; the layout ``record_protocol.py`` writes); the subfolder's name is
+the person's. Each person is one task (:mod:`agents.common.executor`): one after the other
+here (``--executor serial``), or one Ray task each (``--executor ray``, on a local Ray, or on
+a running cluster given by ``--address``), each with its own threads pinned
+(``--task-threads``). Every person's outputs go to ``OUT/<person>/`` exactly as a run of
+that person alone writes them, with what the run printed in ``OUT/<person>/personalise.log``;
+``OUT/people.md`` tables how each person went. One progress bar counts the people; a person
+who fails is named with the error and the others go on (the exit status is then 1); a rerun
+skips the people whose ``summary.json`` exists (``--force`` redoes them).
 """
 
 from __future__ import annotations
@@ -63,6 +84,9 @@ class PersonaliseSettings:
     """Episodes trained together [-]."""
     bc_rounds: int = TrainSettings.bc_rounds
     """DAgger rounds of the MPC warm start [-]."""
+    warm_start: str = TrainSettings.warm_start
+    """Initial policy of the training: ``mpc`` (behaviour cloning of the MPC advisor, the
+    recipe) or ``none`` (PPO from scratch: much faster, for trying the workflow out)."""
     eval_episodes: int = 8
     """Held-out episodes per advisor in the report [-]."""
     eval_seed: int = 5000
@@ -72,20 +96,89 @@ class PersonaliseSettings:
     (``human:<id>``, or ``package.module:Class`` of a driver object built without arguments)."""
     progress: bool = True
     """Progress bars."""
+    drivers: str = ""
+    """Several study people instead of ``--logs`` (``1-18``, ``1-4,7``): each person's
+    protocol trips are recorded into ``OUT/p<id>/logs`` and personalised into ``OUT/p<id>``."""
+    logs_dir: str = ""
+    """Several people instead of ``--logs``: a folder with one subfolder of log files per
+    person, personalised into ``OUT/<subfolder>``."""
+    executor: str = "serial"
+    """How the people of ``--drivers``/``--logs-dir`` run: ``serial`` or ``ray``."""
+    address: str | None = None
+    """With ``--executor ray``: a running Ray cluster's address (default: a local Ray)."""
+    task_threads: int = 1
+    """Threads of each person's task [-]."""
+    force: bool = False
+    """Redo people whose outputs exist (else a rerun skips them)."""
+
+
+BATCH_FIELDS = ("drivers", "logs_dir", "executor", "address", "task_threads", "force")
+"""Settings of a run of several people, not of any one person's run."""
+
+PERSON_LOG = "personalise.log"
+"""What a person's task printed, in ``OUT/<person>/`` (runs of several people)."""
+
+DONE_FILE = "summary.json"
+"""The file a person's run writes last: where it exists, a rerun skips the person."""
+
+LOG_SUFFIXES = (".csv", ".parquet")
+"""Log files a ``--logs-dir`` subfolder may hold."""
 
 
 def parse_args(argv=None) -> PersonaliseSettings:
     from agents.common import add_settings_arguments
+    from agents.common.executor import add_executor_arguments
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--logs", nargs="+", required=True, help="the person's log files")
-    p.add_argument("--out", required=True, help="output folder")
-    add_settings_arguments(p, PersonaliseSettings, skip=("logs", "out"),
-                           types={"progress": _bool})
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--logs", nargs="+", help="the person's log files")
+    who.add_argument("--drivers", help="several study people instead: ids 1..18 as ranges "
+                                       "and lists (1-18, 1-4,7), logs recorded for each")
+    who.add_argument("--logs-dir", help="several people instead: a folder with one subfolder "
+                                        "of log files per person")
+    p.add_argument("--out", required=True,
+                   help="output folder (of several people: OUT/<person> each)")
+    add_executor_arguments(p, what="person")
+    add_settings_arguments(p, PersonaliseSettings,
+                           skip=("logs", "out", "drivers", "logs_dir", "executor", "address",
+                                 "task_threads"),
+                           types={"progress": _bool, "warm_start": _warm_start})
     ns = vars(p.parse_args(argv))
-    ns["logs"] = tuple(ns["logs"])
+    ns["logs"] = tuple(ns["logs"] or ())
+    ns["drivers"] = ns["drivers"] or ""
+    ns["logs_dir"] = ns["logs_dir"] or ""
     return PersonaliseSettings(**ns)
+
+
+def parse_driver_ranges(text: str) -> list[int]:
+    """Study driver ids from ``"1-18"``, ``"1-4,7,9-10"`` (sorted, each once).
+
+    :raises SystemExit: on a malformed entry or an id outside the study
+    """
+    from koopenv.envs.models import N_STUDY_DRIVERS
+
+    ids: set[int] = set()
+    for part in (x.strip() for x in text.split(",")):
+        lo, sep, hi = part.partition("-")
+        if not (lo.strip().isdigit() and (not sep or hi.strip().isdigit())):
+            raise SystemExit(f"--drivers {text!r}: {part!r} is not an id or a range a-b "
+                             f"(study ids 1..{N_STUDY_DRIVERS}, e.g. 1-18 or 1-4,7)")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if a > b:
+            raise SystemExit(f"--drivers {text!r}: the range {part!r} runs backwards")
+        bad = [i for i in (a, b) if not 1 <= i <= N_STUDY_DRIVERS]
+        if bad:
+            raise SystemExit(f"--drivers {text!r}: no study person {bad[0]}; the study's ids "
+                             f"are 1..{N_STUDY_DRIVERS}")
+        ids.update(range(a, b + 1))
+    return sorted(ids)
+
+
+def person_logs(folder: Path) -> list[str]:
+    """The log files of one person's folder (:data:`LOG_SUFFIXES`), sorted by name."""
+    return sorted(str(p) for p in folder.iterdir()
+                  if p.is_file() and p.suffix.lower() in LOG_SUFFIXES)
 
 
 def _bool(text: str) -> bool:
@@ -96,11 +189,140 @@ def _bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
 
 
+def _warm_start(text: str) -> str:
+    if text not in ("mpc", "none"):
+        raise argparse.ArgumentTypeError(f"expected mpc or none, got {text!r}")
+    return text
+
+
 def stage(text: str) -> None:
     print(f"\n== {text}", flush=True)
 
 
 def main(argv=None) -> dict:
+    """Personalise one person (``--logs``: returns the summary) or several (``--drivers``,
+    ``--logs-dir``: returns ``{person: summary}`` of those done now or before).
+
+    :raises SystemExit: bad input; with several people, when any of them failed (after the
+        others ran; their names and errors in the message and ``OUT/people.md``)
+    """
+    st = parse_args(argv)
+    if st.drivers or st.logs_dir:
+        return run_people(st)
+    if st.executor != "serial" or st.address or st.force:
+        raise SystemExit("--executor, --address and --force are for several people "
+                         "(--drivers or --logs-dir); --logs personalises one person here")
+    return personalise(dataclasses.asdict(st))
+
+
+def people_tasks(st: PersonaliseSettings) -> list:
+    """One :class:`agents.common.executor.Task` per person of ``--drivers``/``--logs-dir``.
+
+    :raises SystemExit: on a bad ``--drivers`` or ``--logs-dir``, or ``--person`` with several
+        people
+    """
+    from agents.common.executor import Task
+
+    if st.person:
+        raise SystemExit("--person names one person's seat; with --drivers each person is "
+                         "tried on their own seat (human:<id>), with --logs-dir on none")
+    base = {k: v for k, v in dataclasses.asdict(st).items() if k not in BATCH_FIELDS}
+    base["progress"] = False
+    out = Path(st.out)
+    people: list[tuple[str, dict, str | None]] = []
+    if st.drivers:
+        for i in parse_driver_ranges(st.drivers):
+            folder = out / f"p{i}"
+            people.append((f"p{i}", {**base, "out": str(folder), "person": f"human:{i}"},
+                           f"human:{i}"))
+    else:
+        root = Path(st.logs_dir)
+        if not root.is_dir():
+            raise SystemExit(f"--logs-dir {root}: no such folder")
+        for sub in sorted(p for p in root.iterdir() if p.is_dir()):
+            files = person_logs(sub)
+            if files:
+                people.append((sub.name, {**base, "out": str(out / sub.name),
+                                          "logs": files}, None))
+        if not people:
+            raise SystemExit(f"--logs-dir {root}: no subfolder holds log files "
+                             f"({', '.join(LOG_SUFFIXES)}); expected one subfolder per person")
+    return [Task(name, "scripts.personalise:personalise",
+                 {"settings": settings, "record": record},
+                 out=settings["out"], done=DONE_FILE, log=PERSON_LOG)
+            for name, settings, record in people]
+
+
+def run_people(st: PersonaliseSettings) -> dict:
+    """Personalise every person of ``--drivers``/``--logs-dir`` with the chosen executor."""
+    from agents.common.executor import (
+        check_executor_arguments,
+        failure_summary,
+        results_table,
+        run_tasks,
+    )
+
+    check_executor_arguments(st.executor, st.address, st.task_threads)
+    tasks = people_tasks(st)
+    skipped = [t.name for t in tasks
+               if not st.force and (Path(t.out) / DONE_FILE).is_file()]
+    if skipped:
+        print(f"skipping {', '.join(skipped)}: {DONE_FILE} exists (--force to redo)",
+              flush=True)
+    print(f"personalising {len(tasks) - len(skipped)} of {len(tasks)} people with the "
+          f"{st.executor} executor" + (f" at {st.address}" if st.address else "")
+          + f"; each person's output in {st.out}/<person>/{PERSON_LOG}", flush=True)
+    t0 = time.perf_counter()
+    results = run_tasks(tasks, executor=st.executor, address=st.address,
+                        threads=st.task_threads, force=st.force, progress=st.progress,
+                        desc="people")
+    wall = time.perf_counter() - t0
+    out = Path(st.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = results_table(results)
+    write_atomic(out / "people.md", "# People personalised\n\n" + table + "\n\n"
+                 + f"{st.executor} executor, {wall:.0f} s wall time in all.\n")
+    print(table, f"\n{wall:.0f} s wall time ({st.executor})", flush=True)
+    done = {}
+    for t, r in zip(tasks, results, strict=True):
+        summary = Path(t.out) / DONE_FILE
+        if r.ok and summary.is_file():
+            done[t.name] = json.loads(summary.read_text())
+    failed = failure_summary(results)
+    if failed:
+        logs = ", ".join(f"{t.out}/{PERSON_LOG}" for t, r in zip(tasks, results, strict=True)
+                         if not r.ok)
+        raise SystemExit(f"{failed} (logs: {logs}); the others' results are in {st.out}")
+    return done
+
+
+def record_person(person: str, folder: Path) -> list[str]:
+    """A study person's protocol trips, recorded the way ``scripts/record_protocol.py``
+    does, into ``folder`` (kept where its ``trips.json`` exists); the log files."""
+    from agents.common.executor import resolve
+
+    if not (folder / "trips.json").is_file():
+        resolve("scripts.record_protocol:main")(["--driver", person, "--out", str(folder)])
+    return sorted(str(p) for p in folder.glob("trip*.csv"))
+
+
+def personalise(settings: dict, record: str | None = None) -> dict:
+    """One person's run, from its settings (the fields of :class:`PersonaliseSettings`): the
+    function every person's task runs, with either executor.
+
+    :param settings: the settings, as a dict (plain data: it travels to Ray workers)
+    :param record: a study person (``human:<id>``) whose logs are recorded first, into
+        ``OUT/logs``, and used instead of ``settings["logs"]``
+    :return: the summary (also ``OUT/summary.json``)
+    """
+    st = PersonaliseSettings(**{**settings, "logs": tuple(settings.get("logs", ()))})
+    if record:
+        st = dataclasses.replace(st, logs=tuple(record_person(record, Path(st.out) / "logs")))
+    return personalise_settings(st)
+
+
+def personalise_settings(st: PersonaliseSettings) -> dict:
+    """One person's run: logs -> surrogate -> advisor -> report (the module docstring)."""
     from agents.baselines import DPAdvisor
     from agents.common.advisors import ADVISOR_META, load_advisor
     from agents.common.fidelity import acceptance, compare_seats, rollout_rows, runaway_check
@@ -112,7 +334,6 @@ def main(argv=None) -> dict:
     from koopenv.envs import models
     from koopenv.envs.seat_specs import parse_seat
 
-    st = parse_args(argv)
     t_start = time.perf_counter()
     out = Path(st.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -152,10 +373,12 @@ def main(argv=None) -> dict:
           f"({model.advice_map_rmse_start_:.2f} without the advice map); runaway check "
           f"{'passed' if runaway.ok.iloc[0] else 'FAILED'}")
 
-    stage("3/4 advisor: MPC warm start and PPO against the surrogate")
+    stage("3/4 advisor: " + ("MPC warm start and " if st.warm_start == "mpc" else "")
+          + "PPO against the surrogate")
     t0 = time.perf_counter()
     res = train(TrainSettings(driver=str(model_path), timesteps=st.timesteps, seed=st.seed,
                               n_envs=st.n_envs, bc_rounds=st.bc_rounds,
+                              warm_start=st.warm_start,
                               checkpoint_every=max(st.timesteps // 4, 1),
                               out=str(out / "train"), progress=st.progress), **config)
     train_s = time.perf_counter() - t0
@@ -246,8 +469,9 @@ def write_report(out: Path, st: PersonaliseSettings, check, model, ev: pd.DataFr
                   f"{fid['n_cases']} cases; correlation {fid['correlation']:.2f}; DP-advice "
                   f"cost ratio {100 * fid['dp_ratio_median']:+.1f} %."]
     lines += ["", "## Training", "",
-              f"* {res.timesteps} PPO steps after an MPC warm start "
-              f"({res.warm_start.samples if res.warm_start else 0} cloned samples); "
+              f"* {res.timesteps} PPO steps "
+              + (f"after an MPC warm start ({res.warm_start.samples} cloned samples); "
+                 if res.warm_start else "from a random policy (no warm start); ") +
               f"{summary['train_s']:.0f} s",
               f"* total wall time {summary['total_s']:.0f} s", "",
               "Load the advisor with `agents.load_advisor(\"" + str(out) + "\")`."]
