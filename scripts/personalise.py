@@ -84,9 +84,6 @@ class PersonaliseSettings:
     """Episodes trained together [-]."""
     bc_rounds: int = TrainSettings.bc_rounds
     """DAgger rounds of the MPC warm start [-]."""
-    warm_start: str = TrainSettings.warm_start
-    """Initial policy of the training: ``mpc`` (behaviour cloning of the MPC advisor, the
-    recipe) or ``none`` (PPO from scratch: much faster, for trying the workflow out)."""
     eval_episodes: int = 8
     """Held-out episodes per advisor in the report [-]."""
     eval_seed: int = 5000
@@ -143,7 +140,7 @@ def parse_args(argv=None) -> PersonaliseSettings:
     add_settings_arguments(p, PersonaliseSettings,
                            skip=("logs", "out", "drivers", "logs_dir", "executor", "address",
                                  "task_threads"),
-                           types={"progress": _bool, "warm_start": _warm_start})
+                           types={"progress": _bool})
     ns = vars(p.parse_args(argv))
     ns["logs"] = tuple(ns["logs"] or ())
     ns["drivers"] = ns["drivers"] or ""
@@ -187,12 +184,6 @@ def _bool(text: str) -> bool:
     if text.lower() in ("0", "false", "no"):
         return False
     raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
-
-
-def _warm_start(text: str) -> str:
-    if text not in ("mpc", "none"):
-        raise argparse.ArgumentTypeError(f"expected mpc or none, got {text!r}")
-    return text
 
 
 def stage(text: str) -> None:
@@ -373,12 +364,10 @@ def personalise_settings(st: PersonaliseSettings) -> dict:
           f"({model.advice_map_rmse_start_:.2f} without the advice map); runaway check "
           f"{'passed' if runaway.ok.iloc[0] else 'FAILED'}")
 
-    stage("3/4 advisor: " + ("MPC warm start and " if st.warm_start == "mpc" else "")
-          + "PPO against the surrogate")
+    stage("3/4 advisor: MPC warm start and PPO against the surrogate")
     t0 = time.perf_counter()
     res = train(TrainSettings(driver=str(model_path), timesteps=st.timesteps, seed=st.seed,
                               n_envs=st.n_envs, bc_rounds=st.bc_rounds,
-                              warm_start=st.warm_start,
                               checkpoint_every=max(st.timesteps // 4, 1),
                               out=str(out / "train"), progress=st.progress), **config)
     train_s = time.perf_counter() - t0
@@ -469,9 +458,8 @@ def write_report(out: Path, st: PersonaliseSettings, check, model, ev: pd.DataFr
                   f"{fid['n_cases']} cases; correlation {fid['correlation']:.2f}; DP-advice "
                   f"cost ratio {100 * fid['dp_ratio_median']:+.1f} %."]
     lines += ["", "## Training", "",
-              f"* {res.timesteps} PPO steps "
-              + (f"after an MPC warm start ({res.warm_start.samples} cloned samples); "
-                 if res.warm_start else "from a random policy (no warm start); ") +
+              f"* {res.timesteps} PPO steps after an MPC warm start "
+              f"({res.warm_start.samples if res.warm_start else 0} cloned samples); "
               f"{summary['train_s']:.0f} s",
               f"* total wall time {summary['total_s']:.0f} s", "",
               "Load the advisor with `agents.load_advisor(\"" + str(out) + "\")`."]
