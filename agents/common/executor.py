@@ -59,6 +59,11 @@ RAY_INSTALL_HINT = ("the ray executor needs Ray, an optional extra of koopenv: "
                     "pip install -e '.[ray]' (from the checkout)")
 """What a ``ray`` run without Ray installed says."""
 
+RAY_NICENESS = {"RAY_worker_niceness": "0"}
+"""Niceness of the workers of a Ray started here: 0, that of a serial run (Ray's default, 15,
+lets every other process on the machine go first; on a node of its own that makes no
+difference, on a shared one it starves the tasks)."""
+
 ADDRESS_TIMEOUT_S = 5.0
 """How long :func:`check_address` waits for a cluster's port to answer [s]."""
 
@@ -159,7 +164,9 @@ def _load_script(name: str) -> Any:
 @contextlib.contextmanager
 def pinned_threads(threads: int) -> Iterator[None]:
     """Within the block: torch and numba use ``threads`` threads, and so do the OpenMP/BLAS
-    pools (threadpoolctl, where installed) and the processes started meanwhile
+    pools already loaded (threadpoolctl: numpy's OpenBLAS sizes its pool at import, and a
+    reduction over another number of threads adds in another order) and the processes started
+    meanwhile
     (:data:`POOL_ENV_VARS`); the previous settings come back after.
 
     :param threads: threads of the task (>= 1)
@@ -174,13 +181,10 @@ def pinned_threads(threads: int) -> Iterator[None]:
         os.environ[k] = str(threads)
     torch.set_num_threads(threads)
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    limits = contextlib.nullcontext()
-    with contextlib.suppress(ImportError):
-        from threadpoolctl import threadpool_limits
+    from threadpoolctl import threadpool_limits
 
-        limits = threadpool_limits(limits=threads)
     try:
-        with limits:
+        with threadpool_limits(limits=threads):
             yield
     finally:
         torch.set_num_threads(saved[0])
@@ -326,7 +330,8 @@ def ray_session(address: str | None = None, *, threads: int = 1) -> Iterator[Any
     """Ray for the block: joined at ``address`` (a running cluster; left running after), or
     started here on this machine and stopped after (``address`` None). Already initialised
     in this process: used as it is. Workers start with :data:`THREAD_ENV_VARS` set to
-    ``threads`` and, for a local Ray, this process's ``KOOPENV_CACHE_DIR``.
+    ``threads`` and, for a local Ray, this process's ``KOOPENV_CACHE_DIR`` and
+    :data:`RAY_NICENESS`.
 
     :raises SystemExit: Ray not installed, or the address unreachable
     """
@@ -342,12 +347,19 @@ def ray_session(address: str | None = None, *, threads: int = 1) -> Iterator[Any
             env[CACHE_ENV_VAR] = os.environ[CACHE_ENV_VAR]
     else:
         check_address(address)
+    saved = {k: os.environ.get(k) for k in RAY_NICENESS}
+    if address is None:
+        os.environ.update({k: v for k, v in RAY_NICENESS.items() if saved[k] is None})
     try:
         ray.init(address=address, runtime_env={"env_vars": env}, include_dashboard=False,
                  logging_level="ERROR", log_to_driver=True)
     except (ConnectionError, RuntimeError, ValueError) as err:
         where = f"--address {address}" if address else "a local Ray"
         raise SystemExit(f"{where}: Ray did not start ({type(err).__name__}: {err})") from None
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
     try:
         yield ray
     finally:

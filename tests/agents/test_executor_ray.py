@@ -1,0 +1,89 @@
+"""The ray executor on a local Ray: the same results as the serial one, failures per task,
+threads pinned in the workers. Skipped where Ray is not installed (``pip install -e '.[ray]'``)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from agents.common.executor import Task, run_tasks  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(f"{name}_under_ray_test",
+                                                  ROOT / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray for the tests that call :func:`run_tasks` themselves (the scripts'
+    tests start and stop their own)."""
+    from agents.common.executor import ray_session
+
+    with ray_session(None, threads=1) as r:
+        yield r
+
+
+def test_ray_tasks_fail_by_name_and_pin_their_threads(local_ray):
+    """Functions of installed modules (what a worker can import): json.loads fails on bad
+    text; torch and numba report the pinned thread count inside the worker."""
+    tasks = [Task("good", "json:loads", {"s": "[1, 2]"}),
+             Task("bad", "json:loads", {"s": "{"}),
+             Task("torch", "torch:get_num_threads"),
+             Task("numba", "numba:get_num_threads")]
+    res = {r.name: r for r in run_tasks(tasks, executor="ray", threads=1, progress=False)}
+    assert res["good"].status == "done" and res["good"].value == [1, 2]
+    assert res["bad"].status == "failed" and res["bad"].error.startswith("JSONDecodeError")
+    assert res["torch"].value == 1 and res["numba"].value == 1
+    assert all(r.node for r in res.values())
+
+
+def test_evaluate_gives_the_same_tables_serial_and_on_ray(tmp_path):
+    """scripts/evaluate.py on two drivers: every row of episodes.csv and results.csv equal,
+    exactly, whichever executor ran the pairs."""
+    script = _script("evaluate")
+    args = ["--advisors", "dp,speed_limit", "--drivers", "17,18", "--episodes", "2",
+            "--no-progress"]
+    script.main([*args, "--out", str(tmp_path / "serial")])
+    script.main([*args, "--out", str(tmp_path / "ray"), "--executor", "ray"])
+    for name in ("episodes.csv", "results.csv"):
+        a = pd.read_csv(tmp_path / "serial" / name)
+        b = pd.read_csv(tmp_path / "ray" / name)
+        pd.testing.assert_frame_equal(a, b, check_exact=True)
+    assert len(pd.read_csv(tmp_path / "ray" / "results.csv")) == 6  # 2 advisors + perfect, x2
+
+
+@pytest.mark.slow
+def test_personalise_gives_the_same_people_serial_and_on_ray(tmp_path):
+    """Two study people with a tiny budget: the same surrogate, selection and held-out J
+    whether they ran one after the other or as two Ray tasks; a rerun skips both."""
+    script = _script("personalise")
+    args = ["--drivers", "3,5", "--timesteps", "2048", "--n-envs", "2", "--bc-rounds", "1",
+            "--eval-episodes", "2", "--progress", "false"]
+    serial = script.main([*args, "--out", str(tmp_path / "serial")])
+    on_ray = script.main([*args, "--out", str(tmp_path / "ray"), "--executor", "ray"])
+    assert sorted(serial) == sorted(on_ray) == ["p3", "p5"]
+    for person in ("p3", "p5"):
+        s, r = tmp_path / "serial" / person, tmp_path / "ray" / person
+        for name in ("evaluation.csv", "fidelity.csv"):
+            pd.testing.assert_frame_equal(pd.read_csv(s / name), pd.read_csv(r / name),
+                                          check_exact=True)
+        a, b = (json.loads((d / "advisor.json").read_text()) for d in (s, r))
+        assert a["selected"] == b["selected"] and a["validation_J"] == b["validation_J"]
+        assert serial[person]["fidelity"] == on_ray[person]["fidelity"]
+    again = script.main([*args, "--out", str(tmp_path / "ray"), "--executor", "ray"])
+    assert sorted(again) == ["p3", "p5"]
+    assert "| p3 | skipped |" in (tmp_path / "ray" / "people.md").read_text()
