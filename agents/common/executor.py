@@ -110,6 +110,9 @@ class TaskResult:
     """The traceback of that error."""
     wall_s: float = 0.0
     """Wall time of the task on its worker [s]."""
+    cpu_s: float = 0.0
+    """CPU time of the worker's process during the task [s] (all its threads; what the task
+    costs, whatever else shared the cores)."""
     node: str = ""
     """Host name of the machine that ran it."""
     files: bytes | None = dataclasses.field(default=None, repr=False)
@@ -244,7 +247,7 @@ def execute(task: Task, threads: int = 1, *, cwd: str | None = None,
         for a caller on another node
     :return: its result
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     status, value, error, tb, files = "done", None, "", "", None
     with _working_dir(cwd):
         log = Path(task.out) / task.log if task.out and task.log else None
@@ -259,7 +262,7 @@ def execute(task: Task, threads: int = 1, *, cwd: str | None = None,
         if send_back and task.out and Path(task.out).is_dir():
             files = pack_folder(Path(task.out))
     return TaskResult(task.name, status, value, error, tb, time.perf_counter() - t0,
-                      socket.gethostname(), files)
+                      time.process_time() - c0, socket.gethostname(), files)
 
 
 def pack_folder(folder: Path) -> bytes:
@@ -497,12 +500,15 @@ def check_executor_arguments(executor: str, address: str | None, threads: int) -
 
 
 def results_table(results: Sequence[TaskResult]) -> str:
-    """A Markdown table of the results: name, status, wall time, node, error."""
-    lines = ["| task | status | wall time [s] | node | error |", "|---|---|---|---|---|"]
+    """A Markdown table of the results: name, status, wall and CPU time, node, error."""
+    lines = ["| task | status | wall time [s] | CPU time [s] | node | error |",
+             "|---|---|---|---|---|---|"]
     for r in results:
-        wall = f"{r.wall_s:.0f}" if r.status != "skipped" else "–"
+        wall, cpu = ((f"{r.wall_s:.0f}", f"{r.cpu_s:.0f}") if r.status != "skipped"
+                     else ("–", "–"))
         err = r.error.replace("|", "\\|").replace("\n", " ")
-        lines.append(f"| {r.name} | {r.status} | {wall} | {r.node or '–'} | {err or '–'} |")
+        lines.append(f"| {r.name} | {r.status} | {wall} | {cpu} | {r.node or '–'} | "
+                     f"{err or '–'} |")
     return "\n".join(lines)
 
 
