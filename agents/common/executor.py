@@ -488,8 +488,9 @@ def add_executor_arguments(parser: Any, *, what: str = "task") -> Any:
 def check_executor_arguments(executor: str, address: str | None, threads: int) -> None:
     """Refuse inconsistent executor options (before any work).
 
-    :raises SystemExit: an address without ``--executor ray``, fewer than 1 thread, or
-        ``ray`` without Ray installed
+    :raises SystemExit: an address without ``--executor ray``, fewer than 1 thread,
+        ``ray`` without Ray installed, or an address where nothing answers
+        (:func:`check_address`)
     """
     if threads < 1:
         raise SystemExit("--task-threads must be at least 1")
@@ -497,6 +498,8 @@ def check_executor_arguments(executor: str, address: str | None, threads: int) -
         raise SystemExit("--address joins a Ray cluster: give --executor ray too")
     if executor == "ray":
         require_ray()
+        if address:
+            check_address(address)
 
 
 def results_table(results: Sequence[TaskResult]) -> str:

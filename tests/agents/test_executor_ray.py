@@ -66,6 +66,22 @@ def test_evaluate_gives_the_same_tables_serial_and_on_ray(tmp_path):
     assert len(pd.read_csv(tmp_path / "ray" / "results.csv")) == 6  # 2 advisors + perfect, x2
 
 
+def test_an_unreachable_address_stops_the_scripts_before_any_work(tmp_path):
+    import socket
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit, match=f"127.0.0.1:{port}: no Ray cluster answers"):
+        _script("personalise").main(["--drivers", "1-2", "--out", str(out), "--executor",
+                                     "ray", "--address", f"127.0.0.1:{port}"])
+    with pytest.raises(SystemExit, match="no Ray cluster answers"):
+        _script("evaluate").main(["--advisors", "dp", "--drivers", "17", "--out", str(out),
+                                  "--executor", "ray", "--address", f"127.0.0.1:{port}"])
+    assert not out.exists()
+
+
 @pytest.mark.slow
 def test_personalise_gives_the_same_people_serial_and_on_ray(tmp_path):
     """Two study people with a tiny budget: the same surrogate, selection and held-out J
