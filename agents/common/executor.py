@@ -331,7 +331,8 @@ def check_address(address: str, timeout_s: float = ADDRESS_TIMEOUT_S) -> None:
 @contextlib.contextmanager
 def ray_session(address: str | None = None, *, threads: int = 1) -> Iterator[Any]:
     """Ray for the block: joined at ``address`` (a running cluster; left running after), or
-    started here on this machine and stopped after (``address`` None). Already initialised
+    started here on this machine and stopped after (``address`` None: always a Ray of its
+    own, never a cluster already running here). Already initialised
     in this process: used as it is. Workers start with :data:`THREAD_ENV_VARS` set to
     ``threads`` and, for a local Ray, this process's ``KOOPENV_CACHE_DIR`` and
     :data:`RAY_NICENESS`.
@@ -354,7 +355,10 @@ def ray_session(address: str | None = None, *, threads: int = 1) -> Iterator[Any
     if address is None:
         os.environ.update({k: v for k, v in RAY_NICENESS.items() if saved[k] is None})
     try:
-        ray.init(address=address, runtime_env={"env_vars": env}, include_dashboard=False,
+        # "local": a Ray of its own, even where RAY_ADDRESS is set or a cluster started by
+        # `ray start` runs on this machine (which ray.init() without an address would join)
+        ray.init(address=address or "local", runtime_env={"env_vars": env},
+                 include_dashboard=False,
                  logging_level="ERROR", log_to_driver=True)
     except (ConnectionError, RuntimeError, ValueError) as err:
         where = f"--address {address}" if address else "a local Ray"

@@ -27,10 +27,10 @@ def _script(name: str):
     return mod
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture()
 def local_ray():
-    """One local Ray for the tests that call :func:`run_tasks` themselves (the scripts'
-    tests start and stop their own)."""
+    """A local Ray for a test that calls :func:`run_tasks` itself (the scripts' tests start
+    and stop their own)."""
     from agents.common.executor import ray_session
 
     with ray_session(None, threads=1) as r:
@@ -49,6 +49,37 @@ def test_ray_tasks_fail_by_name_and_pin_their_threads(local_ray):
     assert res["bad"].status == "failed" and res["bad"].error.startswith("JSONDecodeError")
     assert res["torch"].value == 1 and res["numba"].value == 1
     assert all(r.node for r in res.values())
+
+
+@pytest.mark.slow
+def test_a_task_on_another_node_sends_its_outputs_back(tmp_path, monkeypatch):
+    """Two Ray nodes on this machine, tasks only on the second (the head has no CPUs): their
+    output folders come back through :func:`executor.unpack_folder` into the caller's."""
+    from ray.cluster_utils import Cluster
+
+    from agents.common import executor
+
+    unpacked = []
+    unpack = executor.unpack_folder
+    monkeypatch.setattr(executor, "unpack_folder",
+                        lambda data, folder: (unpacked.append(str(folder)),
+                                              unpack(data, folder)))
+    monkeypatch.chdir(tmp_path)
+    Path("runs").mkdir()
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    try:
+        cluster.add_node(num_cpus=1)
+        ray.init(address=cluster.address)
+        tasks = [Task(f"p{i}", "koopenv.atomic:write_atomic",
+                      {"path": f"runs/p{i}.txt", "data": f"person {i}"}, out="runs")
+                 for i in range(2)]
+        res = run_tasks(tasks, executor="ray", progress=False)
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    assert [r.status for r in res] == ["done", "done"]
+    assert unpacked == ["runs", "runs"]
+    assert Path("runs/p1.txt").read_text() == "person 1"
 
 
 def test_evaluate_gives_the_same_tables_serial_and_on_ray(tmp_path):
