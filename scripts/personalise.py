@@ -420,6 +420,14 @@ def _means(ev: pd.DataFrame) -> pd.DataFrame:
     return ev.groupby(["seat", "advisor"], sort=False)[cols].mean().reset_index()
 
 
+def gain_line(seat: str, j_dp: float, j_personalised: float) -> str:
+    """The report's sentence on what the personalised advisor did to ``seat``'s J."""
+    change = j_personalised - j_dp
+    verb = "raises" if change > 0 else "lowers"
+    return (f"On the {seat}: the personalised advisor {verb} J by {abs(change):.1f} "
+            f"({100 * abs(change) / j_dp:.1f} %) against the DP advice.")
+
+
 def write_report(out: Path, st: PersonaliseSettings, check, model, ev: pd.DataFrame,
                  fid: dict | None, summary: dict, res) -> None:
     means = _means(ev)
@@ -448,10 +456,7 @@ def write_report(out: Path, st: PersonaliseSettings, check, model, ev: pd.DataFr
                      f"{r.finished:.0%} |")
     for seat in means.seat.unique():
         m = means[means.seat == seat].set_index("advisor")
-        gain = m.J.loc["dp"] - m.J.loc["personalised"]
-        lines.append("")
-        lines.append(f"On the {seat}: the personalised advisor lowers J by {gain:.1f} "
-                     f"({100 * gain / m.J.loc['dp']:.1f} %) against the DP advice.")
+        lines += ["", gain_line(seat, m.J.loc["dp"], m.J.loc["personalised"])]
     if fid is not None:
         lines += ["", "## Surrogate against the person (closed loop)", "",
                   f"Same sign of J(a) - J(0): {100 * fid['same_sign']:.0f} % of "

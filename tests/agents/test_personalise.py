@@ -122,3 +122,12 @@ def test_a_person_built_outside_the_project_records_and_fits(tmp_path, monkeypat
     assert model.advice_map_ is not None
     assert model.advice_map_rmse_ <= model.advice_map_rmse_start_
     assert type(person).__name__ == "GlancePerson"
+
+
+def test_the_report_says_raises_when_the_advisor_raises_j():
+    mod = _script()
+    assert mod.gain_line("person", 637.5, 632.3) == (
+        "On the person: the personalised advisor lowers J by 5.2 (0.8 %) against the DP advice.")
+    assert mod.gain_line("surrogate", 609.9, 618.8) == (
+        "On the surrogate: the personalised advisor raises J by 8.9 (1.5 %) against the DP "
+        "advice.")
