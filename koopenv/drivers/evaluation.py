@@ -103,6 +103,21 @@ def koopman_predictor(model: KoopmanDriverModel, u: np.ndarray) -> Predictor:
     return predict
 
 
+def koopman_one_step(model: KoopmanDriverModel, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """One-step predictions of a Koopman model on a log: ``x_{k+1}`` predicted from every
+    measured ``x_k`` and the advisory read ahead, ``C (A psi(x_k) + B u_{k+p})``.
+
+    :param model: a fitted model
+    :param x: ``(T, 2)`` measured states
+    :param u: ``(T,)`` advisory [m/s]
+    :return: ``(T - 1, 2)``: row ``k`` predicts ``x[k + 1]``
+    """
+    # one run of one step per sample; with H = 1, simulate() reads u_seq[min(k + p, 0)], the
+    # given column itself, so the look-ahead is applied here
+    u_in = preview_input(np.asarray(u, dtype=float), model.preview_steps_)[:-1, None]
+    return model.simulate(np.asarray(x, dtype=float)[:-1], u_in)[:, 1]
+
+
 def predict_horizons_online(rls: RLSKoopman, x: np.ndarray, u: np.ndarray, *, start: int,
                             stop: int, horizon_s: float) -> HorizonPrediction:
     """Like :func:`predict_horizons` for the RLS-updated model (the paper's online model).

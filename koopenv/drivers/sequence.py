@@ -266,10 +266,10 @@ def _sigmoid(z: np.ndarray) -> np.ndarray:
 
 
 def _affine(a: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a @ w.T + b`` row by row: each row's sums in the same order whatever the number of
-    rows (a BLAS product may round a row differently in a batch), so a vector env's rows
-    equal single envs bit for bit."""
-    return np.sum(a[:, None, :] * w[None], axis=-1) + b
+    """``a @ w.T + b`` row by row: ``einsum`` (no BLAS) sums each row in the same order
+    whatever the number of rows, where a BLAS product rounds a row differently in a batch; so
+    a vector env's rows equal single envs bit for bit."""
+    return np.einsum("nj,ij->ni", a, w) + b
 
 
 def _gru_np(w: dict[str, np.ndarray], h: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -721,10 +721,10 @@ class SequenceDriverModel:
 class AdaptSettings:
     """Online adaptation of :class:`GradientAdapter`: the gradient-step counterpart of RLS."""
 
-    steps: int = 3
+    steps: int = 1
     """Adam steps per refresh."""
-    learning_rate: float = 1e-3
-    """Adam step size."""
+    learning_rate: float = 1e-2
+    """Adam step size (the offline training's)."""
     memory_s: float = 10.0
     """Data each refresh trains on: the last ``memory_s`` seconds seen [s] (RLS at
     ``lambda = 0.9`` and 1 s blocks remembers about 10 s)."""

@@ -8,6 +8,7 @@ import synthetic_driver as sd
 
 from koopenv.drivers import KoopmanDriverModel, RLSKoopman
 from koopenv.drivers.evaluation import (
+    koopman_one_step,
     koopman_predictor,
     predict_horizons,
     predict_horizons_online,
@@ -81,3 +82,11 @@ def test_bad_horizon_is_an_error():
     with pytest.raises(ValueError, match="horizon_s"):
         predict_horizons(lambda x0, k0, k1: None, np.zeros((100, 2)), start=0, stop=50,
                          horizon_s=0.0)
+
+
+def test_koopman_one_step_is_the_fit_s_one_step_residual(offline_and_changed):
+    model, xs, us, _, _ = offline_and_changed
+    err = np.concatenate([koopman_one_step(model, x, u) - x[1:]
+                          for x, u in zip(xs, us, strict=True)])
+    np.testing.assert_allclose(np.sqrt(np.mean(err**2, axis=0)), model.one_step_rmse_,
+                               rtol=1e-6)

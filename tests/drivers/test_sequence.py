@@ -226,3 +226,19 @@ def test_the_seat_in_a_vector_env_equals_single_envs(fitted):
             np.testing.assert_array_equal(obs[i], o)
             assert rew[i] == r
         pending = term | trunc
+
+
+@pytest.mark.slow
+def test_the_baseline_script_writes_its_tables(tmp_path):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
+    import sequence_baseline as sb
+
+    sb.main(sb.parse_args(["--out", str(tmp_path), "--max-epochs", "1",
+                           "--fidelity-drivers", "18"]))
+    for name in ("sequence_baseline.md", "sequence_models.csv", "sequence_accuracy.csv",
+                 "sequence_online.csv", "sequence_fidelity.csv",
+                 "sequence_fidelity_summary.csv", "fig_sequence_baseline.png"):
+        assert (tmp_path / name).stat().st_size > 0
