@@ -103,6 +103,38 @@ def read_npz(path: str | os.PathLike[str], what: str,
     return data
 
 
+def read_model_npz(path: str | os.PathLike[str], format_name: str, format_version: int,
+                   required: Sequence[str] = ()) -> tuple[dict[str, np.ndarray], dict]:
+    """A model file: :func:`read_npz` plus its ``metadata_json`` checked for the format's name
+    and version (the layout of every fitted driver model koopenv writes).
+
+    :param path: the file
+    :param format_name: the ``format`` its metadata must name
+    :param format_version: the ``format_version`` this koopenv reads
+    :param required: arrays that must be in it besides ``metadata_json``
+    :return: the arrays and the metadata dict
+    :raises FileNotFoundError: no such file
+    :raises ValueError: naming the file: any :func:`read_npz` problem, metadata that is not
+        JSON, another format or format version
+    """
+    import json
+
+    data = read_npz(path, format_name, required=("metadata_json", *required))
+    try:
+        meta = json.loads(str(data["metadata_json"]))
+    except ValueError as e:
+        raise ValueError(f"{path}: {format_name} metadata_json is not valid JSON "
+                         f"({e})") from e
+    if not isinstance(meta, dict) or meta.get("format") != format_name:
+        found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise ValueError(f"{path}: format {found!r} is not {format_name!r}")
+    if meta.get("format_version") != format_version:
+        raise ValueError(f"{path}: {format_name} format version "
+                         f"{meta.get('format_version')!r} is not supported "
+                         f"(this koopenv reads version {format_version})")
+    return data, meta
+
+
 def load_or_miss(path: str | os.PathLike[str], load: Callable[[Path], T]) -> T | None:
     """``load(path)`` for a disk cache, or None for a miss: no file, or a damaged one.
 

@@ -79,7 +79,7 @@ from koopenv.drivers.lifting import (
     DEFAULT_SPEED_SCALE_MPS,
     PolynomialLifting,
 )
-from koopenv.fileio import read_npz
+from koopenv.fileio import read_model_npz
 
 __all__ = ["KoopmanDriverModel", "KoopmanFitWarning", "clip_spectrum", "FORMAT_NAME",
            "FORMAT_VERSION", "DEFAULT_PREVIEW_GRID_S", "spectral_radius", "preview_input",
@@ -665,24 +665,12 @@ class KoopmanDriverModel:
         :raises FileNotFoundError: no such file.
         :raises ValueError: naming the file and what is wrong: not an ``.npz`` archive (an
             ``.npy`` array, text, empty, truncated or damaged:
-            :func:`koopenv.fileio.read_npz`), missing arrays or metadata keys (named),
+            :func:`koopenv.fileio.read_model_npz`), missing arrays or metadata keys (named),
             unreadable metadata, another format or format version, non-finite arrays or
             parameters (a NaN operator would drive NaN steps), or metadata that do not make a
             model (e.g. an operator of the wrong shape for its degree).
         """
-        data = read_npz(path, FORMAT_NAME, required=("metadata_json",))
-        try:
-            meta = json.loads(str(data["metadata_json"]))
-        except ValueError as e:
-            raise ValueError(f"{path}: {FORMAT_NAME} metadata_json is not valid JSON "
-                             f"({e})") from e
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
-            found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-            raise ValueError(f"{path}: format {found!r} is not {FORMAT_NAME!r}")
-        if meta.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{path}: {FORMAT_NAME} format version "
-                             f"{meta.get('format_version')!r} is not supported "
-                             f"(this koopenv reads version {FORMAT_VERSION})")
+        data, meta = read_model_npz(path, FORMAT_NAME, FORMAT_VERSION)
         params = meta.get("params")
         params = dict(params) if isinstance(params, dict) else {}
         missing = [k for k in _MODEL_ARRAYS if k not in data]

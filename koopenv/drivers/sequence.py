@@ -71,7 +71,7 @@ import torch
 from koopenv.atomic import write_atomic
 from koopenv.drivers.koopman import preview_input
 from koopenv.drivers.lifting import DEFAULT_FORCE_SCALE_N, DEFAULT_SPEED_SCALE_MPS
-from koopenv.fileio import read_npz
+from koopenv.fileio import read_model_npz
 
 __all__ = ["SequenceSettings", "SequenceDriverModel", "GradientAdapter", "AdaptSettings",
            "SequenceSeatDriver", "FORMAT_NAME", "FORMAT_VERSION", "resolve_device"]
@@ -679,23 +679,11 @@ class SequenceDriverModel:
 
         :raises FileNotFoundError: no such file.
         :raises ValueError: naming the file and what is wrong: not an ``.npz`` archive
-            (:func:`koopenv.fileio.read_npz`), unreadable metadata, another format or format
+            (:func:`koopenv.fileio.read_model_npz`), unreadable metadata, another format or format
             version, missing or misshapen weights, non-finite weights.
         """
-        data = read_npz(path, FORMAT_NAME, required=("metadata_json", "delta_scale",
-                                                     *_WEIGHTS))
-        try:
-            meta = json.loads(str(data["metadata_json"]))
-        except ValueError as e:
-            raise ValueError(f"{path}: {FORMAT_NAME} metadata_json is not valid JSON "
-                             f"({e})") from e
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
-            found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-            raise ValueError(f"{path}: format {found!r} is not {FORMAT_NAME!r}")
-        if meta.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{path}: {FORMAT_NAME} format version "
-                             f"{meta.get('format_version')!r} is not supported "
-                             f"(this koopenv reads version {FORMAT_VERSION})")
+        data, meta = read_model_npz(path, FORMAT_NAME, FORMAT_VERSION,
+                                    required=("delta_scale", *_WEIGHTS))
         bad = sorted(k for k, v in data.items()
                      if v.dtype.kind in "biufc" and not np.all(np.isfinite(v)))
         if bad:
