@@ -20,7 +20,6 @@ offsets -1, -0.5, 0, +0.5, +1 on seed 2000; the alternating advice on seeds 2000
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
@@ -94,12 +93,9 @@ def parse_floats(text: str, name: str) -> list[float]:
 
 
 def parse_args(argv=None) -> FidelitySettings:
-    from agents.common import add_settings_arguments
+    from agents.common import parse_settings
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    add_settings_arguments(p, FidelitySettings)
-    return FidelitySettings(**vars(p.parse_args(argv)))
+    return parse_settings(FidelitySettings, argv, __doc__.splitlines()[0])
 
 
 def _fmt(x) -> str:

@@ -53,7 +53,7 @@ from reproduce_paper import Settings as PaperSettings  # noqa: E402
 from reproduce_paper import fit_models  # noqa: E402
 
 from koopenv.data import generate_study, signal_stop_mask  # noqa: E402
-from koopenv.data.fitting import cascade_split, log_arrays, study_trajectories  # noqa: E402
+from koopenv.data.fitting import cascade_split, log_arrays  # noqa: E402
 from koopenv.drivers import KoopmanDriverModel, RLSKoopman  # noqa: E402
 from koopenv.drivers.evaluation import (  # noqa: E402
     HorizonPrediction,
@@ -248,7 +248,9 @@ def online_rows(koopman: dict, gru: SequenceDriverModel, study, s: BaselineSetti
 def person_data(study_with_protocol, i: int, route: Route):
     """Person ``i``'s own trips as the seated Koopman model is fitted on them
     (:func:`koopenv.envs.models.fit_seated_model`: DP trip and protocol, pull-aways kept)."""
-    return study_trajectories(study_with_protocol, [i], route=route, keep_departures=True)
+    from koopenv.envs.models import seat_pieces
+
+    return seat_pieces(study_with_protocol, [i], route=route)[:2]
 
 
 def gru_seats(gru: SequenceDriverModel, ids, route, s: BaselineSettings, bar) -> dict:

@@ -18,7 +18,6 @@ gains on the surrogate, with no more violations; the population policy raises no
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 from pathlib import Path
@@ -50,12 +49,9 @@ class TransferSettings:
 
 
 def parse_args(argv=None) -> TransferSettings:
-    from agents.common import add_settings_arguments
+    from agents.common import parse_settings
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    add_settings_arguments(p, TransferSettings)
-    return TransferSettings(**vars(p.parse_args(argv)))
+    return parse_settings(TransferSettings, argv, __doc__.splitlines()[0])
 
 
 def _rows(seat_driver, seeds, policy, **labels) -> pd.DataFrame:

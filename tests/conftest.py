@@ -42,3 +42,20 @@ def damage_file(path: Path, how: str, *, keep: float = 0.5) -> None:
 def damage():
     """:func:`damage_file`, for tests in any folder."""
     return damage_file
+
+
+@pytest.fixture()
+def load_script(monkeypatch):
+    """``load_script(name)``: ``scripts/<name>.py`` as a module, registered in ``sys.modules``
+    for the test (its dataclasses look their module up)."""
+    import importlib.util
+    import sys
+
+    def load(name: str):
+        path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)
+        monkeypatch.setitem(sys.modules, name, mod)
+        spec.loader.exec_module(mod)
+        return mod
+    return load

@@ -138,6 +138,22 @@ def add_settings_arguments(parser: Any, cls: type, *, skip: Sequence[str] = (),
     return parser
 
 
+def parse_settings(cls: type, argv: Sequence[str] | None, description: str) -> Any:
+    """A script's settings dataclass ``cls`` from its command line: one option per field
+    (:func:`add_settings_arguments`), defaults shown in ``--help``.
+
+    :param cls: the settings dataclass
+    :param argv: the arguments (None: ``sys.argv[1:]``)
+    :param description: the ``--help`` description (the script's first docstring line)
+    """
+    import argparse
+
+    p = argparse.ArgumentParser(description=description,
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_settings_arguments(p, cls)
+    return cls(**vars(p.parse_args(argv)))
+
+
 def make_env(advisor: Any, driver: Any, **config: Any) -> gym.Env:
     """The single env an advisor runs in: its ``action_mode`` and, if it asks, the online
     model; MPC-style advisors (with ``bind``) are bound to it.

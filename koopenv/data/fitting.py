@@ -354,6 +354,21 @@ unusual state can diverge, the objective is infinite for every candidate and the
 at :data:`MAP_START` (study drivers 9 and 12 in the first measurement)."""
 
 
+def run_domain(xs: Sequence[np.ndarray], state_scale: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Scaled bounds a fitting run's states are clipped to before they are re-lifted: speed
+    in ``[0, DOMAIN_SPEED_FACTOR x the fastest logged]``, force within the logged range (the
+    seat's car never goes backwards and cannot exceed its force limits).
+
+    :param xs: the logged states ``(T_i, 2)`` [v m/s, F N]
+    :param state_scale: ``(s_v, s_F)`` of the scaled coordinates
+    :return: ``(lo, hi)``, ``(2,)`` each
+    """
+    x_all = np.concatenate(xs)
+    return (np.array([0.0, x_all[:, 1].min()]) / state_scale,
+            np.array([DOMAIN_SPEED_FACTOR * x_all[:, 0].max(), x_all[:, 1].max()]) / state_scale)
+
+
 class _MapObjective:
     """Speed RMSE of re-initialised, re-lifted runs for a candidate map (fit_advice_map).
 
@@ -385,13 +400,8 @@ class _MapObjective:
                 valid.append(s0 + k < length)
             offset += length
         self.x_all = np.concatenate(xs)
-        sc = template.lifting.state_scale
-        self.domain = (np.array([0.0, self.x_all[:, 1].min()]) / sc,
-                       np.array([DOMAIN_SPEED_FACTOR * self.x_all[:, 0].max(),
-                                 self.x_all[:, 1].max()]) / sc)
-        """Scaled bounds the runs' states are clipped to before they are re-lifted: speed in
-        ``[0, DOMAIN_SPEED_FACTOR x the fastest logged]``, force within the logged range
-        (the seat's car never goes backwards and cannot exceed its force limits)."""
+        self.domain = run_domain(xs, template.lifting.state_scale)
+        """Scaled bounds the runs' states are clipped to (:func:`run_domain`)."""
         self.u_all = np.concatenate(us)
         self.c_all = np.concatenate(caps)
         self.starts = np.array(starts)

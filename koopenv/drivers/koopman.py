@@ -83,7 +83,7 @@ from koopenv.fileio import read_model_npz
 
 __all__ = ["KoopmanDriverModel", "KoopmanFitWarning", "clip_spectrum", "FORMAT_NAME",
            "FORMAT_VERSION", "DEFAULT_PREVIEW_GRID_S", "spectral_radius", "preview_input",
-           "rollout_scaled"]
+           "rollout_scaled", "horizon_windows"]
 
 FORMAT_NAME = "koopenv.KoopmanDriverModel"
 """Name written into saved model files."""
@@ -240,6 +240,25 @@ def rollout_scaled(a_s: np.ndarray, b_s: np.ndarray, lifting: PolynomialLifting,
                 psi = lifting.lift_scaled(x)
             out[:, k + 1] = psi[:, :2]
     return out
+
+
+def horizon_windows(t: int, horizon_s: float, dt: float, preview_steps: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The windows of a prediction re-initialised every ``horizon_s``
+    (:meth:`KoopmanDriverModel.simulate_horizons`, and the GRU's).
+
+    :param t: samples of the trajectory
+    :param horizon_s: prediction horizon [s]; ``inf``: one window from sample 0
+    :param dt: sample time [s]
+    :param preview_steps: input look-ahead [samples]
+    :return: the windows' start samples ``s_j = j * H`` (``H = round(horizon_s / dt)``) and
+        ``(n_windows, H - 1)`` indices of the input of each predicted step, read
+        ``preview_steps`` ahead and held at the last sample
+    """
+    h = t if not np.isfinite(horizon_s) else max(1, int(round(horizon_s / dt)))
+    starts = np.arange(0, t, h)
+    k = np.arange(h - 1)
+    return starts, np.minimum(starts[:, None] + k[None, :] + preview_steps, t - 1)
 
 
 class KoopmanDriverModel:
@@ -592,10 +611,7 @@ class KoopmanDriverModel:
         self._require_fitted()
         (x,), (u,) = _as_trajectories(x, u)
         t = len(x)
-        h = t if not np.isfinite(horizon_s) else max(1, int(round(horizon_s / self.dt)))
-        starts = np.arange(0, t, h)
-        k = np.arange(h - 1)
-        idx = np.minimum(starts[:, None] + k[None, :] + self.preview_steps_, t - 1)
+        starts, idx = horizon_windows(t, horizon_s, self.dt, self.preview_steps_)
         u_in = u[idx] / self.speed_scale
         sim = self._rollout_scaled(x[starts] / self.lifting.state_scale, u_in, relift)
         sim = sim.reshape(-1, 2)[: t] * self.lifting.state_scale  # windows tile [0, T)

@@ -69,7 +69,7 @@ import numpy as np
 import torch
 
 from koopenv.atomic import write_atomic
-from koopenv.drivers.koopman import preview_input
+from koopenv.drivers.koopman import horizon_windows, preview_input
 from koopenv.drivers.lifting import DEFAULT_FORCE_SCALE_N, DEFAULT_SPEED_SCALE_MPS
 from koopenv.fileio import read_model_npz
 
@@ -609,10 +609,7 @@ class SequenceDriverModel:
         self._require_fitted()
         (x,), (u,) = _as_trajectories(x, u)
         t = len(x)
-        h = t if not np.isfinite(horizon_s) else max(1, int(round(horizon_s / self.dt)))
-        starts = np.arange(0, t, h)
-        k = np.arange(h - 1)
-        idx = np.minimum(starts[:, None] + k[None, :] + self.preview_steps_, t - 1)
+        starts, idx = horizon_windows(t, horizon_s, self.dt, self.preview_steps_)
         u_in = u[idx] / self.settings.speed_scale
         sim = _rollout_np(self.weights_, self.delta_scale_, x[starts] / self._scale, u_in)
         sim = sim.reshape(-1, N_STATE)[:t] * self._scale

@@ -173,6 +173,24 @@ def fit_seated_model(study: Any, driver_ids: Any, *, route: Route, personal: boo
                            keep_departures=seat)
 
 
+def seat_pieces(study: Any, driver_ids: Any, *, route: Route) -> tuple[list, list, list]:
+    """The data a person's seated model is fitted on (:func:`fit_seated_model`'s cut): the
+    advisory-response pieces of their DP and protocol trips with the pull-aways kept.
+
+    :param study: a :class:`koopenv.data.Study`
+    :param driver_ids: whose trips to take
+    :param route: the route they were driven on
+    :return: ``(xs, us, caps)``: states ``(T_i, 2)`` [v m/s, F N], displayed advice [m/s] and
+        perceived caps [m/s] of every piece (:func:`koopenv.data.fitting.study_trajectories`,
+        :func:`~koopenv.data.fitting.study_caps`)
+    """
+    from koopenv.data.fitting import study_caps, study_trajectories
+
+    cut = {"route": route, "keep_departures": ADVICE_MAP}
+    xs, us = study_trajectories(study, driver_ids, **cut)
+    return xs, us, study_caps(study, driver_ids, **cut)
+
+
 def _cached_fit(route: Route, seed: int, key: str, ids: tuple[int, ...]) -> Any:
     """The disk-cached fit of ``ids``: loaded if its file reads, else fitted and saved.
 

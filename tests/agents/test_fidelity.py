@@ -161,17 +161,10 @@ def test_fast_advice_effects_are_against_the_dp_rows_of_the_same_seat_and_seed()
                             "mean_dJ_person"}
 
 
-def test_the_fidelity_script_reports_fast_advice_beside_the_acceptance(tmp_path, monkeypatch):
-    import importlib.util
+def test_the_fidelity_script_reports_fast_advice_beside_the_acceptance(tmp_path, load_script):
     import json
-    import sys
-    from pathlib import Path
 
-    path = Path(__file__).resolve().parents[2] / "scripts" / "closed_loop_fidelity.py"
-    spec = importlib.util.spec_from_file_location("closed_loop_fidelity", path)
-    mod = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, mod)  # its dataclass looks its module up
-    spec.loader.exec_module(mod)
+    mod = load_script("closed_loop_fidelity")
     acc = mod.main(["--drivers", "17", "--offsets", "0.3", "--seeds", "3",
                     "--runaway-offsets", "1", "--out", str(tmp_path)])
     saved = json.loads((tmp_path / "fidelity.json").read_text())

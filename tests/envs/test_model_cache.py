@@ -100,3 +100,10 @@ def test_two_fits_of_one_entry_at_once_leave_one_good_file(fits, route, monkeypa
     path = models._model_path(route, 0, "driver3")
     assert KoopmanDriverModel.load(path).preview_steps_ == 2
     assert sorted(p.name for p in path.parent.iterdir()) == [path.name]
+
+
+def test_seat_pieces_are_the_data_the_seated_model_was_fitted_on(route):
+    xs, us, caps = models.seat_pieces(models.study(route, 0), [17], route=route)
+    assert [len(x) for x in xs] == [len(u) for u in us] == [len(c) for c in caps]
+    # the seat's final least-squares fit saw every one-step pair of these pieces
+    assert sum(len(x) - 1 for x in xs) == models.koopman_driver(17).n_samples_
