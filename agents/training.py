@@ -629,39 +629,59 @@ def _csv_header(path: Path) -> list[str] | None:
         return next(csv.reader(f), None) or None
 
 
-def continue_progress_csv(path: Path, *, upto: int, legacy: Path | None = None) -> int:
-    """Prepare ``path`` for a run resumed at ``upto`` timesteps; return the rows dropped.
+def continue_progress_csv(path: Path, *, upto: int, legacy: Path | None = None
+                          ) -> tuple[int, int]:
+    """Prepare ``path`` for a run resumed at ``upto`` timesteps.
 
     Keeps the header and every row with ``time/total_timesteps <= upto`` (rows logged after the
-    checkpoint describe training the resumed run redoes) and rewrites the file atomically. When
+    checkpoint describe training the resumed run redoes) and rewrites the file atomically. A
+    row that cannot be a logged row -- another number of fields than the header (a write cut
+    off by a kill), a step that is not a number or not above the row before, or a last line
+    without its newline (a write cut off) -- is dropped too, and counted apart. When
     ``path`` is missing or empty and ``legacy`` holds rows, those rows are the history.
 
     :param path: the run's ``logs/progress.csv``
     :param upto: the checkpoint's timesteps
     :param legacy: an older location of the same CSV (``tb/progress.csv``)
+    :return: ``(late, damaged)``: rows dropped as logged after the checkpoint, and as damaged
     """
     source = path
     if _csv_header(path) is None:
         if legacy is None or _csv_header(legacy) is None:
-            return 0
+            return 0, 0
         source = legacy
-    with source.open(newline="") as f:
-        header, *rows = list(csv.reader(f))
+    text = source.read_text()
+    lines = text.splitlines(keepends=True)
+    torn = 1 if len(lines) > 1 and not lines[-1].endswith("\n") else 0
+    header, *rows = [r for r in csv.reader(lines[:len(lines) - torn]) if r]
     col = header.index("time/total_timesteps") if "time/total_timesteps" in header else None
 
-    def keep(row: list[str]) -> bool:
-        if not row:
-            return False
+    def step(row: list[str]) -> float | None:
+        """The row's step (-inf where none is logged), None if the row is damaged."""
+        if len(row) != len(header):
+            return None
+        if col is None or row[col] == "":
+            return -np.inf  # no step recorded: nothing says it is too late
         try:
-            return col is None or float(row[col]) <= upto
-        except (IndexError, ValueError):  # no step recorded: nothing says it is too late
-            return True
+            value = float(row[col])
+        except ValueError:
+            return None
+        return value if np.isfinite(value) else None
 
-    kept = [r for r in rows if keep(r)]
-    text = io.StringIO()
-    csv.writer(text, lineterminator="\n").writerows([header, *kept])
-    write_atomic(path, text.getvalue())
-    return sum(1 for r in rows if r) - len(kept)
+    kept, late, damaged, last = [], 0, torn, -np.inf
+    for row in rows:
+        t = step(row)
+        if t is None or (t != -np.inf and t <= last):
+            damaged += 1
+        elif t > upto:
+            late += 1
+        else:
+            kept.append(row)
+            last = max(last, t)
+    out = io.StringIO()
+    csv.writer(out, lineterminator="\n").writerows([header, *kept])
+    write_atomic(path, out.getvalue())
+    return late, damaged
 
 
 def _move_aside(path: Path) -> Path | None:
@@ -752,11 +772,14 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
     if ckpt is not None:
         venv.seed(st.seed + model.num_timesteps)  # fresh episodes, not a replay of the first
         warm = None
-        dropped = continue_progress_csv(csv_path, upto=model.num_timesteps,
-                                        legacy=out / "tb" / "progress.csv")
+        dropped, damaged = continue_progress_csv(csv_path, upto=model.num_timesteps,
+                                                 legacy=out / "tb" / "progress.csv")
         if dropped:
             warnings.warn(f"resume: dropped {dropped} row(s) of {csv_path} logged after "
                           f"{ckpt.name} (that training is redone)", ResumeWarning, stacklevel=2)
+        if damaged:
+            warnings.warn(f"resume: dropped {damaged} damaged row(s) of {csv_path} (a write cut "
+                          "off, or not a logged row)", ResumeWarning, stacklevel=2)
     else:
         if st.resume:
             aside = _move_aside(csv_path)

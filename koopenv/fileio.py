@@ -84,7 +84,8 @@ def read_npz(path: str | os.PathLike[str], what: str,
         raise ValueError(f"{path}: not a readable .npz file for {what} (not a zip archive; "
                          f"starts with {head!r})")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        # our own handle: numpy leaves the file it opened unclosed when the zip is damaged
+        with path.open("rb") as f, np.load(f, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise  # removed between the two opens: still just absent

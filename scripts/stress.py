@@ -2,14 +2,15 @@
 
 Every seat kind the env takes -- ``koopman:<id>`` for all 18 study drivers,
 ``koopman:population``, the absolute action mode, ``drift=True``, ``online_model=True``,
-``human:<id>`` for all 18, ``idm``, a driver object of one's own (batched and per row) -- in
+``human:<id>`` for all 18, a fitted model object and its ``.npz`` file, ``idm``, a driver
+object of one's own (batched, per row, and as ``module:Class``) -- in
 a vector env, its rows under uniform, slowest, fastest, bang-bang and random-walk advice, with
 an invalid (``nan``) action batch tried every 97 steps (:mod:`koopenv.envs.stress`). Prints
 and writes (``OUT/stress.md``, ``OUT/stress.csv``) per job: episodes, env steps, episodes with
-a non-finite reward or observation, runaway truncations, episodes above the cap + 15 mph,
-time-limit truncations, rejected invalid actions, wall time. Exit status 1 if any bad kind
-(non-finite, runaway, an invalid action accepted) is not zero. The committed
-``results/stress/`` is::
+a non-finite reward or observation, runaway truncations, driver faults, episodes above the
+cap + 15 mph, time-limit truncations, rejected invalid actions, wall time. Exit status 1 if
+any bad kind (non-finite, runaway, driver fault, an invalid action accepted) is not zero.
+The committed ``results/stress/`` is::
 
     python scripts/stress.py
 
@@ -46,8 +47,8 @@ class StressSettings:
     """Folder of ``stress.md`` and ``stress.csv``."""
 
 
-COLUMNS = ("name", "episodes", "steps", "nonfinite", "runaway", "over_cap", "over_cap_off_turns",
-           "time_limit",
+COLUMNS = ("name", "episodes", "steps", "nonfinite", "runaway", "driver_fault", "over_cap",
+           "over_cap_off_turns", "time_limit",
            "invalid_rejected", "max_over_cap_mps", "wall_s", "env_steps_per_s", "failures")
 
 
@@ -64,7 +65,8 @@ def main(argv: list[str] | None = None) -> int:
             res = run_job(job, seed=st.seed, on_episodes=bar.update)
             rows.append(res.row())
     table = pd.DataFrame(rows, columns=list(COLUMNS))
-    bad = int(table[["nonfinite", "runaway"]].to_numpy().sum() + (table.failures != "").sum())
+    bad = int(table[["nonfinite", "runaway", "driver_fault"]].to_numpy().sum()
+              + (table.failures != "").sum())
     out = Path(st.out)
     out.mkdir(parents=True, exist_ok=True)
     table.to_csv(out / "stress.csv", index=False)
@@ -76,8 +78,8 @@ def main(argv: list[str] | None = None) -> int:
 def _report(table: pd.DataFrame, st: StressSettings, bad: int) -> str:
     args = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in dataclasses.asdict(st).items()
                     if v != getattr(StressSettings, k))
-    sums = table[["episodes", "steps", "nonfinite", "runaway", "over_cap", "over_cap_off_turns",
-                  "time_limit", "invalid_rejected"]].sum()
+    sums = table[["episodes", "steps", "nonfinite", "runaway", "driver_fault", "over_cap",
+                  "over_cap_off_turns", "time_limit", "invalid_rejected"]].sum()
     lines = [
         "# Stress run: every seat kind under random and adversarial advice", "",
         f"`python scripts/stress.py{' ' + args if args else ''}` (seed {st.seed}; "
@@ -86,7 +88,8 @@ def _report(table: pd.DataFrame, st: StressSettings, bad: int) -> str:
         "every 97 steps must raise `InvalidActionError` and change nothing.", "",
         f"**{int(sums.episodes):,} episodes, {int(sums.steps):,} env steps in "
         f"{table.wall_s.sum():.0f} s: {int(sums.nonfinite)} with a non-finite value, "
-        f"{int(sums.runaway)} runaway truncations, {int(sums.time_limit)} time-limit "
+        f"{int(sums.runaway)} runaway truncations, {int(sums.driver_fault)} driver faults, "
+        f"{int(sums.time_limit)} time-limit "
         "truncations, "
         f"{int(sums.invalid_rejected)} invalid action batches rejected; "
         f"{'no bad case' if bad == 0 else f'{bad} BAD'}.**", "",
@@ -97,12 +100,14 @@ def _report(table: pd.DataFrame, st: StressSettings, bad: int) -> str:
         "higher limit (the runaway guard's bound: the highest limit of the last 250 m + "
         "15 mph). A fidelity error of the seats, not a runaway: the people slow down for "
         "turns and lower limits themselves.", "",
-        "| job | episodes | env steps | non-finite | runaway | above cap + 15 mph (off turns) | "
+        "| job | episodes | env steps | non-finite | runaway | driver fault | "
+        "above cap + 15 mph (off turns) | "
         "time limit | invalid rejected | max above cap [m/s] | wall [s] | env steps/s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in table.itertuples():
         lines.append(f"| {r.name} | {r.episodes} | {r.steps:,} | {r.nonfinite} | {r.runaway} | "
+                     f"{r.driver_fault} | "
                      f"{r.over_cap} ({r.over_cap_off_turns}) | {r.time_limit} | "
                      f"{r.invalid_rejected} | "
                      f"{r.max_over_cap_mps:.1f} | {r.wall_s:.1f} | {r.env_steps_per_s:,.0f} |"

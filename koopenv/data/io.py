@@ -131,19 +131,33 @@ def _replaceable(target: Path) -> bool:
 
 
 def _swap_into_place(tmp: Path, target: Path) -> None:
-    """Rename the finished folder to ``target``; an old study there is moved aside first."""
-    if not target.exists():
-        os.rename(tmp, target)
-        return
-    aside = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent))
-    aside.rmdir()  # only the unique name is wanted; rename needs it not to exist
-    os.rename(target, aside)
+    """Rename the finished folder to ``target``; an old study there is moved aside first.
+
+    :raises FileExistsError: another writer put its finished study at ``target`` between
+        the two renames; that study stands, this one is not written
+    """
+    aside = None
+    if target.exists():
+        aside = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old",
+                                      dir=target.parent))
+        aside.rmdir()  # only the unique name is wanted; rename needs it not to exist
+        try:
+            os.rename(target, aside)
+        except FileNotFoundError:  # another writer moved it aside first
+            aside = None
     try:
         os.rename(tmp, target)
-    except BaseException:
-        os.rename(aside, target)
-        raise
-    shutil.rmtree(aside, ignore_errors=True)
+    except OSError as e:
+        if not (target / MANIFEST).is_file():  # nobody else finished: put the old one back
+            if aside is not None:
+                os.rename(aside, target)
+            raise
+        if aside is not None:
+            shutil.rmtree(aside, ignore_errors=True)  # replaced by the other writer's
+        raise FileExistsError(f"{target}: another process saved a study there at the same "
+                              "moment; its copy stands and this one was not written") from e
+    if aside is not None:
+        shutil.rmtree(aside, ignore_errors=True)
 
 
 def load_study(directory: PathLike) -> Study:

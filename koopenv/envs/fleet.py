@@ -84,6 +84,11 @@ class RunawayWarning(RuntimeWarning):
     was truncated (once per fleet)."""
 
 
+class DriverFaultWarning(RuntimeWarning):
+    """A driver object commanded a force that is not a finite number; its episode was
+    truncated (once per fleet)."""
+
+
 @dataclass
 class StepResult:
     """Outputs of :meth:`Fleet.step` for the stepped envs (arrays over all N)."""
@@ -229,6 +234,10 @@ class Fleet:
         self.runaway = np.zeros(n, dtype=bool)
         """Whose episode was truncated by the runaway guard (:data:`RUNAWAY_MARGIN_MPS`)."""
         self._warned_runaway = False
+        self.driver_fault = np.zeros(n, dtype=bool)
+        """Whose driver object commanded a non-finite force (the sample coasts at 0 N and the
+        episode is truncated at the period's end, :class:`DriverFaultWarning`)."""
+        self._warned_fault = False
         self.pred_v = z(n)
         self.pred_f = z(n)
         self.err2 = z(n)
@@ -273,6 +282,7 @@ class Fleet:
         self.speeding_s[i] = self.cost[i] = self.compliance[i] = self.ice_s[i] = 0.0
         self.arrived[i] = False
         self.runaway[i] = False
+        self.driver_fault[i] = False
         mask = np.zeros(self.n, dtype=bool)
         mask[i] = True
         self.guard.reset(mask)
@@ -353,6 +363,7 @@ class Fleet:
                                  terminated, truncated)
         if ran:
             self._warn_runaway(self.runaway & ~before)
+        truncated |= mask & self.driver_fault & ~terminated
         if self.online:
             self._update_online(vs, fs, v_adv, sums[:, sample.SUM_DT], mask)
         return StepResult(reward=reward, terminated=terminated, truncated=truncated,
@@ -378,6 +389,17 @@ class Fleet:
                           f"{RUNAWAY_MARGIN_MPS:.1f} m/s (15 mph), at {self.s[i]:.0f} m: a "
                           "model outside the states it was fitted on; the episode is "
                           "truncated (info['runaway'])", RunawayWarning, stacklevel=4)
+
+    def _flag_driver_fault(self, rows: NDArray[np.bool_], forces: FloatArray) -> None:
+        """Flag ``rows`` whose driver commanded the non-finite ``forces``; warn once."""
+        self.driver_fault |= rows
+        if not self._warned_fault:
+            self._warned_fault = True
+            i = int(np.flatnonzero(rows)[0])
+            warnings.warn(f"driver {self.driver_name(i)!r} commanded a force of {forces[0]} N "
+                          f"at {self.t[i]:.2f} s, {self.s[i]:.0f} m: that sample coasts at 0 N "
+                          "and the episode is truncated (info['driver_fault'])",
+                          DriverFaultWarning, stacklevel=4)
 
     def limit_at(self, s: float) -> float:
         """``route.speed_limit_at(s)`` on a Python float [m/s]."""
@@ -442,6 +464,10 @@ class Fleet:
         for j in range(k):
             road = self.sensor.sense(self.t + self.clock, self.s, self.v)
             f_cmd = np.where(active, self.batch.step(u_seen, road, active), self.f)
+            bad = active & ~np.isfinite(f_cmd)
+            if bad.any():  # a driver object's bug: coast this sample, end the episode
+                self._flag_driver_fault(bad, f_cmd[bad])
+                f_cmd[bad] = 0.0
             sample.commanded_sample(self.tables, j, f_cmd, active, self.s, self.v, self.f, self.t,
                                     self.clock, g.stop_idx, g.light_idx, g.dwell, g.decision,
                                     self.guarded, g.dwell_required, self.arrived, vs, fs, dts,
@@ -577,6 +603,7 @@ class Fleet:
             "violations": {"red_light": int(self.n_red[i]), "stop_sign": int(self.n_stop[i]),
                            "speeding_excess_m": float(self.speeding_s[i])},
             "runaway": bool(self.runaway[i]),
+            "driver_fault": bool(self.driver_fault[i]),
             "driver": self.driver_name(i),
         }
 

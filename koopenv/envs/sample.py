@@ -832,8 +832,8 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
         f_cmd = person_row(i, u[i], seen, params, pf, buffer, noise, noise_ring, noise_drawn,
                            w, cleared_stop, dwell_p, light_seen, decision, kk, ep_start,
                            ep_end)
-        if not math.isfinite(f_cmd):  # as BatchSeat does with any driver's output
-            f_cmd = 0.0
+        if not math.isfinite(f_cmd):  # never seen (tests/drivers: people are finite); a
+            f_cmd = 0.0               # kernel bug then coasts rather than poison the car
         s, v, f, t, si, li, dw, dec, ran_stop, ran_red, exc, done = _drive_sample(
             road, i, j, f_cmd, s, v, t, clock[i], si, li, dw, dec, guarded[i], dwell_req[i],
             VS, FS, DTS, tf, tv)

@@ -271,7 +271,7 @@ class BatchSeat:
         if f.shape != (self.n,):
             raise ValueError(f"seat {self.name}: step() returned shape {f.shape}, expected "
                              f"({self.n},)")
-        return np.nan_to_num(f, nan=0.0, posinf=0.0, neginf=0.0)
+        return f  # a non-finite force is the fleet's to flag (Fleet.driver_fault)
 
 
 def _copy_row(big: Any, fresh: Any, i: int, n: int) -> None:
@@ -382,6 +382,9 @@ class KoopmanSeat:
         self.name = name
         self.k_steps = k_steps
         self.force_rows, self.force_gain = model.period_plan(k_steps)
+        if not (np.all(np.isfinite(self.force_rows)) and np.all(np.isfinite(self.force_gain))):
+            raise ValueError(f"driver {name}: the model's operator has non-finite entries "
+                             "(a diverged fit?); refit it, a seat would drive NaN forces")
         lift = model.lifting
         self.exponents = tuple((int(a), int(b)) for a, b in lift.exponents)
         self.include_constant = bool(lift.include_constant)

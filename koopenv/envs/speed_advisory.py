@@ -99,7 +99,9 @@ class SpeedAdvisoryEnv(gym.Env):
     the registration sets no ``max_episode_steps``). A seated driver that goes faster than
     the limit plus 15 mph has left the states its model was fitted on: the episode is then
     truncated with ``info["runaway"] = True`` and a ``RunawayWarning``
-    (:data:`koopenv.envs.fleet.RUNAWAY_MARGIN_MPS`).
+    (:data:`koopenv.envs.fleet.RUNAWAY_MARGIN_MPS`). A driver object that commands a force
+    that is not a finite number coasts at 0 N for that sample and its episode is truncated
+    with ``info["driver_fault"] = True`` and a ``DriverFaultWarning``.
 
     An action that is not a finite number (``nan``, ``inf``, ``None``, a string) or has a
     wrong shape raises :class:`koopenv.envs.actions.InvalidActionError` (a ``ValueError``)
@@ -132,7 +134,9 @@ class SpeedAdvisoryEnv(gym.Env):
       is the env's own ``max_time_s`` (the registration set ``max_episode_steps=1500``,
       which cut episodes with other decision periods short); a seated driver above the
       limit + 15 mph is truncated and flagged (``info["runaway"]``); an invalid action
-      raises :class:`~koopenv.envs.actions.InvalidActionError` instead of being cast.
+      raises :class:`~koopenv.envs.actions.InvalidActionError` instead of being cast; a
+      driver object's non-finite force truncates its episode (``info["driver_fault"]``)
+      instead of being replaced by 0 N for good.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}

@@ -19,7 +19,8 @@ must raise :class:`~koopenv.envs.actions.InvalidActionError` and change nothing.
 
 Counted per job (:class:`StressResult`): episodes, env steps, episodes with a non-finite
 reward, observation or cost, episodes the runaway guard truncated
-(:data:`~koopenv.envs.fleet.RUNAWAY_MARGIN_MPS`), episodes whose speed went above the *cap*
+(:data:`~koopenv.envs.fleet.RUNAWAY_MARGIN_MPS`) or a driver fault ended
+(``info["driver_fault"]``), episodes whose speed went above the *cap*
 (the limit lowered at turns) plus that margin and how many of those were outside a turn
 zone at the period's end, time-limit truncations, rejected invalid actions and wall time.
 ``scripts/stress.py`` runs :func:`default_jobs` (over 10,000 episodes); the test suite runs a
@@ -28,6 +29,7 @@ few episodes of each kind.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -45,6 +47,20 @@ INVALID_EVERY = 97
 """Steps between two tries of an invalid (``nan``) action batch [-]."""
 WALK_STEP = 0.2
 """Step of the ``random_walk`` advice per decision period [-]."""
+
+
+@dataclass(frozen=True)
+class Built:
+    """A job setting made when the job runs, not when it is listed (a fitted model, a model
+    file: listing the jobs stays cheap)."""
+
+    make: Callable[[], Any]
+    """Builds the value."""
+    label: str
+    """What it is, for the report."""
+
+    def __str__(self) -> str:
+        return self.label
 
 
 @dataclass(frozen=True)
@@ -70,6 +86,7 @@ class StressResult:
     steps: int = 0
     nonfinite: int = 0
     runaway: int = 0
+    driver_fault: int = 0
     over_cap: int = 0
     over_cap_off_turns: int = 0
     time_limit: int = 0
@@ -80,12 +97,12 @@ class StressResult:
 
     @property
     def bad(self) -> int:
-        """Cases of the bad kinds: episodes with a non-finite value or a runaway truncation,
-        and invalid actions that were not rejected. Episodes above the cap + margin are
-        counted apart (``over_cap``): at a turn (cap 15 mph) that is a turn taken at over
-        30 mph, a fidelity error of a seat that gets no preview of the turn from the advice,
-        not a model that has left its domain."""
-        return self.nonfinite + self.runaway + len(self.failures)
+        """Cases of the bad kinds: episodes with a non-finite value, a runaway truncation or a
+        driver fault (a non-finite force), and invalid actions that were not rejected.
+        Episodes above the cap + margin are counted apart (``over_cap``): at a turn (cap
+        15 mph) that is a turn taken at over 30 mph, a fidelity error of a seat that gets no
+        preview of the turn from the advice, not a model that has left its domain."""
+        return self.nonfinite + self.runaway + self.driver_fault + len(self.failures)
 
     def row(self) -> dict[str, Any]:
         """The result as a flat table row."""
@@ -124,7 +141,8 @@ def run_job(job: StressJob, *, seed: int = 0,
     """
     res = StressResult(job.name)
     n = min(job.num_envs, job.episodes)
-    env = SpeedAdvisoryVectorEnv(num_envs=n, **job.config)
+    config = {k: v.make() if isinstance(v, Built) else v for k, v in job.config.items()}
+    env = SpeedAdvisoryVectorEnv(num_envs=n, **config)
     fleet = env.fleet
     rng = np.random.default_rng([seed, 0x5354])
     kinds = np.arange(n) % len(ADVICE_KINDS)
@@ -168,7 +186,9 @@ def run_job(job: StressJob, *, seed: int = 0,
             res.over_cap += int(over_now[i])
             res.over_cap_off_turns += int(over_elsewhere[i])
             res.runaway += int(info["runaway"][i])
-            res.time_limit += int(truncated[i] and not info["runaway"][i])
+            res.driver_fault += int(info["driver_fault"][i])
+            res.time_limit += int(truncated[i] and not (info["runaway"][i]
+                                                        or info["driver_fault"][i]))
             bad_now[i] = over_now[i] = over_elsewhere[i] = False
             if started < job.episodes:
                 started += 1
@@ -216,6 +236,23 @@ class LagDriver:
         return tractive_force_n(road.v_mps, a, road.grade)
 
 
+def _model_file(driver_id: int) -> str:
+    """Study driver ``driver_id``'s seated model saved as a file (the ``.npz`` seat kind),
+    under the cache (:func:`koopenv.fileio.cache_root`)."""
+    from koopenv.envs import models
+    from koopenv.fileio import cache_root
+
+    path = cache_root() / "stress" / f"koopman-driver{driver_id}.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return str(models.koopman_driver(driver_id).save(path))
+
+
+def _model_object(driver_id: int) -> Any:
+    from koopenv.envs import models
+
+    return models.koopman_driver(driver_id)
+
+
 def default_jobs(scale: float = 1.0, driver_ids: Sequence[int] = range(1, 19)) -> list[StressJob]:
     """The full stress run (over 10,000 episodes at ``scale = 1``) over every seat kind.
 
@@ -234,7 +271,13 @@ def default_jobs(scale: float = 1.0, driver_ids: Sequence[int] = range(1, 19)) -
              job("koopman:17 online_model", 400, 200, driver="koopman:17",
                  online_model=True)]
     jobs += [job(f"human:{i}", 12, 12, driver=f"human:{i}") for i in driver_ids]
+    last = list(driver_ids)[-1]
+    jobs += [job(f"koopman:{last} model object", 200, 200,
+                 driver=Built(functools.partial(_model_object, last), "KoopmanDriverModel")),
+             job(f"koopman:{last} model file", 200, 200,
+                 driver=Built(functools.partial(_model_file, last), "model file (.npz)"))]
     jobs += [job("idm", 200, 200, driver="idm"),
              job("custom (batched)", 200, 200, driver=LagDriver()),
-             job("custom (per row)", 8, 8, driver=LagDriver(batched=False))]
+             job("custom (per row)", 8, 8, driver=LagDriver(batched=False)),
+             job("custom (module:Class)", 200, 200, driver=f"{__name__}:LagDriver")]
     return jobs

@@ -34,7 +34,8 @@ from koopenv.envs.fleet import OBS_NAMES, ONLINE_OBS_NAMES, Fleet
 from koopenv.envs.render import HistoryRow, record_history
 
 INFO_KEYS = ("fuel_g", "battery_kwh", "eqf_g", "elapsed_s", "position_m", "speed_mps", "soc",
-             "advisory_mps", "compliance_mps", "cost", "runaway")
+             "advisory_mps", "compliance_mps", "cost", "runaway",
+             "driver_fault")
 """Scalar info entries, as arrays in the vector env's ``infos``."""
 
 
@@ -136,7 +137,7 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
             "elapsed_s": f.t.copy(), "position_m": f.s.copy(), "speed_mps": f.v.copy(),
             "soc": f.soc.copy(), "advisory_mps": f.v_adv.copy(),
             "compliance_mps": f.compliance.copy(), "cost": f.cost.copy(),
-            "runaway": f.runaway.copy(),
+            "runaway": f.runaway.copy(), "driver_fault": f.driver_fault.copy(),
         }
         rewards = {k: (zero.copy() if terms is None else np.where(mask, terms[k], 0.0))
                    for k in ("stage_cost", "red_light", "stop_sign", "speeding")}

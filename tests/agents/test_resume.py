@@ -132,14 +132,50 @@ def test_progress_csv_holds_both_runs_after_a_resume(tmp_path):
 def test_continue_progress_csv_drops_rows_after_the_checkpoint(tmp_path):
     log = tmp_path / "progress.csv"
     log.write_text("a,time/total_timesteps\n1,100\n2,200\n3,300\n")
-    assert continue_progress_csv(log, upto=200) == 1
+    assert continue_progress_csv(log, upto=200) == (1, 0)
     assert log.read_text() == "a,time/total_timesteps\n1,100\n2,200\n"
     # A CSV still in the old place (tb/) seeds an empty one.
     legacy = tmp_path / "legacy.csv"
     legacy.write_text("time/total_timesteps\n50\n")
     log.write_text("")
-    assert continue_progress_csv(log, upto=200, legacy=legacy) == 0
+    assert continue_progress_csv(log, upto=200, legacy=legacy) == (0, 0)
     assert log.read_text() == "time/total_timesteps\n50\n"
+
+
+@pytest.mark.parametrize("body, damaged", [
+    ("1,100\n2,200\n3,3", 1),               # the last write cut off mid-row
+    ("1,100\n2,200\n3\n", 1),               # a row with too few fields
+    ("1,100\n\x00\x13,zz\n2,200\n", 1),     # bytes that are not a logged row
+    ("1,100\n2,200\n2,2\n", 1),             # a step that does not go on
+    ("1,100\n2,200\n3,inf\n", 1),
+])
+def test_continue_progress_csv_drops_damaged_rows_and_keeps_the_good_ones(tmp_path, body,
+                                                                          damaged):
+    log = tmp_path / "progress.csv"
+    log.write_text("a,time/total_timesteps\n" + body)
+    assert continue_progress_csv(log, upto=1000) == (0, damaged)
+    assert log.read_text() == "a,time/total_timesteps\n1,100\n2,200\n"
+
+
+@pytest.mark.parametrize("how", ["empty", "bit-flipped", "truncated"])
+def test_every_kind_of_damaged_checkpoint_is_named_and_skipped(tmp_path, how, damage):
+    st = tiny(tmp_path)
+    train(st, **SHORT)
+    newest = tmp_path / "checkpoints" / "ppo_256_steps.zip"
+    damage(newest, how)
+    assert checkpoint_problem(newest) is not None
+    with pytest.warns(ResumeWarning, match="ppo_256_steps.zip"):
+        assert latest_checkpoint(tmp_path, "ppo").name == "ppo_128_steps.zip"
+
+
+def test_a_resume_after_a_cut_off_csv_write_keeps_the_history(tmp_path):
+    st = tiny(tmp_path)
+    train(st, **SHORT)
+    log = tmp_path / "logs" / "progress.csv"
+    log.write_text(log.read_text() + "0.5,1")  # a kill in the middle of the next row
+    with pytest.warns(ResumeWarning, match="damaged row"):
+        train(resumed(st, timesteps=384), **SHORT)
+    assert steps_of(read_progress(log)[1]) == [128, 256, 384]
 
 
 def test_continued_csv_keeps_the_header_and_widens_it(tmp_path):

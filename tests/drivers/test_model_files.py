@@ -128,3 +128,43 @@ def test_damaged_files(saved, how):
         flipped[len(raw) // 2] ^= 0x01
         saved.write_bytes(bytes(flipped))
     _refused(saved, "truncated or damaged")
+
+
+def test_concurrent_saves_leave_one_whole_model_and_no_temporary_files(model, tmp_path):
+    import threading
+
+    other = KoopmanDriverModel.from_operator(THETA * 0.5, 2, degree=1)
+    path = tmp_path / "model.npz"
+    start = threading.Barrier(2)
+    errors: list[BaseException] = []
+
+    def save_many(m):
+        start.wait(timeout=30)
+        try:
+            for _ in range(50):
+                m.save(path)
+        except BaseException as e:  # handed to the test thread below
+            errors.append(e)
+
+    threads = [threading.Thread(target=save_many, args=(m,)) for m in (model, other)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    back = KoopmanDriverModel.load(path)
+    assert any(np.array_equal(back.A_scaled_, m.A_scaled_) for m in (model, other))
+    assert [p.name for p in tmp_path.iterdir()] == ["model.npz"]
+
+
+def test_a_damaged_file_is_refused_without_leaving_it_open(saved, damage):
+    import gc
+    import warnings
+
+    damage(saved, "truncated")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ResourceWarning)
+        with pytest.raises(ValueError, match="truncated or damaged"):
+            KoopmanDriverModel.load(saved)
+        gc.collect()  # an unclosed file warns when it is collected
+    assert not [w for w in caught if issubclass(w.category, ResourceWarning)]

@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from koopenv.envs.actions import InvalidActionError, check_actions
-from koopenv.envs.fleet import RUNAWAY_MARGIN_MPS, RunawayWarning
+from koopenv.envs.fleet import RUNAWAY_MARGIN_MPS, DriverFaultWarning, RunawayWarning
 from koopenv.envs.speed_advisory import SpeedAdvisoryEnv
 from koopenv.envs.vector import SpeedAdvisoryVectorEnv
 
@@ -26,6 +26,26 @@ class FloorItDriver:
 
     def step(self, v_adv_mps, road):
         return np.full(np.shape(road.v_mps), 20_000.0)
+
+
+class NanAfterDriver:
+    """A driver of one's own with a bug: a lag tracker whose force turns NaN in row 1 (or the
+    only row) past ``after_m``."""
+
+    batched = True
+
+    def __init__(self, after_m: float = 100.0):
+        self.after_m = after_m
+
+    def reset(self, v0_mps, f0_n, *, rng=None):
+        pass
+
+    def step(self, v_adv_mps, road):
+        f = 1500.0 * (np.asarray(v_adv_mps) - road.v_mps)
+        row = min(1, f.size - 1)
+        if road.s_m[row] >= self.after_m:
+            f[row] = np.nan
+        return f
 
 
 @pytest.fixture(scope="module")
@@ -142,10 +162,39 @@ def test_a_runaway_in_the_single_env_is_flagged_in_info():
     assert info["runaway"] and info["elapsed_s"] < 300.0
 
 
+@pytest.mark.parametrize("n", [1, 3])
+def test_a_driver_object_that_returns_nan_ends_its_episode_flagged(n):
+    venv = SpeedAdvisoryVectorEnv(num_envs=n, driver=NanAfterDriver(), max_time_s=300.0)
+    venv.reset(seed=0)
+    faulty = min(1, n - 1)
+    with pytest.warns(DriverFaultWarning, match="driver_fault"):
+        for _ in range(60):
+            obs, reward, terminated, truncated, info = venv.step(np.zeros(n, np.float32))
+            assert np.all(np.isfinite(reward)) and np.all(np.isfinite(obs))
+            assert np.all(np.isfinite(info["cost"]))
+            if truncated.any():
+                break
+    assert truncated[faulty] and info["driver_fault"][faulty]
+    assert 100.0 <= info["position_m"][faulty] < 130.0  # ended in the period the NaN came
+    others = np.arange(n) != faulty
+    assert not truncated[others].any() and not info["driver_fault"][others].any()
+    venv.step(np.zeros(n, np.float32))  # autoreset clears the flag
+    assert not venv.fleet.driver_fault.any()
+
+
+def test_a_model_with_a_non_finite_operator_is_refused_as_a_driver():
+    from koopenv.drivers.koopman import KoopmanDriverModel
+
+    theta = np.array([[0.95, 0.02, 0.03], [-0.01, np.nan, 0.05]])
+    model = KoopmanDriverModel.from_operator(theta, degree=1)
+    with pytest.raises(ValueError, match="non-finite"):
+        SpeedAdvisoryEnv(driver=model)
+
+
 def test_a_normal_trip_is_not_flagged():
     env = SpeedAdvisoryEnv(driver="koopman:17")
     env.reset(seed=0)
     terminated = truncated = False
     while not (terminated or truncated):
         *_, terminated, truncated, info = env.step(np.ones(1, np.float32))
-    assert terminated and not info["runaway"]
+    assert terminated and not info["runaway"] and not info["driver_fault"]

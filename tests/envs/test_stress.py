@@ -17,7 +17,10 @@ def test_the_full_run_covers_every_seat_kind_and_ten_thousand_episodes():
             "human:18"} <= drivers
     assert any(j.config.get("drift") for j in jobs)
     assert any(j.config.get("online_model") for j in jobs)
-    assert sum(not isinstance(j.config["driver"], str) for j in jobs) == 2  # own objects
+    kinds = {type(j.config["driver"]).__name__ for j in jobs}
+    assert {"str", "LagDriver", "Built"} == kinds  # specs, own objects, models and files
+    assert any(":" in j.config["driver"] and not j.config["driver"].startswith(("koopman",
+               "human")) for j in jobs if isinstance(j.config["driver"], str))  # module:Class
 
 
 def test_advice_kinds_stay_in_the_action_range():
