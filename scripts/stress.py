@@ -14,7 +14,7 @@ The committed ``results/stress/`` is::
 
     python scripts/stress.py
 
-(seed 0, scale 1: 10,024 episodes; about 13 minutes on 2 cores). ``--scale 0.05`` is a
+(seed 0, scale 1: 10,624 episodes; about 3 minutes on 2 cores). ``--scale 0.05`` is a
 two-minute smoke run.
 """
 
@@ -95,11 +95,12 @@ def _report(table: pd.DataFrame, st: StressSettings, bad: int) -> str:
         f"{'no bad case' if bad == 0 else f'{bad} BAD'}.**", "",
         f"Apart from those: {int(sums.over_cap)} episodes went above the *cap* (the limit, "
         f"lowered to 15 mph at turns) + 15 mph: {int(sums.over_cap - sums.over_cap_off_turns)}"
-        " in a turn zone (a turn taken at over 30 mph by a seat to which the advice gives no "
-        f"preview of it) and {int(sums.over_cap_off_turns)} outside one, within 250 m of a "
-        "higher limit (the runaway guard's bound: the highest limit of the last 250 m + "
-        "15 mph). A fidelity error of the seats, not a runaway: the people slow down for "
-        "turns and lower limits themselves.", "",
+        f" in a turn zone and {int(sums.over_cap_off_turns)} outside one. The guard holds "
+        "every guarded seat (all but the synthetic people) under that bound wherever a turn "
+        "or a lower limit brings the cap down, approached under its braking envelope; on an "
+        "open road the runaway guard truncates and flags instead (the highest limit of the "
+        "last 250 m + 15 mph). What goes above it is the synthetic people's own driving "
+        "(unguarded) or a runaway.", "",
         "| job | episodes | env steps | non-finite | runaway | driver fault | "
         "above cap + 15 mph (off turns) | "
         "time limit | invalid rejected | max above cap [m/s] | wall [s] | env steps/s |",

@@ -50,6 +50,7 @@ from koopenv.envs.seats import (
     attention_weight,
     make_seat,
     road_sensor,
+    speed_bound_table,
 )
 from koopenv.units import MPS_PER_MPH
 from koopenv.vehicle import PACIFICA_HYBRID
@@ -138,7 +139,12 @@ class Fleet:
             yellow=g.yellow, offset=g.offset, length_m=self.length,
             finish_zone_m=FINISH_ZONE_M, tolerance_mps=config.speeding_tolerance_mps,
             guard=g.p, equivalence_factor=DP_EQUIVALENCE_FACTOR, vehicle=self.vehicle,
-            lifting=self.template if self.closed_form else None)
+            lifting=self.template if self.closed_form else None,
+            bound=speed_bound_table(
+                np.asarray(self.route.speed_cap_at(np.arange(self._grid_limit.size,
+                                                             dtype=float)), dtype=float),
+                self._recent_limit + RUNAWAY_MARGIN_MPS, margin_mps=RUNAWAY_MARGIN_MPS,
+                decel_mps2=g.p.stop_decel_mps2))
         """The route, vehicle and guard as the compiled sample rules read them
         (:mod:`koopenv.envs.sample`)."""
         self.tables = tuple(self.road)

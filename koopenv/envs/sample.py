@@ -116,6 +116,9 @@ class Road(NamedTuple):
     """Grade change to the next metre [1/m]."""
     limits: np.ndarray
     """Posted speed limit at every whole metre [m/s]."""
+    bound: np.ndarray
+    """The guard's speed bound at every whole metre [m/s], ``inf`` where none
+    (:func:`koopenv.envs.seats.speed_bound_table`)."""
     stop_pos: np.ndarray
     """Stop-sign positions [m], then ``inf``."""
     light_pos: np.ndarray
@@ -142,7 +145,7 @@ def make_road(*, grade: np.ndarray, slope: np.ndarray, limits: np.ndarray,
               green: np.ndarray, yellow: np.ndarray, offset: np.ndarray, length_m: float,
               finish_zone_m: float, tolerance_mps: float, guard: object,
               equivalence_factor: float, vehicle: PHEVParams = PACIFICA_HYBRID,
-              lifting: object | None = None) -> Road:
+              lifting: object | None = None, bound: np.ndarray | None = None) -> Road:
     """The :class:`Road` of one fleet.
 
     :param grade: grade per whole metre [-]
@@ -162,6 +165,7 @@ def make_road(*, grade: np.ndarray, slope: np.ndarray, limits: np.ndarray,
     :param vehicle: vehicle parameters
     :param lifting: the closed-form seats' template (``exponents``, ``include_constant``,
         ``inv_sv``, ``inv_sf``, ``sf``; :class:`koopenv.envs.seats.KoopmanSeat`), or None
+    :param bound: the guard's speed bound per whole metre [m/s] (None: nowhere)
     """
     from koopenv.drivers.human import DRIVE_AXLE_WEIGHT_SHARE, TYRE_ROAD_FRICTION
     from koopenv.envs.seats import CREEP_SPEED_MPS, STOP_ZONE_M, STOPPED_MPS
@@ -205,7 +209,9 @@ def make_road(*, grade: np.ndarray, slope: np.ndarray, limits: np.ndarray,
         return np.ascontiguousarray(x, dtype=float)
 
     return Road(c=np.array([values[name] for name in CONSTANT_NAMES]), grade=table(grade),
-                slope=table(slope), limits=table(limits), stop_pos=table(stop_pos),
+                slope=table(slope), limits=table(limits),
+                bound=table(np.full(np.shape(limits), np.inf) if bound is None else bound),
+                stop_pos=table(stop_pos),
                 light_pos=table(light_pos), cycle=table(cycle), green=table(green),
                 yellow=table(yellow), offset=table(offset),
                 ocv_soc=table(veh.battery_ocv_soc), ocv_v=table(veh.battery_ocv_v),
@@ -411,7 +417,10 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
     if li >= road.light_pos.shape[0] - 1:
         dec = 0
     d = np_minimum(d_stop, d_light if dec == 1 else math.inf)
-    if guarded:  # the creep floor, then the braking envelope's cap
+    n_lim = road.limits.shape[0]
+    idx = int(s)
+    idx = 0 if idx < 0 else (idx if idx < n_lim else n_lim - 1)
+    if guarded:  # the creep floor, then the braking envelope's caps
         f_rl = c[A_RL] + v * (c[B_RL] + c[C_RL] * v) if v > 0.0 else 0.0
         if v < c[CREEP_SPEED]:
             floor = c[M_EFF] * (c[K_ENV] * (c[CREEP_SPEED] - v)) + f_rl + fg
@@ -423,6 +432,18 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
             cap = c[M_EFF] * acc + f_rl + fg
             if not v > 0.0 and cap < 0.0:  # at rest the brakes hold the car
                 cap = 0.0
+            if cap < f_cmd:
+                f_cmd = cap
+        # turns and lower limits: follow the bound down, read at the first whole metre past
+        # the sample's end (the table's metres and the sample's travel would otherwise lag)
+        ib = int(s + v * dt) + 1
+        ib = 0 if ib < 0 else (ib if ib < n_lim else n_lim - 1)
+        v_bound = road.bound[ib]
+        if v_bound < math.inf:
+            ahead = road.bound[ib + 1] if ib + 1 < n_lim else v_bound
+            dv_ds = ahead - v_bound if ahead < math.inf else 0.0
+            acc = np_maximum(c[K_ENV] * (v_bound - v) + v * dv_ds, -c[EMERG])
+            cap = c[M_EFF] * acc + f_rl + fg
             if cap < f_cmd:
                 f_cmd = cap
     v_new = rk4_speed(c, v, f_cmd - fg)
@@ -437,9 +458,6 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
         ran_red = light_phase(road, li, t_sig + dt)[0] == 2
         li += 1
         dec = 0
-    n_lim = road.limits.shape[0]
-    idx = int(s)
-    idx = 0 if idx < 0 else (idx if idx < n_lim else n_lim - 1)
     excess = 0.5 * (v + v_new) - road.limits[idx] - c[TOL]
     speeding = excess * dt if excess > 0.0 else 0.0
     arrived = s_new >= c[LENGTH] or (s_new >= c[FINISH] and v_new < c[STOPPED])

@@ -52,7 +52,15 @@ behaves at stops like the synthetic people of :mod:`koopenv.drivers.human`:
   would otherwise stand there for ever;
 * at the first sample a light shows yellow the driver decides (Gazis-Herman-Maradudin
   dilemma zone): stop if ``v^2 / (2 d) <= yellow_stop_decel``, else go (kept until the light
-  is passed); red without a decision means stop; a stop is released at green.
+  is passed); red without a decision means stop; a stop is released at green;
+* turns and lower limits: the speed stays under the speed cap (the limit, lowered at turns)
+  plus the runaway margin of :mod:`koopenv.envs.fleet` (15 mph), approached under the same
+  braking envelope (:func:`speed_bound_table`), wherever that bound is below the runaway
+  guard's (the highest limit of the last 250 m + 15 mph). A seated model gets no preview of
+  a turn or a lower limit from the advice; the people slow down for them themselves (their
+  fastest turn in the stress run was 8.1 m/s above the cap), while least-squares seats
+  under fast advice took turns 30 mph above it. On an open road the bound does not bind: a
+  model that runs away there is the runaway guard's, truncated and flagged, not clipped.
 
 The synthetic people obey stops themselves and are not guarded (their rolling stops are
 theirs, and they are penalised as violations).
@@ -88,6 +96,28 @@ STOPPED_MPS = 0.1
 CREEP_SPEED_MPS = 1.5
 """Speed below which a guarded car that no stop holds creeps on [m/s] (the people's lowest
 wanted speed, :data:`koopenv.drivers.human.MIN_TARGET_SPEED_MPS`)."""
+
+
+def speed_bound_table(caps_mps: np.ndarray, runaway_bound_mps: np.ndarray, *,
+                      margin_mps: float, decel_mps2: float) -> np.ndarray:
+    """The guard's speed bound at every whole metre [m/s], ``inf`` where it does not bind.
+
+    ``w(m) = min(c(m) + margin, sqrt(w(m + 1)^2 + 2 b))``: the cap plus the margin, and ahead
+    of a lower one the braking envelope down to it at ``b`` (1 m steps); kept only where it is
+    below the runaway guard's bound (module docstring).
+
+    :param caps_mps: speed cap (the limit, lowered at turns) per whole metre [m/s]
+    :param runaway_bound_mps: the runaway guard's bound per whole metre [m/s]
+    :param margin_mps: allowed speed above the cap [m/s]
+    :param decel_mps2: deceleration of the envelope [m/s^2]
+    """
+    target = np.asarray(caps_mps, dtype=float) + margin_mps
+    bound = target.copy()
+    step = 2.0 * decel_mps2  # v^2 gained per metre back from the lower speed
+    for m in range(bound.size - 2, -1, -1):
+        bound[m] = min(target[m], math.sqrt(bound[m + 1] ** 2 + step))
+    binding = bound < np.asarray(runaway_bound_mps, dtype=float) - 1e-9
+    return np.where(binding, bound, np.inf)
 
 
 @runtime_checkable

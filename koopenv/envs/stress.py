@@ -99,9 +99,10 @@ class StressResult:
     def bad(self) -> int:
         """Cases of the bad kinds: episodes with a non-finite value, a runaway truncation or a
         driver fault (a non-finite force), and invalid actions that were not rejected.
-        Episodes above the cap + margin are counted apart (``over_cap``): at a turn (cap
-        15 mph) that is a turn taken at over 30 mph, a fidelity error of a seat that gets no
-        preview of the turn from the advice, not a model that has left its domain."""
+        Episodes above the cap + margin are counted apart (``over_cap``): the guard's speed
+        bound holds guarded seats under it at turns and lower limits
+        (:func:`koopenv.envs.seats.speed_bound_table`), so what remains there is the
+        unguarded synthetic people's own driving or a runaway."""
         return self.nonfinite + self.runaway + self.driver_fault + len(self.failures)
 
     def row(self) -> dict[str, Any]:

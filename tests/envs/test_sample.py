@@ -245,3 +245,63 @@ def test_pairwise_sum_is_numpys():
     for n in (0, 1, 7, 8, 9, 40, 128, 129, 300, 1000, 2400):
         a = rng.normal(size=n) * 10.0 ** rng.integers(-3, 6, n)
         assert sample.row_sum(a) == a.sum()
+
+
+def test_speed_bound_is_the_cap_plus_margin_approached_under_the_braking_envelope():
+    from koopenv.envs.seats import speed_bound_table
+
+    caps = np.full(400, 20.0)
+    caps[300:320] = 6.7  # a turn
+    caps[350:] = 15.0    # a lower limit
+    runaway = np.full(400, 20.0 + 6.7)
+    runaway[350:] = 20.0 + 6.7  # the runaway guard still reads the higher limit behind
+    bound = speed_bound_table(caps, runaway, margin_mps=6.7, decel_mps2=2.0)
+    assert np.all(bound[300:320] == 6.7 + 6.7) and np.all(bound[350:] == 15.0 + 6.7)
+    m = np.arange(250, 300)
+    np.testing.assert_allclose(bound[m], np.sqrt(13.4 ** 2 + 4.0 * (300 - m)))
+    # wherever the envelope is not below the runaway guard's bound: nothing (open road;
+    # the envelope reaches 26.7 m/s (26.7^2 - 13.4^2) / 4 = 133 m before the turn)
+    assert np.all(np.isinf(bound[:166])) and np.all(np.isfinite(bound[168:300]))
+
+
+class _TurnBlindDriver:
+    """Tracks the posted limit + 5 m/s and never slows for a turn (within the runaway
+    guard's 15 mph on the open road, far above it in a turn zone)."""
+
+    batched = True
+
+    def reset(self, v0_mps, f0_n, *, rng=None):
+        pass
+
+    def step(self, v_adv_mps, road):
+        from koopenv.vehicle import tractive_force_n
+
+        a = np.clip(1.0 * (road.limit_mps + 5.0 - road.v_mps), -3.0, 2.0)
+        return tractive_force_n(road.v_mps, a, road.grade)
+
+
+def test_guarded_seats_take_turns_within_the_cap_plus_the_margin():
+    from koopenv.envs.fleet import RUNAWAY_MARGIN_MPS
+
+    env = SpeedAdvisoryEnv(driver=_TurnBlindDriver(), max_time_s=900.0)
+    env.reset(seed=0)
+    route = env.fleet.route
+    worst_turn, fastest_open = -np.inf, -np.inf
+    done = False
+    while not done:
+        s0 = env.fleet.s[0]
+        *_, terminated, truncated, info = env.step(np.zeros(1, np.float32))
+        done = terminated or truncated
+        vs, _, dts = (x[0] for x in env.fleet.last_period)
+        s = s0 + np.cumsum(0.5 * (vs[:-1] + vs[1:]) * dts)  # each sample's end
+        cap = np.asarray(route.speed_cap_at(s), dtype=float)
+        limit = np.asarray(route.speed_limit_at(s), dtype=float)
+        turn = cap < limit
+        if turn.any():
+            worst_turn = max(worst_turn, float(np.max(vs[1:][turn] - cap[turn])))
+        fastest_open = max(fastest_open, float(np.max(vs[1:][~turn] - limit[~turn],
+                                                      initial=-np.inf)))
+    assert terminated and not info["runaway"]
+    assert worst_turn <= RUNAWAY_MARGIN_MPS + 0.3  # held at the bound (it would go faster)
+    assert worst_turn > RUNAWAY_MARGIN_MPS - 1.0
+    assert fastest_open > 4.0  # the open road is not clipped
