@@ -11,11 +11,11 @@ reports per row
 * ``J``, trip time, equivalent fuel, red-light and stop-sign violations of each seat;
 * ``dJ_surrogate``, ``dJ_person`` -- the effect of the advice, ``J(a) - J(0)``: an advisor
   learns from the surrogate's ``dJ``; ``same_sign`` says whether the person's goes the same way;
-* ``over_limit_surrogate_mps`` -- the surrogate's largest speed above the posted limit (the
-  runaway check: it must stay below :data:`RUNAWAY_MARGIN_MPS`, 15 mph, the env's own
-  runaway guard), ``over_cap_surrogate_mps`` the same above the speed cap (the limit,
-  lowered at turns: how fast turns are taken, which the people themselves take up to 20 mph
-  above the cap), and whether it finished;
+* ``over_limit_surrogate_mps`` -- the surrogate's largest speed above the posted limit, and
+  ``over_cap_surrogate_mps`` the same above the speed cap (the limit, lowered at turns): the
+  runaway check, both must stay within :data:`RUNAWAY_MARGIN_MPS` (15 mph, the env's own
+  runaway guard; the guard's speed bound holds guarded seats under the cap + 15 mph at turns
+  and lower limits, :func:`koopenv.envs.seats.speed_bound_table`), and whether it finished;
 * ``speed_rmse_mph`` -- RMS difference of the two speed traces *along the route*
   (:func:`speed_rmse_along_route`).
 
@@ -331,6 +331,7 @@ def acceptance(table: pd.DataFrame, criteria: Acceptance = ACCEPTANCE) -> dict[s
                          and out["correlation"] >= criteria.correlation
                          and out["dp_ratio_median"] <= criteria.dp_ratio
                          and out["max_over_limit_mps"] <= RUNAWAY_MARGIN_MPS
+                         and out["max_over_cap_mps"] <= RUNAWAY_MARGIN_MPS
                          and out["all_finished"])
     out["per_driver"] = {int(i): driver_score(g, float(ratio.loc[i]))
                          for i, g in moved.groupby("driver")}
@@ -358,8 +359,8 @@ def runaway_check(driver_ids: Sequence[int], offsets: Sequence[float], seeds: Se
                   surrogate: Callable[[int], Any] | None = None, **config: Any
                   ) -> pd.DataFrame:
     """The surrogates alone under constant offsets spanning the action range: does any run
-    away (speed above the posted limit by more than :data:`RUNAWAY_MARGIN_MPS`) or not
-    finish? The excess over the cap (lower at turns) is reported beside it.
+    away (speed above the posted limit, or the cap at turns, by more than
+    :data:`RUNAWAY_MARGIN_MPS`) or not finish?
 
     :return: one row per driver: ``max_over_limit_mps``, ``max_over_cap_mps``,
         ``worst_offset`` (of the limit's excess), ``all_finished``, ``ok``
@@ -375,5 +376,6 @@ def runaway_check(driver_ids: Sequence[int], offsets: Sequence[float], seeds: Se
                      "worst_offset": float(tab.action.iloc[worst]),
                      "all_finished": bool(tab.finished.all())})
     out = pd.DataFrame(rows)
-    out["ok"] = (out.max_over_limit_mps <= RUNAWAY_MARGIN_MPS) & out.all_finished
+    out["ok"] = ((out.max_over_limit_mps <= RUNAWAY_MARGIN_MPS)
+                 & (out.max_over_cap_mps <= RUNAWAY_MARGIN_MPS) & out.all_finished)
     return out

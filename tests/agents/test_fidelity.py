@@ -104,6 +104,9 @@ def test_acceptance_figures_of_a_known_table():
     assert not acc["passed"]
     good = acceptance(_table([10.0, -10.0, 20.0, 5.0], [11.0, -9.0, 19.0, 6.0]))
     assert good["passed"] and good["same_sign"] == 1.0 and good["correlation"] > 0.99
+    fast_turns = _table([10.0, -10.0, 20.0, 5.0], [11.0, -9.0, 19.0, 6.0]).assign(
+        over_cap_surrogate_mps=RUNAWAY_MARGIN_MPS + 0.5)  # a turn 15.5 mph over its cap
+    assert not acceptance(fast_turns)["passed"]
 
 
 def test_runaway_check_flags_a_model_far_above_the_limit():
