@@ -44,6 +44,34 @@ def damage():
     return damage_file
 
 
+def run_threads(targets) -> None:
+    """Run the callables at once in threads (concurrent writers); re-raise the first error
+    any of them raised."""
+    import threading
+
+    errors = []
+
+    def guarded(f):
+        try:
+            f()
+        except BaseException as e:  # handed to the test thread below
+            errors.append(e)
+
+    threads = [threading.Thread(target=guarded, args=(f,)) for f in targets]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+
+
+@pytest.fixture()
+def concurrently():
+    """:func:`run_threads`, for tests in any folder."""
+    return run_threads
+
+
 @pytest.fixture()
 def load_script(monkeypatch):
     """``load_script(name)``: ``scripts/<name>.py`` as a module, registered in ``sys.modules``

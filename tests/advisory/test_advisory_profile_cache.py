@@ -150,26 +150,7 @@ def test_damaged_disk_entry_is_a_warned_miss_and_replaced(small_route, how, dama
     assert cache_info()["disk_hits"] == 1 and cache_info()["misses"] == 0
 
 
-def _run_threads(targets):
-    """Run the callables at once in threads; re-raise the first error any of them raised."""
-    errors = []
-
-    def guarded(f):
-        try:
-            f()
-        except BaseException as e:  # handed to the test thread below
-            errors.append(e)
-
-    threads = [threading.Thread(target=guarded, args=(f,)) for f in targets]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    if errors:
-        raise errors[0]
-
-
-def test_two_writers_of_one_entry_leave_one_good_file(small_profile):
+def test_two_writers_of_one_entry_leave_one_good_file(small_profile, concurrently):
     both_missed = threading.Barrier(2)
 
     def solve():
@@ -177,14 +158,14 @@ def test_two_writers_of_one_entry_leave_one_good_file(small_profile):
         return small_profile
 
     key = "0" * 64
-    _run_threads([lambda: cached_solve(key, solve)] * 2)
+    concurrently([lambda: cached_solve(key, solve)] * 2)
     assert cache_info()["misses"] == 2
     path = default_cache_dir() / f"{key}.npz"
     _assert_same(EcoProfile.load(path), small_profile)
     assert sorted(p.name for p in path.parent.iterdir()) == [path.name]
 
 
-def test_readers_never_see_a_half_written_entry(small_profile, tmp_path):
+def test_readers_never_see_a_half_written_entry(small_profile, tmp_path, concurrently):
     path = small_profile.save(tmp_path / "entry.npz")
     start = threading.Barrier(3)
 
@@ -198,5 +179,5 @@ def test_readers_never_see_a_half_written_entry(small_profile, tmp_path):
         for _ in range(30):
             _assert_same(EcoProfile.load(path), small_profile)
 
-    _run_threads([write, write, read])
+    concurrently([write, write, read])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["entry.npz"]

@@ -90,13 +90,13 @@ def test_interrupted_replace_keeps_the_old_study(study, tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["study"]
 
 
-def test_concurrent_savers_leave_one_whole_study_and_no_debris(study, tmp_path):
+def test_concurrent_savers_leave_one_whole_study_and_no_debris(study, tmp_path, concurrently):
+    import functools
     import threading
 
     target = tmp_path / "study"
     studies = [_small(study, 2), _small(study, 3)]
     start = threading.Barrier(2)
-    errors: list[BaseException] = []
 
     def save_many(s):
         start.wait(timeout=30)
@@ -105,15 +105,8 @@ def test_concurrent_savers_leave_one_whole_study_and_no_debris(study, tmp_path):
                 save_study(s, target)
             except FileExistsError as e:  # the documented loss of a race
                 assert "another process" in str(e)
-            except BaseException as e:  # handed to the test thread below
-                errors.append(e)
 
-    threads = [threading.Thread(target=save_many, args=(s,)) for s in studies]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors
+    concurrently([functools.partial(save_many, s) for s in studies])
     back = load_study(target)  # whole: every file's checksum matches its manifest
     assert any(back.equals(s) for s in studies)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["study"]

@@ -130,28 +130,21 @@ def test_damaged_files(saved, how):
     _refused(saved, "truncated or damaged")
 
 
-def test_concurrent_saves_leave_one_whole_model_and_no_temporary_files(model, tmp_path):
+def test_concurrent_saves_leave_one_whole_model_and_no_temporary_files(model, tmp_path,
+                                                                       concurrently):
+    import functools
     import threading
 
     other = KoopmanDriverModel.from_operator(THETA * 0.5, 2, degree=1)
     path = tmp_path / "model.npz"
     start = threading.Barrier(2)
-    errors: list[BaseException] = []
 
     def save_many(m):
         start.wait(timeout=30)
-        try:
-            for _ in range(50):
-                m.save(path)
-        except BaseException as e:  # handed to the test thread below
-            errors.append(e)
+        for _ in range(50):
+            m.save(path)
 
-    threads = [threading.Thread(target=save_many, args=(m,)) for m in (model, other)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors
+    concurrently([functools.partial(save_many, m) for m in (model, other)])
     back = KoopmanDriverModel.load(path)
     assert any(np.array_equal(back.A_scaled_, m.A_scaled_) for m in (model, other))
     assert [p.name for p in tmp_path.iterdir()] == ["model.npz"]
