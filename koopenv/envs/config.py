@@ -89,7 +89,8 @@ class EnvConfig:
     block per decision period, 1 s by default)."""
     drift: bool = False
     """The seated driver has an inattentive spell during the episode (attention to the display
-    fades out and back; the driver drifts to an own speed)."""
+    fades out and back; the driver drifts to an own speed). A seat's advice map applies to the
+    advice; the own speed is blended in after it, as what the driver wants."""
     drift_duration_s: tuple = (60.0, 120.0)
     """Range of the spell's duration [s] (driver 18's lasts 115 s)."""
     drift_start_s: tuple = (60.0, 400.0)

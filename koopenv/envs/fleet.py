@@ -227,6 +227,9 @@ class Fleet:
         self.v_adv = z(n)
         self.clock = z(n)
         self.w = np.ones(n)
+        self.u_taken = z(n)
+        """The input each seat was driven by in the last period [m/s]: the displayed advice
+        through the seat's advice map, blended towards the own speed in a drift spell."""
         self.drift_t0 = np.full(n, np.inf)
         self.drift_t1 = np.full(n, -np.inf)
         self.drift_rho = np.ones(n)
@@ -353,7 +356,10 @@ class Fleet:
         n = self.n
         self._display(action, mask, self.v_adv)
         v_adv = self.v_adv
-        u_seen = self._taken(self._perceived(v_adv, mask))
+        # the advice map is how a person weighs *advice* against their wish; the own speed of
+        # an inattentive spell is their wish itself, so it is blended in after the map
+        u_seen = self._perceived(self._taken(v_adv), mask)
+        self.u_taken = u_seen
         run = self._period_closed_form if self.closed_form else self._period_by_sample
         vs, fs, trace_dt, sums = run(u_seen, v_adv, mask)
         self.last_period = (vs, fs, trace_dt)
@@ -414,6 +420,7 @@ class Fleet:
         return values[0 if i < 0 else (i if i < len(values) else len(values) - 1)]
 
     def _perceived(self, v_adv: FloatArray, mask: NDArray[np.bool_]) -> FloatArray:
+        """``v_adv`` blended towards the own speed by the attention weight (``drift=True``)."""
         if not self.cfg.drift:
             return v_adv
         attending = ~((self.t >= self.drift_t0) & (self.t < self.drift_t1))

@@ -136,7 +136,9 @@ class SpeedAdvisoryEnv(gym.Env):
       limit + 15 mph is truncated and flagged (``info["runaway"]``); an invalid action
       raises :class:`~koopenv.envs.actions.InvalidActionError` instead of being cast; a
       driver object's non-finite force truncates its episode (``info["driver_fault"]``)
-      instead of being replaced by 0 N for good.
+      instead of being replaced by 0 N for good; guarded seats keep under the cap + 15 mph
+      at turns and lower limits; in a drift spell a seat's own speed is blended in after its
+      advice map, not passed through it.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}

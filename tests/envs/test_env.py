@@ -297,3 +297,26 @@ def test_seating_a_model_that_failed_its_own_checks_warns(tmp_path):
     model.fidelity_ = {"runaway_ok": False}
     with pytest.warns(UnfaithfulModelWarning, match="runaway check"):
         gym.make(ENV_ID, driver=model)
+
+
+def test_a_drifting_seat_drives_at_its_own_speed_not_through_its_advice_map():
+    import copy
+
+    from koopenv.drivers.advice_map import AdviceMap
+    from koopenv.envs import models
+
+    model = copy.deepcopy(models.koopman_driver(18))
+    # a person who wants less than the cap: their map would pull an own speed above it down
+    model.advice_map_ = AdviceMap(wish_ratio=0.8, full_cut_mps=0.0, far_share=0.5,
+                                  above_share=0.2)
+    env = SpeedAdvisoryEnv(driver=model, drift=True, drift_start_s=(5.0, 5.0),
+                           drift_duration_s=(120.0, 120.0), max_time_s=90.0)
+    env.reset(seed=1)
+    fleet = env.fleet
+    assert fleet.mapped[0]  # the seat has an advice map
+    for _ in range(60):  # attention gone after 55 s of the spell (2 s time constant)
+        s = fleet.s[0]
+        env.step(np.ones(1, np.float32))
+    own = fleet.drift_rho[0] * float(fleet.route.speed_cap_at(s))
+    assert fleet.w[0] < 1e-9
+    assert fleet.u_taken[0] == pytest.approx(own, rel=1e-9)
