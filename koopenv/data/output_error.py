@@ -43,8 +43,8 @@ Measured
     ``results/fidelity/output_error/``) the force step grows from 0.19-0.70 kN to
     0.76-2.0 kN (the people's controllers ask for 2.1-4.4 kN). Under advice alternating
     every 3 periods the surrogates' J then rises by 61 on average, where their people's
-    rises by 93 and the least-squares seats' by 0.1. Under constant offsets the agreement
-    falls (same sign 83 % against 92 %, correlation 0.72 against 0.87), so the env's
+    rises by 93 and the least-squares seats' falls by 0.7. Under constant offsets the agreement
+    falls (same sign 83 % against 94 %, correlation 0.71 against 0.86), so the env's
     seats keep the least-squares operator (``docs/identification_protocol.md``).
 """
 
