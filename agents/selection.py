@@ -9,6 +9,11 @@ mean J **on the training seats** over validation episodes (seeds :data:`VALIDATI
 onwards, used by no evaluation, fidelity, transfer or personalisation report), and the lower
 one is shipped. The people are never consulted: it is the choice a lab can make before
 trying the advisor on the person.
+
+A retrained run can also be held against the advisor it would replace (``incumbent``, e.g. the
+shipped zip): it is scored on the same seats and seeds and kept unless a new candidate has a
+lower J. RL runs differ from one another by tens of J on the same seats, so a retrain alone
+is no reason to give up an advisor that does better on them.
 """
 
 from __future__ import annotations
@@ -66,29 +71,34 @@ def validation_j(advisor_path: Path | None, seats: Sequence[Any], episodes: int,
 
 
 def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 10,
-                      **config: Any) -> dict[str, Any]:
+                      incumbent: str | Path | None = None, **config: Any) -> dict[str, Any]:
     """Score a run's candidates on its training seats and copy the chosen one to
     ``<run>/selected.zip``.
 
     :param run: a finished ``scripts/train_advisor.py`` output folder
     :param seats: its training seats
     :param episodes: validation seeds per seat
+    :param incumbent: an advisor zip the run would replace; a candidate too, chosen on a tie
     :param config: further env configuration
     :return: ``{"mean_J": {"dp": ..., "bc_init": ..., "ppo_final": ...}, "chosen": name,
-        "path": <run>/selected.zip, ...}``
-    :raises FileNotFoundError: naming the candidates the run lacks
+        "path": <run>/selected.zip, ...}`` (and ``"incumbent"`` in ``mean_J`` with one)
+    :raises FileNotFoundError: naming the candidates the run lacks, or a missing incumbent
     """
     run = Path(run)
     missing = [f"{c}.zip" for c in CANDIDATES if not (run / f"{c}.zip").is_file()]
     if missing:
         raise FileNotFoundError(f"{run}: no {', '.join(missing)} (a finished "
                                 "scripts/train_advisor.py run has both)")
+    files = {c: run / f"{c}.zip" for c in CANDIDATES}
+    if incumbent is not None:
+        if not Path(incumbent).is_file():
+            raise FileNotFoundError(f"incumbent {incumbent}: no such file")
+        files = {"incumbent": Path(incumbent), **files}  # first: it wins a tie
     scores = {"dp": validation_j(None, seats, episodes, **config)}
-    scores.update({c: validation_j(run / f"{c}.zip", seats, episodes, **config)
-                   for c in CANDIDATES})
-    chosen = choose({c: scores[c] for c in CANDIDATES})
+    scores.update({c: validation_j(f, seats, episodes, **config) for c, f in files.items()})
+    chosen = choose({c: scores[c] for c in files})
     path = run / "selected.zip"
-    shutil.copyfile(run / f"{chosen}.zip", path)
+    shutil.copyfile(files[chosen], path)
     return {"seats": [str(s) for s in seats], "seeds_per_seat": episodes,
             "first_seed": VALIDATION_SEED, "mean_J": scores, "chosen": chosen,
-            "path": str(path)}
+            "path": str(path), **({"incumbent": str(incumbent)} if incumbent else {})}

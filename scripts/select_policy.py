@@ -1,13 +1,15 @@
 """Choose the advisor to ship from a training run: its warm start or its PPO fine-tuning.
 
-    python scripts/select_policy.py --run runs/ppo_driver18 --driver 18
+    python scripts/select_policy.py --run runs/ppo_driver18 --driver 18 \
+        [--incumbent agents/policies/ppo_driver18.zip]
 
 Compares ``<run>/bc_init.zip`` and ``<run>/ppo_final.zip`` by the mean trip cost J on the
 run's training seats over validation seeds (:mod:`agents.selection`), copies the better one
 to ``<run>/selected.zip`` and writes ``<run>/selection.json``. ``--driver`` is the run's
 training seat: a study id (its surrogate), a seat specification or ``population`` (the
 population's training drivers, :data:`agents.training.HELD_OUT_DRIVERS` left out,
-``--episodes`` seeds each).
+``--episodes`` seeds each). ``--incumbent`` adds the advisor the run would replace as a
+third candidate, kept on a tie.
 """
 
 from __future__ import annotations
@@ -38,9 +40,12 @@ def main(argv: list[str] | None = None) -> dict:
                    help="training run folder (scripts/train_advisor.py --out)")
     p.add_argument("--driver", required=True, help="the run's --driver")
     p.add_argument("--episodes", type=int, default=10, help="validation seeds per seat")
+    p.add_argument("--incumbent", default=None,
+                   help="advisor zip the run would replace (kept unless beaten)")
     a = p.parse_args(argv)
     try:
-        out = select_run_policy(a.run, seats(a.driver), episodes=a.episodes)
+        out = select_run_policy(a.run, seats(a.driver), episodes=a.episodes,
+                                incumbent=a.incumbent)
     except FileNotFoundError as err:
         raise SystemExit(str(err)) from None
     out["driver"] = a.driver

@@ -42,3 +42,30 @@ def test_a_run_without_both_policies_is_a_clear_error(select, tmp_path):
     (tmp_path / "bc_init.zip").write_bytes(b"")
     with pytest.raises(SystemExit, match="ppo_final.zip"):
         select.main(["--run", str(tmp_path), "--driver", "18"])
+
+
+def test_an_incumbent_that_is_not_there_is_a_clear_error(select, tmp_path):
+    for name in ("bc_init.zip", "ppo_final.zip"):
+        (tmp_path / name).write_bytes(b"")
+    with pytest.raises(SystemExit, match="incumbent .*no such file"):
+        select.main(["--run", str(tmp_path), "--driver", "18",
+                     "--incumbent", str(tmp_path / "shipped.zip")])
+
+
+def test_the_incumbent_is_kept_unless_a_new_candidate_beats_it(tmp_path, monkeypatch):
+    from agents import selection
+
+    for name in ("bc_init.zip", "ppo_final.zip", "shipped.zip"):
+        (tmp_path / name).write_bytes(name.encode())
+    scores = {None: 640.0, "bc_init.zip": 620.0, "ppo_final.zip": 610.0, "shipped.zip": 610.0}
+    monkeypatch.setattr(selection, "validation_j",
+                        lambda path, *a, **k: scores[None if path is None else path.name])
+    out = selection.select_run_policy(tmp_path, ["koopman:18"],
+                                      incumbent=tmp_path / "shipped.zip")
+    assert out["chosen"] == "incumbent"  # a tie keeps what is shipped
+    assert (tmp_path / "selected.zip").read_bytes() == b"shipped.zip"
+    scores["ppo_final.zip"] = 600.0
+    out = selection.select_run_policy(tmp_path, ["koopman:18"],
+                                      incumbent=tmp_path / "shipped.zip")
+    assert out["chosen"] == "ppo_final"
+    assert (tmp_path / "selected.zip").read_bytes() == b"ppo_final.zip"
