@@ -87,6 +87,20 @@ def dp_reference(prof_s: np.ndarray, prof_v: np.ndarray, s: np.ndarray, v: np.nd
         out[i] = dp_reference_row(prof_s, prof_v, s[i], v[i], preview_s)
 
 
+@njit(**INLINE)
+def display_row(tables: RoadTables, prof_s: np.ndarray, prof_v: np.ndarray, action: float,
+                s: float, v: float, absolute: bool, offset_range: float,
+                preview_s: float) -> float:
+    """The advisory shown to a car at ``s`` [m], ``v`` [m/s] for its action [m/s]
+    (see :func:`display`)."""
+    a = np_minimum(np_maximum(action, -1.0), 1.0)
+    cap = limit_and_cap(tables, s)[1]
+    if absolute:
+        return 0.5 * (a + 1.0) * cap
+    base = dp_reference_row(prof_s, prof_v, s, v, preview_s)
+    return np_minimum(np_maximum(base + a * offset_range, 0.0), cap)
+
+
 @njit(**JIT)
 def display(sensor_tables: tuple, prof_s: np.ndarray, prof_v: np.ndarray,
             action: np.ndarray, s: np.ndarray, v: np.ndarray, mask: np.ndarray,
@@ -103,15 +117,20 @@ def display(sensor_tables: tuple, prof_s: np.ndarray, prof_v: np.ndarray,
     """
     tables = RoadTables(*sensor_tables)
     for i in range(mask.shape[0]):
-        if not mask[i]:
-            continue
-        a = np_minimum(np_maximum(action[i], -1.0), 1.0)
-        cap = limit_and_cap(tables, s[i])[1]
-        if absolute:
-            v_adv[i] = 0.5 * (a + 1.0) * cap
-        else:
-            base = dp_reference_row(prof_s, prof_v, s[i], v[i], preview_s)
-            v_adv[i] = np_minimum(np_maximum(base + a * offset_range, 0.0), cap)
+        if mask[i]:
+            v_adv[i] = display_row(tables, prof_s, prof_v, action[i], s[i], v[i], absolute,
+                                   offset_range, preview_s)
+
+
+@njit(**INLINE)
+def taken_row(tables: RoadTables, u_seen: float, s: float, mapped: bool,
+              params: np.ndarray) -> float:
+    """The advice a seated model at ``s`` [m] takes of ``u_seen`` [m/s] (see
+    :func:`advice_taken`)."""
+    if not mapped:
+        return u_seen
+    return take_advice_row(u_seen, perceived_cap_row(tables, s), params[0], params[1],
+                           params[2], params[3])
 
 
 @njit(**JIT)
@@ -125,11 +144,49 @@ def advice_taken(sensor_tables: tuple, u_seen: np.ndarray, s: np.ndarray, mapped
     """
     tables = RoadTables(*sensor_tables)
     for i in range(u_seen.shape[0]):
-        if not mapped[i]:
-            out[i] = u_seen[i]
-            continue
-        out[i] = take_advice_row(u_seen[i], perceived_cap_row(tables, s[i]), params[i, 0],
-                                 params[i, 1], params[i, 2], params[i, 3])
+        out[i] = taken_row(tables, u_seen[i], s[i], mapped[i], params[i])
+
+
+@njit(**INLINE)
+def settle_row(i, sums, mask, vs, s, t, soc, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
+               speeding_s, cost, compliance, arrived, runaway, recent_limit, weights, reward,
+               terms, terminated, truncated) -> bool:
+    """Car ``i``'s part of :func:`settle`; returns whether it ran away in this period."""
+    gamma, mdot_norm, w_red, w_stop, w_speed, max_time, margin = (
+        weights[0], weights[1], weights[2], weights[3], weights[4], weights[5], weights[6])
+    x = sums[i]
+    soc[i] = np_minimum(np_maximum(soc[i] + x[SUM_DSOC], 0.0), 1.0)
+    fuel_g[i] += x[SUM_FUEL]
+    batt_j[i] += x[SUM_BATT]
+    eqf_g[i] += x[SUM_EQF]
+    ice_s[i] += x[SUM_ICE]
+    n_red[i] += int(x[SUM_RED])
+    n_stop[i] += int(x[SUM_STOP])
+    speeding_s[i] += x[SUM_SPEEDING]
+    stage = gamma * x[SUM_EQF] / mdot_norm + (1.0 - gamma) * x[SUM_DT]
+    terms[0, i] = -stage
+    terms[1, i] = -w_red * x[SUM_RED]
+    terms[2, i] = -w_stop * x[SUM_STOP]
+    terms[3, i] = -w_speed * x[SUM_SPEEDING]
+    terminated[i] = False
+    truncated[i] = False
+    if not mask[i]:
+        reward[i] = 0.0
+        return False
+    reward[i] = terms[0, i] + terms[1, i] + terms[2, i] + terms[3, i]
+    cost[i] += stage
+    compliance[i] = x[SUM_GAP] / np_maximum(x[SUM_DT], 1e-9)
+    if arrived[i]:
+        terminated[i] = True
+        return False
+    top = vs[i, 0]
+    for j in range(1, vs.shape[1]):
+        top = np_maximum(top, vs[i, j])
+    ran = top - recent_limit[min(int(s[i]), recent_limit.shape[0] - 1)] > margin
+    if ran:
+        runaway[i] = True
+    truncated[i] = t[i] >= max_time - 1e-9 or runaway[i]
+    return ran
 
 
 @njit(**JIT)
@@ -148,44 +205,65 @@ def settle(sums, mask, vs, s, t, soc, fuel_g, batt_j, eqf_g, ice_s, n_red, n_sto
         :data:`TERM_NAMES`; ``terminated``, ``truncated`` out, (N,) bool
     :return: number of cars that ran away in this period (flagged in ``runaway``)
     """
-    gamma, mdot_norm, w_red, w_stop, w_speed, max_time, margin = (
-        weights[0], weights[1], weights[2], weights[3], weights[4], weights[5], weights[6])
-    n_lim = recent_limit.shape[0]
     ran = 0
     for i in range(mask.shape[0]):
-        x = sums[i]
-        soc[i] = np_minimum(np_maximum(soc[i] + x[SUM_DSOC], 0.0), 1.0)
-        fuel_g[i] += x[SUM_FUEL]
-        batt_j[i] += x[SUM_BATT]
-        eqf_g[i] += x[SUM_EQF]
-        ice_s[i] += x[SUM_ICE]
-        n_red[i] += int(x[SUM_RED])
-        n_stop[i] += int(x[SUM_STOP])
-        speeding_s[i] += x[SUM_SPEEDING]
-        stage = gamma * x[SUM_EQF] / mdot_norm + (1.0 - gamma) * x[SUM_DT]
-        terms[0, i] = -stage
-        terms[1, i] = -w_red * x[SUM_RED]
-        terms[2, i] = -w_stop * x[SUM_STOP]
-        terms[3, i] = -w_speed * x[SUM_SPEEDING]
-        terminated[i] = False
-        truncated[i] = False
-        if not mask[i]:
-            reward[i] = 0.0
-            continue
-        reward[i] = terms[0, i] + terms[1, i] + terms[2, i] + terms[3, i]
-        cost[i] += stage
-        compliance[i] = x[SUM_GAP] / np_maximum(x[SUM_DT], 1e-9)
-        if arrived[i]:
-            terminated[i] = True
-            continue
-        top = vs[i, 0]
-        for j in range(1, vs.shape[1]):
-            top = np_maximum(top, vs[i, j])
-        if top - recent_limit[min(int(s[i]), n_lim - 1)] > margin:
-            ran += 1
-            runaway[i] = True
-        truncated[i] = t[i] >= max_time - 1e-9 or runaway[i]
+        ran += settle_row(i, sums, mask, vs, s, t, soc, fuel_g, batt_j, eqf_g, ice_s, n_red,
+                          n_stop, speeding_s, cost, compliance, arrived, runaway, recent_limit,
+                          weights, reward, terms, terminated, truncated)
     return ran
+
+
+@njit(**INLINE)
+def observe_row(out, i, road, sensor, prof_s, prof_v, preview_m, s, v_obs, f, soc, t, v_adv,
+                stop_idx, light_idx, clock, extra, length, max_time, low, high,
+                cols) -> None:
+    """Car ``i``'s observation into ``out[i]`` (see :func:`observe`; ``road`` a
+    :class:`~koopenv.envs.sample.Road`, ``sensor`` the :class:`~koopenv.drivers.road.
+    RoadTables`, ``cols`` scratch of ``out.shape[1]``)."""
+    n_grid = road.limits.shape[0]
+    starts, limits = sensor.limit_starts, sensor.limit_values
+    n_seg = starts.shape[0]
+    si = s[i]
+    idx = min(max(int(si), 0), n_grid - 1)
+    # next limit strictly ahead (Route.next_speed_limit)
+    nxt = 0
+    if not si < 0.0:
+        nxt = min(max(searchsorted_right(starts, si) - 1, 0), n_seg - 1) + 1
+    nxt_pos = starts[nxt] if nxt < n_seg else math.inf
+    nxt_lim = limits[nxt] if nxt < n_seg else limits[n_seg - 1]
+    li = light_idx[i]
+    phase, ttc = light_phase(road, li, t[i] + clock[i])
+    cols[0] = si / length
+    cols[1] = v_obs[i] / V_SCALE_MPS
+    cols[2] = f[i] / F_SCALE_N
+    cols[3] = soc[i]
+    cols[4] = road.limits[idx] / V_SCALE_MPS
+    cols[5] = nxt_lim / V_SCALE_MPS
+    cols[6] = (nxt_pos - si) / D_SCALE_M
+    cols[7] = (road.stop_pos[stop_idx[i]] - si) / D_SCALE_M
+    cols[8] = (road.light_pos[li] - si) / D_SCALE_M
+    cols[9] = 1.0 if phase == 0 else 0.0
+    cols[10] = 1.0 if phase == 1 else 0.0
+    cols[11] = 1.0 if phase == 2 else 0.0
+    cols[12] = ttc / T_SCALE_S
+    m = 13
+    for d in range(preview_m.shape[0]):
+        cols[m] = np_interp(si + preview_m[d], prof_s, prof_v) / V_SCALE_MPS
+        m += 1
+    cols[m] = v_adv[i] / V_SCALE_MPS
+    cols[m + 1] = t[i] / max_time
+    m += 2
+    for e in range(extra.shape[1]):
+        cols[m + e] = extra[i, e]
+    for c in range(out.shape[1]):
+        x = cols[c]
+        if x != x:
+            x = 0.0
+        elif x == math.inf:
+            x = 1.0
+        elif x == -math.inf:
+            x = -1.0
+        out[i, c] = np.float32(np_minimum(np_maximum(x, low[c]), high[c]))
 
 
 @njit(**JIT)
@@ -202,49 +280,7 @@ def observe(out, tables, sensor_tables, prof_s, prof_v, preview_m, s, v_obs, f, 
     """
     road = Road(*tables)
     sensor = RoadTables(*sensor_tables)
-    n_grid = road.limits.shape[0]
-    starts, limits = sensor.limit_starts, sensor.limit_values
-    n_seg = starts.shape[0]
     cols = np.empty(out.shape[1])
     for i in range(out.shape[0]):
-        si = s[i]
-        idx = min(max(int(si), 0), n_grid - 1)
-        # next limit strictly ahead (Route.next_speed_limit)
-        nxt = 0
-        if not si < 0.0:
-            nxt = min(max(searchsorted_right(starts, si) - 1, 0), n_seg - 1) + 1
-        nxt_pos = starts[nxt] if nxt < n_seg else math.inf
-        nxt_lim = limits[nxt] if nxt < n_seg else limits[n_seg - 1]
-        li = light_idx[i]
-        phase, ttc = light_phase(road, li, t[i] + clock[i])
-        cols[0] = si / length
-        cols[1] = v_obs[i] / V_SCALE_MPS
-        cols[2] = f[i] / F_SCALE_N
-        cols[3] = soc[i]
-        cols[4] = road.limits[idx] / V_SCALE_MPS
-        cols[5] = nxt_lim / V_SCALE_MPS
-        cols[6] = (nxt_pos - si) / D_SCALE_M
-        cols[7] = (road.stop_pos[stop_idx[i]] - si) / D_SCALE_M
-        cols[8] = (road.light_pos[li] - si) / D_SCALE_M
-        cols[9] = 1.0 if phase == 0 else 0.0
-        cols[10] = 1.0 if phase == 1 else 0.0
-        cols[11] = 1.0 if phase == 2 else 0.0
-        cols[12] = ttc / T_SCALE_S
-        m = 13
-        for d in range(preview_m.shape[0]):
-            cols[m] = np_interp(si + preview_m[d], prof_s, prof_v) / V_SCALE_MPS
-            m += 1
-        cols[m] = v_adv[i] / V_SCALE_MPS
-        cols[m + 1] = t[i] / max_time
-        m += 2
-        for e in range(extra.shape[1]):
-            cols[m + e] = extra[i, e]
-        for c in range(out.shape[1]):
-            x = cols[c]
-            if x != x:
-                x = 0.0
-            elif x == math.inf:
-                x = 1.0
-            elif x == -math.inf:
-                x = -1.0
-            out[i, c] = np.float32(np_minimum(np_maximum(x, low[c]), high[c]))
+        observe_row(out, i, road, sensor, prof_s, prof_v, preview_m, s, v_obs, f, soc, t,
+                    v_adv, stop_idx, light_idx, clock, extra, length, max_time, low, high, cols)

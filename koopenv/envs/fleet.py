@@ -11,8 +11,9 @@ episode draws its randomness from its own Generator, so env ``i`` of a fleet see
 
 The rules themselves are written once and compiled (numba): a sample in
 :mod:`koopenv.envs.sample`, the display, reward and observation in
-:mod:`koopenv.envs.bookkeeping`. The fleet holds the state and picks the period: closed form
-(:func:`~koopenv.envs.sample.closed_form_period`), people
+:mod:`koopenv.envs.bookkeeping`. The fleet holds the state and picks the step: closed form,
+display to observation in one compiled call (:func:`~koopenv.envs.closed_form.
+closed_form_step`), people
 (:func:`~koopenv.envs.sample.person_period`) or a driver object asked once per sample
 (:meth:`Fleet._period_by_sample`). ``NUMBA_DISABLE_JIT=1`` runs the same code as Python,
 the reference the tests compare against.
@@ -39,6 +40,7 @@ from koopenv.envs.bookkeeping import (
     PREVIEW_DISTANCES_M,
     V_SCALE_MPS,
 )
+from koopenv.envs.closed_form import bind_state, closed_form_step
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.physics import DT_S
 from koopenv.envs.seats import (
@@ -98,6 +100,8 @@ class StepResult:
     terminated: NDArray[np.bool_]
     truncated: NDArray[np.bool_]
     terms: dict[str, FloatArray]
+    obs: NDArray[np.float32] | None = None
+    """The observations after the step, (N, obs_dim), with ``step(..., observe=True)``."""
 
 
 class Fleet:
@@ -169,6 +173,13 @@ class Fleet:
         """The reward's and the episode end's numbers, as :func:`koopenv.envs.bookkeeping.
         settle` takes them."""
         self._no_extra = np.zeros((n, 0))
+        self._ones = np.ones(n)
+        self._bound: tuple | None = None
+        """The closed-form step's bound state (:meth:`_bind_closed_form`), made at the first
+        step (the guard's arrays exist from the first reset)."""
+        self._observe_in_kernel = not config.online_model and config.obs_noise_mps <= 0
+        """Whether the closed-form step makes the observation (no RLS update or noise
+        between the period and the observation)."""
         self._limit_starts_list = [float(x.start_m) for x in self.route.speed_limits]
         self._limit_values_list = [float(x.limit_mps) for x in self.route.speed_limits]
         self.rngs: list[np.random.Generator | None] = [None] * n
@@ -347,21 +358,26 @@ class Fleet:
                             out)
 
     # ------------------------------------------------------------------------------ step
-    def step(self, action: FloatArray, mask: NDArray[np.bool_]) -> StepResult:
+    def step(self, action: FloatArray, mask: NDArray[np.bool_], *,
+             observe: bool = False) -> StepResult:
         """Advance the envs in ``mask`` by one decision period.
 
         :param action: (N,) actions in [-1, 1] (others ignored)
         :param mask: (N,) envs to step
+        :param observe: also return the observations after the step (``StepResult.obs``),
+            as :meth:`observe` would make them
         """
+        if self.closed_form:
+            return self._step_closed_form(action, mask, observe)
         n = self.n
         self._display(action, mask, self.v_adv)
         v_adv = self.v_adv
         # the advice map is how a person weighs *advice* against their wish; the own speed of
         # an inattentive spell is their wish itself, so it is blended in after the map
-        u_seen = self._perceived(self._taken(v_adv), mask)
+        w, own = self._attention(mask)
+        u_seen = v_adv if w is None else w * v_adv + (1.0 - w) * own
         self.u_taken = u_seen
-        run = self._period_closed_form if self.closed_form else self._period_by_sample
-        vs, fs, trace_dt, sums = run(u_seen, v_adv, mask)
+        vs, fs, trace_dt, sums = self._period_by_sample(u_seen, v_adv, mask)
         self.last_period = (vs, fs, trace_dt)
         """Speeds [m/s] and forces [N] at the K + 1 sample instants of the last period, and
         the K sample durations [s] (0 after an arrival), (N, K + 1), (N, K + 1), (N, K)."""
@@ -379,7 +395,61 @@ class Fleet:
         if self.online:
             self._update_online(vs, fs, v_adv, sums[:, sample.SUM_DT], mask)
         return StepResult(reward=reward, terminated=terminated, truncated=truncated,
-                          terms=dict(zip(bookkeeping.TERM_NAMES, terms, strict=True)))
+                          terms=dict(zip(bookkeeping.TERM_NAMES, terms, strict=True)),
+                          obs=self.observe() if observe else None)
+
+    def _step_closed_form(self, action: FloatArray, mask: NDArray[np.bool_],
+                          observe: bool) -> StepResult:
+        """:meth:`step` of closed-form seats: one compiled call
+        (:func:`koopenv.envs.closed_form.closed_form_step`), the online model and observation
+        noise after it."""
+        n, k = self.n, self.k
+        if self._bound is None:
+            self._bound = self._bind_closed_form()
+        w, own = self._attention(mask)
+        blend = w is not None
+        vs, fs = np.empty((n, k + 1)), np.empty((n, k + 1))
+        dts, sums = np.empty((n, k)), np.empty((n, len(sample.SUM_FIELDS)))
+        reward, terms = np.empty(n), np.empty((len(bookkeeping.TERM_NAMES), n))
+        terminated, truncated = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+        in_kernel = observe and self._observe_in_kernel
+        obs = np.empty((n, self.obs_dim), dtype=np.float32)
+        self.u_taken = np.empty(n)
+        before = self.runaway.copy()
+        ones = self._ones  # stand-ins for w and own without a blend
+        ran = closed_form_step(self._bound, np.ascontiguousarray(action, dtype=float), mask,
+                               blend, w if blend else ones, own if blend else ones, in_kernel,
+                               self.u_taken, vs, fs, dts, sums, reward, terms, terminated,
+                               truncated, obs)
+        self.last_period = (vs, fs, dts)
+        if ran:
+            self._warn_runaway(self.runaway & ~before)
+        if self.online:
+            self._update_online(vs, fs, self.v_adv, sums[:, sample.SUM_DT], mask)
+        if observe and not in_kernel:
+            obs = self.observe()
+        return StepResult(reward=reward, terminated=terminated, truncated=truncated,
+                          terms=dict(zip(bookkeeping.TERM_NAMES, terms, strict=True)),
+                          obs=obs if observe else None)
+
+    def _bind_closed_form(self) -> tuple:
+        """The state :func:`koopenv.envs.closed_form.closed_form_step` reads and updates, bound
+        once (every array is updated in place for the fleet's life)."""
+        g, cfg = self.guard, self.cfg
+        return bind_state(
+            tables=tuple(self.road), sensor_tables=self._sensor_tables, prof_s=self._prof_s,
+            prof_v=self._prof_v, preview_m=self._preview_m,
+            absolute=cfg.action_mode == "absolute", offset_range=cfg.offset_range_mps,
+            preview_s=cfg.preview_s, mapped=self.mapped, advice=self.advice_params,
+            rows=self.rows, gains=self.gains, s=self.s, v=self.v, f=self.f, t=self.t,
+            clock=self.clock, soc=self.soc, arrived=self.arrived, stop_idx=g.stop_idx,
+            light_idx=g.light_idx, dwell=g.dwell, dwell_req=g.dwell_required,
+            decision=g.decision, guarded=self.guarded, v_adv=self.v_adv, fuel_g=self.fuel_g,
+            batt_j=self.batt_j, eqf_g=self.eqf_g, ice_s=self.ice_s, n_red=self.n_red,
+            n_stop=self.n_stop, speeding_s=self.speeding_s, cost=self.cost,
+            compliance=self.compliance, runaway=self.runaway, recent_limit=self._recent_limit,
+            weights=self._weights, extra=self._no_extra, length=self.length, low=self.obs_low,
+            high=self.obs_high)
 
     def _trailing_max_limit(self, lookback_m: float) -> FloatArray:
         """Per whole metre ``m`` of the route, the highest posted limit on ``[m - lookback_m,
@@ -419,41 +489,18 @@ class Fleet:
         i = bisect.bisect_right(self._limit_starts_list, s) - 1
         return values[0 if i < 0 else (i if i < len(values) else len(values) - 1)]
 
-    def _perceived(self, v_adv: FloatArray, mask: NDArray[np.bool_]) -> FloatArray:
-        """``v_adv`` blended towards the own speed by the attention weight (``drift=True``)."""
+    def _attention(self, mask: NDArray[np.bool_]) -> tuple[FloatArray | None, FloatArray | None]:
+        """With ``drift=True``: the attention weights after this period's update (envs in
+        ``mask``) and the own speeds the input is blended towards [m/s]; else ``(None,
+        None)``. A seat is driven by ``w * taken + (1 - w) * own``, ``taken`` the advice
+        through its map."""
         if not self.cfg.drift:
-            return v_adv
+            return None, None
         attending = ~((self.t >= self.drift_t0) & (self.t < self.drift_t1))
         self.w = np.where(mask, attention_weight(self.w, attending.astype(float),
                                                  self.cfg.decision_period_s), self.w)
         own = self.drift_rho * np.asarray(self.route.speed_cap_at(self.s), dtype=float)
-        return self.w * v_adv + (1.0 - self.w) * own
-
-    def _taken(self, u_seen: FloatArray) -> FloatArray:
-        """The advice the seated models take (their advice maps; others as seen)."""
-        if not self.closed_form or not self.mapped.any():
-            return u_seen
-        out = np.empty(self.n)
-        bookkeeping.advice_taken(self._sensor_tables, u_seen, self.s, self.mapped,
-                                 self.advice_params, out)
-        return out
-
-    def _period_closed_form(self, u_seen: FloatArray, v_adv: FloatArray,
-                            mask: NDArray[np.bool_]):
-        """One period of the closed-form seats (:func:`koopenv.envs.sample.closed_form_period`),
-        state updated in place.
-
-        :return: ``(vs, fs, trace_dt, sums)``: speeds and forces at the K + 1 sample
-            instants, sample durations, and the per-car :data:`koopenv.envs.sample.SUM_FIELDS`
-        """
-        n, k, g = self.n, self.k, self.guard
-        vs, fs = np.empty((n, k + 1)), np.empty((n, k + 1))
-        dts, sums = np.empty((n, k)), np.empty((n, len(sample.SUM_FIELDS)))
-        sample.closed_form_period(self.road, mask, u_seen, v_adv, self.rows, self.gains, self.s,
-                                  self.v, self.f, self.t, self.clock, self.soc, self.arrived,
-                                  g.stop_idx, g.light_idx, g.dwell, g.dwell_required,
-                                  g.decision, self.guarded, vs, fs, dts, sums)
-        return vs, fs, dts, sums
+        return self.w, own
 
     def _period_by_sample(self, u_seen: FloatArray, v_adv: FloatArray,
                           mask: NDArray[np.bool_]):
@@ -461,7 +508,8 @@ class Fleet:
         all its rows' commands at once, then :func:`koopenv.envs.sample.commanded_sample`
         applies them; :func:`koopenv.envs.sample.settle_period` adds up the period.
 
-        :return: as :meth:`_period_closed_form`
+        :return: ``(vs, fs, trace_dt, sums)``: speeds and forces at the K + 1 sample
+            instants, sample durations, and the per-car :data:`koopenv.envs.sample.SUM_FIELDS`
         """
         n, k, g = self.n, self.k, self.guard
         if self._people is not None:
@@ -492,7 +540,7 @@ class Fleet:
         """One period of the synthetic people, compiled (:func:`koopenv.envs.sample.
         person_period`; the same numbers as :meth:`_period_by_sample`).
 
-        :return: as :meth:`_period_closed_form`
+        :return: as :meth:`_period_by_sample`
         """
         n, k, g = self.n, self.k, self.guard
         vs, fs = np.empty((n, k + 1)), np.empty((n, k + 1))

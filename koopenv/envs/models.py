@@ -118,7 +118,8 @@ def _check_id(driver_id: int) -> None:
 
 FIT_MODULES = ("koopenv.data.fitting", "koopenv.data.study", "koopenv.data.protocol",
                "koopenv.data.recording", "koopenv.envs.fleet", "koopenv.envs.seats",
-               "koopenv.envs.physics", "koopenv.envs.sample", "koopenv.drivers.human",
+               "koopenv.envs.physics", "koopenv.envs.sample", "koopenv.envs.closed_form",
+               "koopenv.envs.bookkeeping", "koopenv.drivers.human",
                "koopenv.drivers.person", "koopenv.npscalar", "koopenv.route.signals",
                "koopenv.drivers.road", "koopenv.drivers.koopman", "koopenv.drivers.lifting",
                "koopenv.drivers.advice_map",

@@ -21,9 +21,10 @@ motion, violations and energy, car by car, with one implementation of each rule:
   equations), battery current from the OCV-R model; the open-circuit voltage and SoC window
   are read at the period's start SoC (it moves < 1e-3 in a second).
 
-:func:`closed_form_period` runs a whole decision period of closed-form seats (the force
-commands follow from the lifted state at the period's start,
-:class:`koopenv.envs.seats.KoopmanSeat`) without returning to Python. Sample-by-sample seats
+:func:`car_period` is a whole decision period of a closed-form seat (the force commands
+follow from the lifted state at the period's start, :class:`koopenv.envs.seats.KoopmanSeat`);
+:mod:`koopenv.envs.closed_form` runs it for a fleet, with the display before it and the
+reward and observation after it, in one compiled call. Sample-by-sample seats
 are asked for their commands once per sample in Python and then go through
 :func:`commanded_sample`; :func:`settle_period` adds up their period. Both call the same
 :func:`car_sample` and :func:`car_energy`.
@@ -83,7 +84,7 @@ CONSTANT_NAMES = (
 
 SUM_FIELDS = ("fuel_g", "batt_j", "eqf_g", "dsoc", "ice_s", "red", "stop", "speeding_m",
               "dt_used", "gap")
-"""Columns of a period's per-car sums (:func:`closed_form_period`, :func:`settle_period`):
+"""Columns of a period's per-car sums (:func:`car_period`, :func:`settle_period`):
 fuel [g], battery energy [J], equivalent fuel [g], SoC change [-], engine-on time [s], red
 lights run, stop signs run, speeding integral [m], time driven [s], ``int |v - v_adv| dt``
 [m]."""
@@ -98,6 +99,9 @@ smaller ones run on one thread. On 2 cores with another process busy on one of t
 threads made batches of 64-512 cars 2-3x slower than one (a thread that loses its core stalls
 the others at the end of every period), for at most 1.4x on an idle machine. Every car is
 computed alone, so the results do not depend on the thread count."""
+
+CHUNK_CARS = 16
+"""Cars per task of a parallel batch (threads take the next chunk as they come free)."""
 
 
 class Road(NamedTuple):
@@ -630,10 +634,11 @@ def _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, 
 
 
 @njit(**JIT)
-def _car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
-                DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, work):
-    """Car ``i``'s period (commands from its lifted state, K samples, energy); returns
-    whether it passed a light."""
+def car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
+               DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, work):
+    """Car ``i``'s period of a closed-form seat (commands from its lifted state, K samples,
+    energy); returns whether it passed a light. The arrays are those of
+    :func:`koopenv.envs.closed_form.closed_form_step`; ``work`` is :func:`period_work`."""
     k = DTS.shape[1]
     n_obs = road.expo.shape[0]
     psi = work[4, :n_obs]
@@ -696,74 +701,9 @@ def _settle_car(road, i, tf, tv, soc, v_adv, red, stops, speeding, VS, DTS, SUMS
 
 
 @njit(**JIT)
-def _work(k: int, n_obs: int) -> np.ndarray:
+def period_work(k: int, n_obs: int) -> np.ndarray:
+    """Scratch rows for a car's period of ``k`` samples (:func:`car_period`)."""
     return np.zeros((9, max(k, n_obs)))
-
-
-@njit(**JIT)
-def _closed_form_serial(tables, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived,
-                        SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS) -> int:
-    road = Road(*tables)
-    work = _work(DTS.shape[1], road.expo.shape[0])
-    crossed = 0
-    for i in range(mask.shape[0]):
-        crossed += _car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc,
-                               arrived, SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS,
-                               work)
-    return crossed
-
-
-@njit(parallel=True, **JIT)
-def _closed_form_parallel(tables, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived,
-                          SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS) -> int:
-    road = Road(*tables)
-    n = mask.shape[0]
-    chunk = 16
-    n_chunks = (n + chunk - 1) // chunk
-    crossed = 0
-    for b in prange(n_chunks):  # chunks of cars as threads come free
-        work = _work(DTS.shape[1], road.expo.shape[0])
-        part = 0
-        for i in range(b * chunk, min(n, (b + 1) * chunk)):
-            part += _car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc,
-                                arrived, SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS,
-                                SUMS, work)
-        crossed += part
-    return crossed
-
-
-def closed_form_period(road: Road, mask, u, v_adv, rows, gains, s, v, f, t, clock, soc,
-                       arrived, stop_idx, light_idx, dwell, dwell_req, decision, guarded, vs,
-                       fs, dts, sums) -> int:
-    """One decision period of N closed-form seats, state updated in place.
-
-    A car's force commands over the period are ``(rows_i @ psi(v, F) + gains_i u / s_v) s_F``
-    (the lifted measured state at the period's start, :class:`koopenv.envs.seats.
-    KoopmanSeat`); then every sample goes through :func:`car_sample` and the period's
-    energy through :func:`car_energy`.
-
-    :param mask: (N,) bool, cars to step
-    :param u: advice each car's model takes [m/s], (N,)
-    :param v_adv: advisory displayed [m/s], (N,) (compliance)
-    :param rows: (N, K, n_obs) force rows of each car's model
-    :param gains: (N, K) input gains
-    :param s: positions [m], (N,), updated; likewise ``v`` [m/s], ``f`` [N], ``t`` [s]
-    :param clock: signal-clock start of each episode [s]
-    :param soc: SoC at the period's start
-    :param arrived: (N,) bool, updated
-    :param stop_idx: next stop sign (N,) int64, updated; ``light_idx`` likewise
-    :param dwell: time at rest at the line [s], updated
-    :param dwell_req: dwell that serves a stop sign [s]
-    :param decision: light decision (N,) int8, updated
-    :param guarded: (N,) bool, whether the stop guard clips the commands
-    :param vs: out, speeds at the K + 1 sample instants (N, K + 1); ``fs`` forces likewise
-    :param dts: out, sample durations (N, K)
-    :param sums: out, (N, len(SUM_FIELDS))
-    :return: number of cars that passed a light
-    """
-    run = _closed_form_parallel if mask.shape[0] >= PARALLEL_MIN_CARS else _closed_form_serial
-    return int(run(tuple(road), mask, u, v_adv, rows, gains, s, v, f, t, clock, soc, arrived,
-                   stop_idx, light_idx, dwell, dwell_req, decision, guarded, vs, fs, dts, sums))
 
 
 @njit(**JIT)
@@ -811,7 +751,7 @@ def settle_period(tables, started, TF, TV, DTS, soc, v_adv, counts, VS, SUMS) ->
     """
     road = Road(*tables)
     k = DTS.shape[1]
-    work = _work(k, 1)
+    work = period_work(k, 1)
     gap = np.empty(k)
     for i in range(started.shape[0]):
         if not started[i]:
@@ -875,7 +815,7 @@ def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc
                    decision, kk, ep_start, ep_end) -> int:
     road = Road(*tables)
     sensor = RoadTables(*sensor_tables)
-    work = _work(DTS.shape[1], 1)
+    work = period_work(DTS.shape[1], 1)
     crossed = 0
     for i in range(mask.shape[0]):
         crossed += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived,
@@ -893,13 +833,12 @@ def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, s
     road = Road(*tables)
     sensor = RoadTables(*sensor_tables)
     n = mask.shape[0]
-    chunk = 16
-    n_chunks = (n + chunk - 1) // chunk
+    n_chunks = (n + CHUNK_CARS - 1) // CHUNK_CARS
     crossed = 0
     for b in prange(n_chunks):  # chunks of cars as threads come free
-        work = _work(DTS.shape[1], 1)
+        work = period_work(DTS.shape[1], 1)
         part = 0
-        for i in range(b * chunk, min(n, (b + 1) * chunk)):
+        for i in range(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS)):
             part += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc,
                                 arrived, SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS,
                                 SUMS, params, pf, buffer, noise, noise_ring, noise_drawn, w,
@@ -921,7 +860,7 @@ def person_period(road: Road, people: object, sensor_tables: tuple, mask, u, v_a
 
     :param people: the seat's :class:`~koopenv.drivers.human.HumanDriver` (one row per car)
     :param sensor_tables: ``tuple(RoadSensor.tables)``
-    Other parameters: as :func:`closed_form_period`.
+    Other parameters: as :func:`koopenv.envs.closed_form.closed_form_step`.
     """
     rows = np.flatnonzero(mask & ~arrived)
     if rows.size:

@@ -194,6 +194,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         self._t_start = time.time()
         self._ep_returns = np.zeros(num_envs)
         self._ep_lengths = np.zeros(num_envs, dtype=np.int64)
+        self._all = np.ones(num_envs, dtype=bool)
         self._renderer = None
         # One HUD trace per env, kept only when rendering (it costs a Python loop per step)
         self._histories: list[list[tuple[float, ...]]] = [
@@ -224,8 +225,8 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         self._actions = check_actions(actions, self.num_envs)
 
     def step_wait(self):
-        res = self.fleet.step(self._actions, np.ones(self.num_envs, dtype=bool))
-        obs = self.fleet.observe()
+        res = self.fleet.step(self._actions, self._all, observe=True)
+        obs = res.obs
         rewards = res.reward.astype(np.float32)
         # The returned (float32) rewards are summed, so ``r`` is what a caller adding them gets
         self._ep_returns += rewards

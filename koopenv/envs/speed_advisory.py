@@ -179,10 +179,10 @@ class SpeedAdvisoryEnv(gym.Env):
         if not self._started:
             raise RuntimeError("SpeedAdvisoryEnv.step: call reset() first")
         a = check_actions(action, 1)
-        res = self.fleet.step(a, self._mask)
+        res = self.fleet.step(a, self._mask, observe=True)
         if self.render_mode is not None:
             record_history(self._history, self.fleet)
-        obs = self.fleet.observe()[0]
+        obs = res.obs[0]
         info = self.fleet.info(0, res.terms)
         if self.render_mode == "human":
             self.render()

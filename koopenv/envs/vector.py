@@ -121,10 +121,11 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
         for i in np.flatnonzero(to_reset):
             self.fleet.reset(i, self.fleet.rngs[i])
         stepped = ~to_reset
-        res = self.fleet.step(a, stepped)
+        res = self.fleet.step(a, stepped, observe=True)
         self._autoreset = res.terminated | res.truncated
-        obs = self.fleet.observe()
-        record_history(self._history, self.fleet)
+        obs = res.obs
+        if self.render_mode is not None:  # the HUD's trace; nothing else reads it
+            record_history(self._history, self.fleet)
         return (obs, res.reward.copy(), res.terminated.copy(), res.truncated.copy(),
                 self._infos(res.terms, np.ones(self.num_envs, dtype=bool)))
 

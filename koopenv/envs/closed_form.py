@@ -1,0 +1,193 @@
+r"""A decision step of closed-form seats in one compiled call.
+
+The Koopman seats (:class:`koopenv.envs.seats.KoopmanSeat`) need nothing from Python during
+a period: their force commands follow from the lifted state at its start. So for them the
+whole step -- the display (:func:`koopenv.envs.bookkeeping.display_row`), the advice map
+(:func:`~koopenv.envs.bookkeeping.taken_row`), an inattentive spell's blend, the K samples
+(:func:`koopenv.envs.sample.car_period`), the period's totals and reward
+(:func:`~koopenv.envs.bookkeeping.settle_row`) and the observation
+(:func:`~koopenv.envs.bookkeeping.observe_row`) -- runs car by car in one numba call,
+:func:`closed_form_step`. Every rule is the row function of its own module, the same one the
+batch functions of those modules loop over, so this module adds an order of calls, not a
+second implementation; ``tests/envs/test_closed_form.py`` checks the step against the
+separate calls bit for bit.
+
+Why one call
+------------
+Before it, a single env's step made five compiled calls (display, advice map, period,
+settlement, observation), each typing its arguments again, with numpy glue between them:
+about 60 us per step on the project's 2-core machine, of which the samples themselves were
+about 8 us. The numbers after the change are the README's (``scripts/bench_env.py``).
+The fleet's state arrays keep their identity for the fleet's life (they are updated in
+place), so the fleet binds them once (:func:`bind_state`) and a step passes only its inputs
+and outputs; numba still unboxes every array on each call (about 6 us for the ~90 arrays),
+the price of keeping the state as named arrays that the people's and the driver objects'
+paths share.
+
+Left outside: the online model's RLS update (numpy, between the settlement and the
+observation) and the observation noise (drawn from each env's Generator in Python); with
+either, the step stops before the observation and :meth:`koopenv.envs.fleet.Fleet.observe`
+makes it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from koopenv.drivers.road import RoadTables
+from koopenv.envs import sample
+from koopenv.envs.bookkeeping import display_row, observe_row, settle_row, taken_row
+from koopenv.envs.sample import CHUNK_CARS, Road, car_period, period_work
+from koopenv.jit import JIT
+
+STATE_NAMES = ("tables", "sensor_tables", "prof_s", "prof_v", "preview_m", "absolute",
+               "offset_range", "preview_s", "mapped", "advice", "rows", "gains", "s", "v", "f",
+               "t", "clock", "soc", "arrived", "stop_idx", "light_idx", "dwell", "dwell_req",
+               "decision", "guarded", "v_adv", "fuel_g", "batt_j", "eqf_g", "ice_s", "n_red",
+               "n_stop", "speeding_s", "cost", "compliance", "runaway", "recent_limit",
+               "weights", "extra", "length", "low", "high")
+"""The arguments :func:`bind_state` binds, in the kernels' order (see :func:`closed_form_step`
+for each)."""
+
+
+@njit(**JIT)
+def _step_car(i, road, sensor, prof_s, prof_v, preview_m, absolute, offset_range, preview_s,
+              mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI, DW,
+              dwell_req, DEC, guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
+              speeding_s, cost, compliance, runaway, recent_limit, weights, extra, length, low,
+              high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward, terms,
+              terminated, truncated, obs, cols, work) -> bool:
+    """Car ``i``'s step; returns whether it ran away in it."""
+    if mask[i]:
+        v_adv[i] = display_row(sensor, prof_s, prof_v, action[i], S[i], V[i], absolute,
+                               offset_range, preview_s)
+    taken = taken_row(sensor, v_adv[i], S[i], mapped[i], advice[i])
+    u[i] = w[i] * taken + (1.0 - w[i]) * own[i] if blend else taken
+    car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
+               DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, work)
+    ran = settle_row(i, SUMS, mask, VS, S, T, soc, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
+                     speeding_s, cost, compliance, arrived, runaway, recent_limit, weights,
+                     reward, terms, terminated, truncated)
+    if observe:
+        observe_row(obs, i, road, sensor, prof_s, prof_v, preview_m, S, V, F, soc, T, v_adv,
+                    SI, LI, clock, extra, length, weights[5], low, high, cols)
+    return ran
+
+
+@njit(**JIT)
+def _step_serial(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, offset_range,
+                 preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI,
+                 LI, DW, dwell_req, DEC, guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red,
+                 n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights, extra,
+                 length, low, high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS,
+                 reward, terms, terminated, truncated, obs) -> int:
+    road = Road(*tables)
+    sensor = RoadTables(*sensor_tables)
+    work = period_work(DTS.shape[1], road.expo.shape[0])
+    cols = np.empty(obs.shape[1])
+    ran = 0
+    for i in range(mask.shape[0]):
+        ran += _step_car(i, road, sensor, prof_s, prof_v, preview_m, absolute, offset_range,
+                         preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc,
+                         arrived, SI, LI, DW, dwell_req, DEC, guarded, v_adv, fuel_g, batt_j,
+                         eqf_g, ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway,
+                         recent_limit, weights, extra, length, low, high, action, mask, blend,
+                         w, own, observe, u, VS, FS, DTS, SUMS, reward, terms, terminated,
+                         truncated, obs, cols, work)
+    return ran
+
+
+@njit(parallel=True, **JIT)
+def _step_parallel(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, offset_range,
+                   preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI,
+                   LI, DW, dwell_req, DEC, guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red,
+                   n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights, extra,
+                   length, low, high, action, mask, blend, w, own, observe, u, VS, FS, DTS,
+                   SUMS, reward, terms, terminated, truncated, obs) -> int:
+    road = Road(*tables)
+    sensor = RoadTables(*sensor_tables)
+    n = mask.shape[0]
+    n_chunks = (n + CHUNK_CARS - 1) // CHUNK_CARS
+    ran = 0
+    for b in prange(n_chunks):
+        work = period_work(DTS.shape[1], road.expo.shape[0])
+        cols = np.empty(obs.shape[1])
+        part = 0
+        for i in range(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS)):
+            part += _step_car(i, road, sensor, prof_s, prof_v, preview_m, absolute,
+                              offset_range, preview_s, mapped, advice, rows, gains, S, V, F, T,
+                              clock, soc, arrived, SI, LI, DW, dwell_req, DEC, guarded, v_adv,
+                              fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s, cost,
+                              compliance, runaway, recent_limit, weights, extra, length, low,
+                              high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS,
+                              reward, terms, terminated, truncated, obs, cols, work)
+        ran += part
+    return ran
+
+
+def bind_state(**state) -> tuple:
+    """The fleet's part of :func:`closed_form_step`'s arguments, bound once.
+
+    :param state: exactly the names of :data:`STATE_NAMES` (``tables`` is
+        ``tuple(fleet.road)``, ``sensor_tables`` ``tuple(RoadSensor.tables)``); arrays are
+        kept, not copied, so the fleet must update them in place
+    :raises TypeError: on a missing or unknown name
+    """
+    if set(state) != set(STATE_NAMES):
+        missing, unknown = set(STATE_NAMES) - set(state), set(state) - set(STATE_NAMES)
+        raise TypeError(f"bind_state: missing {sorted(missing)}, unknown {sorted(unknown)}")
+    return tuple(state[name] for name in STATE_NAMES)
+
+
+def closed_form_step(state: tuple, action, mask, blend: bool, w, own, observe: bool, u, vs, fs,
+                     dts, sums, reward, terms, terminated, truncated, obs) -> int:
+    """One decision step of N closed-form seats, the state updated in place.
+
+    A car in ``mask`` is shown ``v_adv`` for its action; its model takes the advice through
+    its map (where ``mapped``), blended towards ``own`` by ``w`` where ``blend``; its force
+    commands over the period are ``(rows_i @ psi(v, F) + gains_i u / s_v) s_F`` from the
+    lifted measured state at the period's start; then every sample goes through
+    :func:`koopenv.envs.sample.car_sample`, the period's energy through
+    :func:`~koopenv.envs.sample.car_energy`, its totals, reward and end through
+    :func:`koopenv.envs.bookkeeping.settle_row`, and, with ``observe``, the car's
+    observation through :func:`~koopenv.envs.bookkeeping.observe_row`. Cars outside ``mask``
+    keep their state (a zero period, reward 0) and are observed as they are.
+
+    The bound ``state`` (:func:`bind_state`), by name: ``tables`` the fleet's
+    :class:`~koopenv.envs.sample.Road` as a tuple; ``sensor_tables`` the caps'
+    :class:`~koopenv.drivers.road.RoadTables`; ``prof_s``, ``prof_v`` the DP profile's
+    positions [m] and speeds [m/s]; ``preview_m`` the distances of the observation's DP
+    preview [m]; ``absolute`` (``action_mode == "absolute"``), ``offset_range`` [m/s] and
+    ``preview_s`` [s] as in :func:`koopenv.envs.bookkeeping.display`; ``mapped`` (N,) bool,
+    whose model takes advice through a map, ``advice`` (N, 4) the maps' parameters; ``rows``
+    (N, K, n_obs) force rows of each car's model, ``gains`` (N, K) its input gains; ``s``
+    positions [m], ``v`` [m/s], ``f`` [N], ``t`` [s], ``clock`` each episode's signal-clock
+    start [s], ``soc``, ``arrived``, ``stop_idx`` / ``light_idx`` the next stop sign / light,
+    ``dwell`` time at rest at the line [s], ``dwell_req`` the dwell that serves a stop sign
+    [s], ``decision`` the light decision (int8), ``guarded`` whether the stop guard clips the
+    commands, ``v_adv`` the advisory shown [m/s]; the episodes' totals ``fuel_g`` ...
+    ``compliance``, ``runaway``, ``recent_limit`` and ``weights`` as
+    :func:`koopenv.envs.bookkeeping.settle` takes them; ``extra`` (N, 0) (no appended
+    observation columns), ``length`` the route length [m], ``low`` / ``high`` the
+    observation's bounds.
+
+    :param state: :func:`bind_state`'s tuple
+    :param action: (N,) actions in [-1, 1]
+    :param mask: (N,) bool, cars to step
+    :param blend: whether a drift spell's blend is on; ``w`` (N,) the attention weight,
+        ``own`` (N,) the own speed [m/s] (any (N,) arrays without ``blend``)
+    :param observe: also write the observations into ``obs``
+    :param u: out, the input each model was driven by [m/s], (N,)
+    :param vs: out, speeds at the K + 1 sample instants (N, K + 1); ``fs`` forces likewise
+    :param dts: out, sample durations (N, K)
+    :param sums: out, (N, len(SUM_FIELDS))
+    :param reward: out, (N,); ``terms`` (n_terms, N) its terms; ``terminated`` and
+        ``truncated`` (N,) bool
+    :param obs: out, (N, obs_dim) float32, written only with ``observe``
+    :return: number of cars that ran away in this step (flagged in ``runaway``)
+    """
+    # read at call time: sample owns the threshold (the thread-split test lowers it)
+    run = _step_parallel if mask.shape[0] >= sample.PARALLEL_MIN_CARS else _step_serial
+    return int(run(*state, action, mask, blend, w, own, observe, u, vs, fs, dts, sums, reward,
+                   terms, terminated, truncated, obs))

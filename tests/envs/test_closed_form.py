@@ -1,0 +1,82 @@
+"""The closed-form seats' fused step (koopenv/envs/closed_form.py).
+
+The step is an order of calls to the row functions of bookkeeping and sample; that each of
+them equals its plain-Python self is ``test_sample.py``'s (JIT off, bit for bit), and that
+the fused step reproduces the committed results is ``test_committed_results.py``'s. Here:
+the observation made inside the step equals the fleet's own observation after it, cars
+outside the mask are left as they were, and the parallel path equals the serial one under
+masks, drift spells and advice maps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from koopenv.envs import sample
+from koopenv.envs.config import EnvConfig
+from koopenv.envs.fleet import Fleet
+
+STATE = ("s", "v", "f", "t", "soc", "fuel_g", "eqf_g", "cost", "v_adv", "arrived")
+
+
+def _fleet(n: int, seed: int, **kw) -> Fleet:
+    fleet = Fleet(EnvConfig.from_kwargs(None, **kw), n)
+    for i in range(n):
+        fleet.reset(i, np.random.default_rng(seed + i))
+    return fleet
+
+
+def _state(fleet: Fleet) -> np.ndarray:
+    return np.concatenate([np.asarray(getattr(fleet, k), dtype=float) for k in STATE])
+
+
+@pytest.mark.parametrize("kw", [dict(driver="koopman:population", drift=True),
+                                dict(driver="koopman:18", action_mode="absolute")],
+                         ids=["population_drift", "mapped_absolute"])
+def test_observation_in_the_step_equals_the_fleets_observation_after_it(kw):
+    a, b = _fleet(5, 3, **kw), _fleet(5, 3, **kw)
+    assert a.closed_form
+    rng = np.random.default_rng(1)
+    for _ in range(120):
+        act = rng.uniform(-1, 1, 5)
+        mask = rng.random(5) < 0.8
+        got = a.step(act, mask, observe=True)
+        ref = b.step(act, mask)
+        assert ref.obs is None
+        np.testing.assert_array_equal(got.obs, b.observe())
+        np.testing.assert_array_equal(got.reward, ref.reward)
+        np.testing.assert_array_equal(_state(a), _state(b))
+
+
+def test_cars_outside_the_mask_keep_their_state_and_earn_nothing():
+    fleet = _fleet(4, 7, driver="koopman:17")
+    ones = np.ones(4, dtype=bool)
+    for _ in range(30):  # under way
+        fleet.step(np.zeros(4), ones)
+    mask = np.array([True, False, True, False])
+    before = {k: np.array(getattr(fleet, k), dtype=float) for k in STATE}
+    res = fleet.step(np.full(4, 0.5), mask, observe=True)
+    for k, old in before.items():
+        np.testing.assert_array_equal(np.asarray(getattr(fleet, k), dtype=float)[~mask],
+                                      old[~mask], err_msg=k)
+    assert np.all(res.reward[~mask] == 0.0)
+    assert np.all(np.asarray(fleet.s)[mask] > before["s"][mask])
+
+
+# koopman:4 runs away under drift and random advice (flagged, truncated): part of the compared
+# state, not a failure
+@pytest.mark.filterwarnings("ignore::koopenv.envs.fleet.RunawayWarning")
+def test_parallel_step_equals_serial_step_under_masks_drift_and_maps(monkeypatch):
+    n = 37  # two full chunks of 16 and a short one
+    runs = []
+    for threshold in (1, 10 ** 9):
+        monkeypatch.setattr(sample, "PARALLEL_MIN_CARS", threshold)
+        fleet = _fleet(n, 11, driver="koopman:population", drift=True, max_time_s=200.0)
+        rng = np.random.default_rng(5)
+        rows = []
+        for _ in range(150):
+            res = fleet.step(rng.uniform(-1, 1, n), rng.random(n) < 0.9, observe=True)
+            rows.append(np.concatenate([res.obs.ravel(), res.reward, _state(fleet)]))
+        runs.append(np.array(rows))
+    np.testing.assert_array_equal(runs[0], runs[1])
