@@ -6,7 +6,10 @@ driving = 40 samples of 25 ms):
 
 * ``koopman:<id>`` single env under Gymnasium's ``benchmark_step``, as a ratio to CartPole-v1
   measured the same way in the same process (target >= 0.3x); its vector env of 1024 under
-  ``benchmark_vector_step`` (target >= 600k env-steps/s);
+  ``benchmark_vector_step`` (target >= 600k env-steps/s). ``benchmark_step`` draws every
+  action with ``action_space.sample()``, which for a ``Box`` costs several times a CartPole
+  step (a dozen numpy calls), so the same ratio of an env that does nothing with koopenv's
+  spaces is printed beside it: the most the harness lets a ``Box``-action env reach;
 * ``human:<id>`` (the synthetic person) single env (>= 5,000 steps/s) and vector env of 1024
   (>= 100k env-steps/s);
 * a custom driver object working on arrays (a proportional speed tracker, as light as IDM)
@@ -72,6 +75,28 @@ class Tracker:
 
     def step(self, v_adv_mps, road):
         return self.gain * (np.asarray(v_adv_mps) - road.v_mps) + 350.0
+
+
+class NoOpEnv(gym.Env):
+    """koopenv's spaces and nothing else: the harness's own cost for a ``Box``-action env."""
+
+    def __init__(self):
+        probe = SpeedAdvisoryVectorEnv(1, driver="idm")
+        self.observation_space = probe.single_observation_space
+        self.action_space = probe.single_action_space
+        self._obs = self.observation_space.low.copy()
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self._obs.copy(), {}
+
+    def step(self, action):
+        return self._obs.copy(), 0.0, False, False, {}
+
+
+def noop_single(seconds: float) -> float:
+    env = gym.make("koopenv-bench/NoOp-v0", max_episode_steps=700)  # about a trip's length
+    return benchmark_step(env, target_duration=seconds, seed=0)
 
 
 def single(driver, seconds: float) -> float:
@@ -151,6 +176,10 @@ def main() -> None:
     cart = float(np.median([cart, cart2]))
     row(f"{cfg.koopman} single env / CartPole-v1", f"{k1 / cart:.3f}x",
         f"({k1:.0f} / {cart:.0f})", ">= 0.3x", k1 / cart >= 0.3)
+    gym.register("koopenv-bench/NoOp-v0", entry_point=NoOpEnv)
+    nop = noop_single(cfg.seconds)
+    row("no-op env with koopenv's spaces / CartPole-v1", f"{nop / cart:.3f}x",
+        f"({nop:.0f} / {cart:.0f})", "(ceiling)", True)
     kv = vector(cfg.vector_n, cfg.koopman, cfg.seconds)
     row(f"{cfg.koopman} vector env, N = {cfg.vector_n}", f"{kv:.0f}", "env-steps/s",
         ">= 600000", kv >= 600_000)

@@ -21,7 +21,7 @@ Why
 
 The runs
     Each run starts from a measured state, lasts ``horizon_s`` and is driven the way the
-    environment's Koopman seat drives (:func:`koopenv.envs.sample.closed_form_period`): at
+    environment's Koopman seat drives (:func:`koopenv.envs.closed_form.closed_form_step`): at
     the start of every ``period_s`` the state is lifted (clipped to the logged domain,
     :func:`koopenv.data.fitting.run_domain`), inside the period the lifted state is
     evolved linearly under the logged input (the trips were driven in the environment, so

@@ -9,20 +9,25 @@ whole step -- the display (:func:`koopenv.envs.bookkeeping.display_row`), the ad
 (:func:`~koopenv.envs.bookkeeping.observe_row`) -- runs car by car in one numba call,
 :func:`closed_form_step`. Every rule is the row function of its own module, the same one the
 batch functions of those modules loop over, so this module adds an order of calls, not a
-second implementation; ``tests/envs/test_closed_form.py`` checks the step against the
-separate calls bit for bit.
+second implementation. The step reproduces the separate calls it replaced bit for bit (the
+committed results, ``tests/agents/test_committed_results.py``, and the JIT-off reference,
+``tests/envs/test_sample.py``); ``tests/envs/test_closed_form.py`` checks the observation it
+makes against the fleet's, masks, and the parallel path against the serial one.
 
 Why one call
 ------------
-Before it, a single env's step made five compiled calls (display, advice map, period,
-settlement, observation), each typing its arguments again, with numpy glue between them:
-about 60 us per step on the project's 2-core machine, of which the samples themselves were
-about 8 us. The numbers after the change are the README's (``scripts/bench_env.py``).
-The fleet's state arrays keep their identity for the fleet's life (they are updated in
-place), so the fleet binds them once (:func:`bind_state`) and a step passes only its inputs
-and outputs; numba still unboxes every array on each call (about 6 us for the ~90 arrays),
-the price of keeping the state as named arrays that the people's and the driver objects'
-paths share.
+Before it, a step made five compiled calls (display, advice map, period, settlement,
+observation), each unboxing its arrays again, with numpy glue between them. Measured on the
+project's 2-core machine, old and new code alternating in one machine state
+(``scripts/bench_env.py``'s measurements): a single env's ``step`` with its actions drawn
+beforehand 62-64 -> 38.5-39 us; Gymnasium's ``benchmark_step`` against CartPole-v1
+0.103-0.107x -> 0.127-0.135x (the harness's ``Box.sample`` alone costs about three CartPole
+steps: an env that does nothing with koopenv's spaces reaches 0.33-0.36x); a vector env of
+1024 on one thread 180k -> 182k env-steps/s (the samples dominate there). The fleet's state
+arrays keep their identity for the fleet's life (they are updated in place), so the fleet
+binds them once (:func:`bind_state`) and a step passes only its inputs and outputs; numba
+still unboxes every array on each call (about 6 us for the ~90 arrays), the price of keeping
+the state as named arrays that the people's and the driver objects' paths share.
 
 Left outside: the online model's RLS update (numpy, between the settlement and the
 observation) and the observation noise (drawn from each env's Generator in Python); with
@@ -52,26 +57,32 @@ for each)."""
 
 
 @njit(**JIT)
-def _step_car(i, road, sensor, prof_s, prof_v, preview_m, absolute, offset_range, preview_s,
-              mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI, DW,
-              dwell_req, DEC, guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
-              speeding_s, cost, compliance, runaway, recent_limit, weights, extra, length, low,
-              high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward, terms,
-              terminated, truncated, obs, cols, work) -> bool:
-    """Car ``i``'s step; returns whether it ran away in it."""
-    if mask[i]:
-        v_adv[i] = display_row(sensor, prof_s, prof_v, action[i], S[i], V[i], absolute,
-                               offset_range, preview_s)
-    taken = taken_row(sensor, v_adv[i], S[i], mapped[i], advice[i])
-    u[i] = w[i] * taken + (1.0 - w[i]) * own[i] if blend else taken
-    car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
-               DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, work)
-    ran = settle_row(i, SUMS, mask, VS, S, T, soc, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
-                     speeding_s, cost, compliance, arrived, runaway, recent_limit, weights,
-                     reward, terms, terminated, truncated)
-    if observe:
-        observe_row(obs, i, road, sensor, prof_s, prof_v, preview_m, S, V, F, soc, T, v_adv,
-                    SI, LI, clock, extra, length, weights[5], low, high, cols)
+def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset_range,
+               preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
+               DW, dwell_req, DEC, guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
+               speeding_s, cost, compliance, runaway, recent_limit, weights, extra, length, low,
+               high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward, terms,
+               terminated, truncated, obs) -> int:
+    """Cars ``lo .. hi - 1``'s step; returns how many ran away in it. One loop for the serial
+    step (all cars) and each task of the parallel one (a chunk): a call per car passing ~60
+    arrays cost about a fifth of the step's time."""
+    work = period_work(DTS.shape[1], road.expo.shape[0])
+    cols = np.empty(obs.shape[1])
+    ran = 0
+    for i in range(lo, hi):
+        if mask[i]:
+            v_adv[i] = display_row(sensor, prof_s, prof_v, action[i], S[i], V[i], absolute,
+                                   offset_range, preview_s)
+        taken = taken_row(sensor, v_adv[i], S[i], mapped[i], advice[i])
+        u[i] = w[i] * taken + (1.0 - w[i]) * own[i] if blend else taken
+        car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI,
+                   LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, work)
+        ran += settle_row(i, SUMS, mask, VS, S, T, soc, fuel_g, batt_j, eqf_g, ice_s, n_red,
+                          n_stop, speeding_s, cost, compliance, arrived, runaway, recent_limit,
+                          weights, reward, terms, terminated, truncated)
+        if observe:
+            observe_row(obs, i, road, sensor, prof_s, prof_v, preview_m, S, V, F, soc, T,
+                        v_adv, SI, LI, clock, extra, length, weights[5], low, high, cols)
     return ran
 
 
@@ -82,20 +93,13 @@ def _step_serial(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, off
                  n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights, extra,
                  length, low, high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS,
                  reward, terms, terminated, truncated, obs) -> int:
-    road = Road(*tables)
-    sensor = RoadTables(*sensor_tables)
-    work = period_work(DTS.shape[1], road.expo.shape[0])
-    cols = np.empty(obs.shape[1])
-    ran = 0
-    for i in range(mask.shape[0]):
-        ran += _step_car(i, road, sensor, prof_s, prof_v, preview_m, absolute, offset_range,
-                         preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc,
-                         arrived, SI, LI, DW, dwell_req, DEC, guarded, v_adv, fuel_g, batt_j,
-                         eqf_g, ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway,
-                         recent_limit, weights, extra, length, low, high, action, mask, blend,
-                         w, own, observe, u, VS, FS, DTS, SUMS, reward, terms, terminated,
-                         truncated, obs, cols, work)
-    return ran
+    return _step_cars(0, mask.shape[0], Road(*tables), RoadTables(*sensor_tables), prof_s,
+                      prof_v, preview_m, absolute, offset_range, preview_s, mapped, advice,
+                      rows, gains, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC,
+                      guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s,
+                      cost, compliance, runaway, recent_limit, weights, extra, length, low,
+                      high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward,
+                      terms, terminated, truncated, obs)
 
 
 @njit(parallel=True, **JIT)
@@ -110,19 +114,14 @@ def _step_parallel(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, o
     n = mask.shape[0]
     n_chunks = (n + CHUNK_CARS - 1) // CHUNK_CARS
     ran = 0
-    for b in prange(n_chunks):
-        work = period_work(DTS.shape[1], road.expo.shape[0])
-        cols = np.empty(obs.shape[1])
-        part = 0
-        for i in range(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS)):
-            part += _step_car(i, road, sensor, prof_s, prof_v, preview_m, absolute,
-                              offset_range, preview_s, mapped, advice, rows, gains, S, V, F, T,
-                              clock, soc, arrived, SI, LI, DW, dwell_req, DEC, guarded, v_adv,
-                              fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s, cost,
-                              compliance, runaway, recent_limit, weights, extra, length, low,
-                              high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS,
-                              reward, terms, terminated, truncated, obs, cols, work)
-        ran += part
+    for b in prange(n_chunks):  # chunks of cars as threads come free
+        ran += _step_cars(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS), road, sensor, prof_s,
+                          prof_v, preview_m, absolute, offset_range, preview_s, mapped, advice,
+                          rows, gains, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req,
+                          DEC, guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
+                          speeding_s, cost, compliance, runaway, recent_limit, weights, extra,
+                          length, low, high, action, mask, blend, w, own, observe, u, VS, FS,
+                          DTS, SUMS, reward, terms, terminated, truncated, obs)
     return ran
 
 
