@@ -44,6 +44,10 @@ class TransferSettings:
     """Episodes per seat and advisor [-] (red-light luck moves one trip's J by tens)."""
     population_episodes: int = 10
     """Episodes per person for the population policy over all 18 people [-]."""
+    hold_periods: int = 1
+    """Decision periods each policy's action is held (1: the policies as trained); 8 holds
+    their offsets as long as the identification protocol's shortest hold
+    (:class:`agents.common.advisors.HeldAdvisor`)."""
     out: str = "results/transfer"
     """Output folder."""
 
@@ -63,12 +67,20 @@ def _rows(seat_driver, seeds, policy, **labels) -> pd.DataFrame:
 
 def main(argv=None) -> pd.DataFrame:
     from agents.baselines import DPAdvisor
+    from agents.common.advisors import HeldAdvisor
     from agents.training import SHIPPED_POLICIES, PolicyAdvisor
     from koopenv.drivers.human import HumanDriver
     from koopenv.envs import models
     from koopenv.progress import progress_bar
 
     st = parse_args(argv)
+    if st.hold_periods < 1:
+        raise SystemExit(f"--hold-periods must be >= 1, got {st.hold_periods}")
+
+    def policy(kind: str):
+        adv = PolicyAdvisor(SHIPPED_POLICIES[kind])
+        return adv if st.hold_periods == 1 else HeldAdvisor(adv, st.hold_periods)
+
     ids = [int(x) for x in st.drivers.split(",") if x.strip()]
     seeds = list(range(st.seed, st.seed + st.episodes))
     out = Path(st.out)
@@ -79,15 +91,15 @@ def main(argv=None) -> pd.DataFrame:
     for i, seat in progress_bar(jobs, desc="personalised (seat x driver)"):
         spec = f"koopman:{i}" if seat == "surrogate" else f"human:{i}"
         advisors = {"dp": DPAdvisor(),
-                    "personalised": PolicyAdvisor(SHIPPED_POLICIES[f"personalised_{i}"]),
-                    "population": PolicyAdvisor(SHIPPED_POLICIES["population"])}
+                    "personalised": policy(f"personalised_{i}"),
+                    "population": policy("population")}
         for name, adv in advisors.items():
             parts.append(_rows(spec, seeds, adv, driver=i, seat=seat, advisor=name))
     pop_seeds = list(range(st.seed, st.seed + st.population_episodes))
     people = [(i, s) for i in models.study_driver_ids() for s in pop_seeds]
     crowd = HumanDriver([models.human_params(i) for i, _ in people])
     for name, adv in (("dp", DPAdvisor()),
-                      ("population", PolicyAdvisor(SHIPPED_POLICIES["population"]))):
+                      ("population", policy("population"))):
         tab = _rows(crowd, [s for _, s in people], adv, seat="person", advisor=name)
         tab["driver"] = [i for i, _ in people]
         parts.append(tab.assign(study="population"))
@@ -111,9 +123,13 @@ def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings) -> Non
     m = _gains(table)
     lines = ["# Transfer: advisors trained on surrogates, tried on the people", "",
              f"`python scripts/transfer.py --drivers {st.drivers} --seed {st.seed} --episodes "
-             f"{st.episodes} --population-episodes {st.population_episodes}`", "",
+             f"{st.episodes} --population-episodes {st.population_episodes}"
+             + (f" --hold-periods {st.hold_periods}" if st.hold_periods != 1 else "") + "`",
+             "",
              f"Seeds {st.seed}-{st.seed + st.episodes - 1}: used by no fit, model choice or "
-             "training. J in the env's cost units (lower is better); means over the seeds.",
+             "training. J in the env's cost units (lower is better); means over the seeds."
+             + (f" Every policy's action held for {st.hold_periods} decision periods."
+                if st.hold_periods != 1 else ""),
              "", "## Personalised policies", "",
              "| driver | seat | advisor | J | trip time [s] | eq. fuel [g] | red lights | "
              "stop signs |", "|---|---|---|---|---|---|---|---|"]
