@@ -8,7 +8,7 @@ the rules of the period itself, in one implementation for the single and the vec
 * :func:`display`: the advisory shown for an action in [-1, 1] (``relative``: the DP profile
   read ``preview_s`` ahead plus ``action * offset_range``, clipped to ``[0, cap]``;
   ``absolute``: ``(action + 1) / 2 * cap``);
-* :func:`advice_taken`: what a seated model with an advice map takes of it
+* :func:`taken_row`: what a seated model with an advice map takes of it
   (:func:`koopenv.drivers.advice_map.take_advice_row` at the cap it heeds,
   :func:`~koopenv.drivers.advice_map.perceived_cap_row`);
 * :func:`settle`: the period's energy, violations and time into the episode's totals; the
@@ -125,26 +125,13 @@ def display(sensor_tables: tuple, prof_s: np.ndarray, prof_v: np.ndarray,
 @njit(**INLINE)
 def taken_row(tables: RoadTables, u_seen: float, s: float, mapped: bool,
               params: np.ndarray) -> float:
-    """The advice a seated model at ``s`` [m] takes of ``u_seen`` [m/s] (see
-    :func:`advice_taken`)."""
+    """The advice a seated model at ``s`` [m] takes of ``u_seen`` [m/s]: through its advice
+    map (``params``, :data:`koopenv.drivers.advice_map.PARAM_NAMES`) where ``mapped``, as seen
+    elsewhere."""
     if not mapped:
         return u_seen
     return take_advice_row(u_seen, perceived_cap_row(tables, s), params[0], params[1],
                            params[2], params[3])
-
-
-@njit(**JIT)
-def advice_taken(sensor_tables: tuple, u_seen: np.ndarray, s: np.ndarray, mapped: np.ndarray,
-                 params: np.ndarray, out: np.ndarray) -> None:
-    """The advice each seated model takes [m/s] into ``out``: through its advice map where
-    ``mapped``, as seen elsewhere.
-
-    :param params: (N, 4) advice-map parameters (:data:`koopenv.drivers.advice_map.
-        PARAM_NAMES`)
-    """
-    tables = RoadTables(*sensor_tables)
-    for i in range(u_seen.shape[0]):
-        out[i] = taken_row(tables, u_seen[i], s[i], mapped[i], params[i])
 
 
 @njit(**INLINE)

@@ -437,7 +437,7 @@ class Fleet:
         once (every array is updated in place for the fleet's life)."""
         g, cfg = self.guard, self.cfg
         return bind_state(
-            tables=tuple(self.road), sensor_tables=self._sensor_tables, prof_s=self._prof_s,
+            tables=self.tables, sensor_tables=self._sensor_tables, prof_s=self._prof_s,
             prof_v=self._prof_v, preview_m=self._preview_m,
             absolute=cfg.action_mode == "absolute", offset_range=cfg.offset_range_mps,
             preview_s=cfg.preview_s, mapped=self.mapped, advice=self.advice_params,

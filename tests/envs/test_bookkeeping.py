@@ -8,6 +8,7 @@ import pytest
 
 from koopenv import jit
 from koopenv.drivers.advice_map import perceived_cap, take_advice
+from koopenv.drivers.road import RoadTables
 from koopenv.envs import SpeedAdvisoryEnv, SpeedAdvisoryVectorEnv, bookkeeping
 
 
@@ -40,8 +41,9 @@ def test_advice_taken_is_the_fitted_map_at_the_perceived_cap():
     params = np.tile([1.05, 2.0, 0.3, 0.5], (fleet.n, 1))
     params[::2, 0] = 0.9
     mapped = np.array([True, True, False, True, True, True])
-    out = np.empty(fleet.n)
-    bookkeeping.advice_taken(fleet._sensor_tables, u, fleet.s, mapped, params, out)
+    tables = RoadTables(*fleet._sensor_tables)
+    out = np.array([bookkeeping.taken_row(tables, u[i], fleet.s[i], mapped[i], params[i])
+                    for i in range(fleet.n)])
     cap = perceived_cap(fleet.route, fleet.s)
     wish = params[:, 0] * cap
     cut = wish - u
