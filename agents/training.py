@@ -109,6 +109,7 @@ from stable_baselines3.common.logger import CSVOutputFormat, Logger, make_output
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
 from agents.common import ADVICE_CHANGE_COST
+from agents.common.hold import HeldAdvisor, check_hold_periods
 from koopenv.atomic import write_atomic
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.sb3 import ArrayVecEnv, SB3SpeedAdvisoryVecEnv
@@ -122,6 +123,10 @@ WARM_STARTS = ("mpc", "none")
 kind)."""
 HELD_OUT_DRIVERS = (17, 18)
 """Study drivers the population policy never sees in training (its evaluation drivers)."""
+HOLD_ATTR = "advice_hold_periods"
+"""Attribute of a trained SB3 model holding its :attr:`TrainSettings.hold_periods`; SB3
+saves a model's attributes in its zip and restores them at load, so the hold travels with
+the policy (a zip without it was trained unheld)."""
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
 """Where the shipped policies live."""
 SHIPPED_POLICIES = {"personalised_17": POLICY_DIR / "ppo_driver17.zip",
@@ -194,11 +199,20 @@ class TrainSettings:
     0, the DP profile), or the path of a saved policy zip of the same algorithm and network,
     e.g. an earlier run's ``bc_init.zip`` (its weights are the start; the costly DAgger is
     not repeated)."""
+    hold_periods: int = 1
+    """Decision periods each action is shown for [-] (the policy decides every
+    ``hold_periods`` seconds; :class:`koopenv.envs.sb3.SB3SpeedAdvisoryVecEnv`). The
+    surrogates' answer to changed advice is fitted and checked on offsets held 8-20 s (the
+    identification protocol), so a policy held 8 s asks them only what they were checked
+    for. ``timesteps``, ``n_steps`` and ``bc_steps`` then count decisions, each
+    ``hold_periods`` periods; ``gamma`` stays per period (PPO's is ``gamma **
+    hold_periods``). The hold is saved with the policy (:data:`HOLD_ATTR`) and applied
+    wherever it is loaded (:class:`PolicyAdvisor`)."""
     bc_rounds: int = 4
     """DAgger rounds of the warm start [-] (round 0 rolls out the teacher)."""
     bc_steps: int = 900
-    """Periods per env per DAgger round [-] (longer than a trip, so every env finishes one
-    and yields value targets)."""
+    """Decisions per env per DAgger round [-] (a trip's worth or more, so every env finishes
+    one and yields value targets: 900 periods unheld, about 120 decisions held 8)."""
     bc_epochs: int = 20
     """Passes over the aggregated labels after each DAgger round [-]."""
     bc_learning_rate: float = 1e-3
@@ -226,6 +240,7 @@ class TrainSettings:
             raise ValueError("TrainSettings.warm_start='mpc' needs algo='ppo' (use 'none')")
         if self.change_cost < 0:
             raise ValueError("TrainSettings.change_cost: must be >= 0")
+        check_hold_periods(self.hold_periods, "TrainSettings.hold_periods")
         for name in ("timesteps", "n_envs", "checkpoint_every", "n_steps", "batch_size",
                      "n_epochs", "torch_threads", "bc_rounds", "bc_steps", "bc_epochs",
                      "net_arch"):
@@ -396,21 +411,25 @@ def dp_cost_to_go(route: Any = None, soc0: float = 0.40, gamma: float = 0.5,
     return np.asarray(prof.s, dtype=float), cum[-1] - cum
 
 
-def make_vec_env(driver: str, n_envs: int, seed: int, **config: Any) -> VecEnv:
+def make_vec_env(driver: str, n_envs: int, seed: int, *, hold_periods: int = 1,
+                 **config: Any) -> VecEnv:
     """The training env: one batched env, or one per driver for a population.
 
     :param driver: see :attr:`TrainSettings.driver`
     :param n_envs: total number of episodes stepped together
     :param seed: env ``i`` is seeded ``seed + i``
+    :param hold_periods: decision periods per step (:attr:`TrainSettings.hold_periods`)
     :param config: further env configuration
     """
     ids = seat_ids(driver)
     if ids is None:
         venv: VecEnv = SB3SpeedAdvisoryVecEnv(
-            n_envs, driver=parse_seat(driver, allow_bare_id=True).env_value, **config)
+            n_envs, driver=parse_seat(driver, allow_bare_id=True).env_value,
+            hold_periods=hold_periods, **config)
     else:
         counts = [len(range(j, n_envs, len(ids))) for j in range(len(ids))]
-        venv = MultiDriverVecEnv([SB3SpeedAdvisoryVecEnv(c, driver=f"koopman:{i}", **config)
+        venv = MultiDriverVecEnv([SB3SpeedAdvisoryVecEnv(c, driver=f"koopman:{i}",
+                                                         hold_periods=hold_periods, **config)
                                   for i, c in zip(ids, counts, strict=True) if c > 0])
     venv.seed(seed)
     # the adapter reports SB3's episode statistics itself; the population's wrapper of
@@ -711,14 +730,22 @@ def _algo_class(algo: str):
 def _new_model(st: TrainSettings, venv: VecEnv):
     cls = _algo_class(st.algo)
     policy_kwargs = {"log_std_init": st.log_std_init, "net_arch": [st.net_arch] * 2}
-    common = {"learning_rate": st.learning_rate, "gamma": st.gamma, "seed": st.seed,
+    common = {"learning_rate": st.learning_rate, "gamma": step_gamma(st), "seed": st.seed,
               "device": "cpu", "verbose": 0, "batch_size": st.batch_size}
     if st.algo == "ppo":
-        return cls("MlpPolicy", venv, n_steps=st.n_steps, n_epochs=st.n_epochs,
-                   gae_lambda=st.gae_lambda, clip_range=st.clip_range, ent_coef=st.ent_coef,
-                   target_kl=st.target_kl or None, policy_kwargs=policy_kwargs, **common)
-    return cls("MlpPolicy", venv, buffer_size=200_000, learning_starts=1000,
-               policy_kwargs=policy_kwargs, **common)
+        model = cls("MlpPolicy", venv, n_steps=st.n_steps, n_epochs=st.n_epochs,
+                    gae_lambda=st.gae_lambda, clip_range=st.clip_range, ent_coef=st.ent_coef,
+                    target_kl=st.target_kl or None, policy_kwargs=policy_kwargs, **common)
+    else:
+        model = cls("MlpPolicy", venv, buffer_size=200_000, learning_starts=1000,
+                    policy_kwargs=policy_kwargs, **common)
+    setattr(model, HOLD_ATTR, st.hold_periods)
+    return model
+
+
+def step_gamma(st: TrainSettings) -> float:
+    """The discount per policy step: ``gamma`` per period over ``hold_periods`` periods."""
+    return float(st.gamma ** st.hold_periods)
 
 
 @dataclass(frozen=True)
@@ -759,7 +786,8 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
     write_atomic(out / "settings.json", json.dumps(
         {"format_version": 1, "settings": dataclasses.asdict(st), "env_config": env_config},
         indent=2, default=str))
-    venv = make_vec_env(st.driver, st.n_envs, st.seed, **env_config)
+    venv = make_vec_env(st.driver, st.n_envs, st.seed, hold_periods=st.hold_periods,
+                        **env_config)
     if st.shaping:
         venv = DPProgressShaping(venv, **{k: env_config[k] for k in ("route", "soc0", "gamma")
                                     if k in env_config})
@@ -880,7 +908,8 @@ def _warm_start(st: TrainSettings, model: Any, venv: VecEnv, out: Path,
 
     res = dagger_warm_start(model, venv, env_config, rounds=st.bc_rounds,
                             steps_per_round=st.bc_steps, epochs=st.bc_epochs,
-                            lr=st.bc_learning_rate, batch_size=st.batch_size, gamma=st.gamma,
+                            lr=st.bc_learning_rate, batch_size=st.batch_size,
+                            gamma=step_gamma(st),
                             seed=st.seed, progress=st.progress,
                             teacher_model=seat_model(st.driver, env_config),
                             change_cost=st.change_cost)
@@ -893,6 +922,11 @@ def _warm_start(st: TrainSettings, model: Any, venv: VecEnv, out: Path,
 
 class PolicyAdvisor:
     """A trained SB3 policy as an advisor (deterministic actions).
+
+    A policy trained with a hold (:attr:`TrainSettings.hold_periods`, saved in the zip as
+    :data:`HOLD_ATTR`) is held the same way here (:class:`agents.common.hold.HeldAdvisor`):
+    each row is asked for a new action at its episode's start (:meth:`bind`, or SB3's
+    ``episode_start``) and every ``hold_periods`` calls after.
 
     :param path: SB3 zip
     :param name: label in results
@@ -910,10 +944,20 @@ class PolicyAdvisor:
         self.model = _algo_class(meta or algo).load(path, device="cpu")
         self.name = name
         self.path = path
+        self.hold_periods = check_hold_periods(getattr(self.model, HOLD_ATTR, 1),
+                                               f"{path} ({HOLD_ATTR})")
+        """Decision periods each action is held for [-] (1: unheld)."""
+        self._held = HeldAdvisor(self.model, self.hold_periods)
+
+    def bind(self, env: Any) -> None:
+        """Start a new evaluation: every row's next call asks the policy."""
+        self._held.bind(env)
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        """SB3's ``predict``; deterministic by default."""
-        return self.model.predict(observation, state, episode_start, deterministic)
+        """SB3's ``predict``; deterministic by default; held as trained."""
+        if self.hold_periods == 1:
+            return self.model.predict(observation, state, episode_start, deterministic)
+        return self._held.predict(observation, state, episode_start, deterministic)
 
 
 def _zip_algo(path: Path) -> str | None:

@@ -16,7 +16,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from agents.common.hold import HeldAdvisor
 from koopenv.envs.seat_specs import parse_seat
+
+__all__ = ["ADVISOR_META", "ADVISOR_NAMES", "HeldAdvisor", "load_advisor", "make_advisor",
+           "personalised_policy_path", "policy_advisor", "policy_label"]
 
 ADVISOR_META = "advisor.json"
 """Name of the description written beside a personalised advisor (``scripts/personalise.py``):
@@ -144,47 +148,3 @@ def load_advisor(path: str | Path) -> Any:
     advisor.action_mode = mode
     advisor.meta = meta
     return advisor
-
-
-class HeldAdvisor:
-    """An advisor whose action is held for ``periods`` decision periods.
-
-    In the default ``offset`` mode the shown advice is then the DP profile plus an offset that
-    is piecewise constant over ``periods`` seconds, the kind of advice the identification
-    protocol shows (offsets held 8-20 s, ``docs/identification_protocol.md``) and so the
-    domain on which the surrogates' answer to changed advice is measured. An advisor trained on
-    surrogates can be tried held to see how much of its effect on a person came from advice
-    changing faster than the surrogates were checked for (``scripts/transfer.py
-    --hold-periods``).
-
-    Every row of a vector env is held on the same decision instants (the rows of an
-    evaluation start together); the inner advisor sees the observation at each of them.
-
-    :param advisor: any advisor with SB3's ``predict`` (``bind`` and ``action_mode`` are passed
-        through)
-    :param periods: decision periods per hold, an int >= 1 (1: the advisor as it is)
-    :raises ValueError: on a hold that is not an int >= 1
-    """
-
-    def __init__(self, advisor: Any, periods: int) -> None:
-        if isinstance(periods, bool) or not isinstance(periods, int) or periods < 1:
-            raise ValueError(f"HeldAdvisor: periods must be an int >= 1, got {periods!r}")
-        self.advisor = advisor
-        self.periods = periods
-        self.action_mode = getattr(advisor, "action_mode", "offset")
-        self._k = 0
-        self._held = None
-
-    def bind(self, env: Any) -> None:
-        """Start a new evaluation (and bind the inner advisor if it binds)."""
-        self._k, self._held = 0, None
-        if hasattr(self.advisor, "bind"):
-            self.advisor.bind(env)
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        rows = len(observation)
-        if self._held is None or self._k % self.periods == 0 or len(self._held) != rows:
-            action, _ = self.advisor.predict(observation, deterministic=deterministic)
-            self._held = action
-        self._k += 1
-        return self._held, None

@@ -162,15 +162,24 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         gets it at the step its episode ends (with ``episode``, ``terminal_observation``),
         and otherwise only ``{"driver": ...}``: SB3 reads infos at episode ends only, and
         building N full dicts every step was a quarter of the env's time in PPO training
+    :param hold_periods: decision periods one step spans [-], an int >= 1: the action is
+        shown for that many periods (advice held as the identification protocol holds it)
+        and the step's reward is the sum of theirs. An episode that ends inside a step ends
+        that step for its env (the other envs go on to the step's last period), so SB3 sees
+        every end, and a discount ``gamma`` per period is ``gamma ** hold_periods`` per step
     """
 
     _per_env_attrs = frozenset({"np_random"})
 
     def __init__(self, num_envs: int = 1, config: EnvConfig | None = None, *,
                  render_mode: str | None = None, full_infos: bool = False,
-                 **kwargs: Any) -> None:
+                 hold_periods: int = 1, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode {render_mode!r} is not one of {list(RENDER_MODES)}")
+        if (isinstance(hold_periods, bool) or not isinstance(hold_periods, int | np.integer)
+                or hold_periods < 1):
+            raise ValueError(f"hold_periods must be an int >= 1, got {hold_periods!r}")
+        self.hold_periods = int(hold_periods)
         self.config = EnvConfig.from_kwargs(config, **kwargs)
         self.fleet = Fleet(self.config, num_envs)
         self.render_mode = render_mode
@@ -225,29 +234,47 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         self._actions = check_actions(actions, self.num_envs)
 
     def step_wait(self):
-        res = self.fleet.step(self._actions, self._all, observe=True)
-        obs = res.obs
-        rewards = res.reward.astype(np.float32)
+        n = self.num_envs
+        rewards = np.zeros(n)
+        done = np.zeros(n, dtype=bool)
+        infos: list[dict[str, Any] | None] = [None] * n
+        truncated = np.zeros(n, dtype=bool)
+        live = self._all
+        for k in range(self.hold_periods):
+            # observed once, after the step's last period (an env that ended earlier has not
+            # moved since, so that is its terminal observation)
+            res = self.fleet.step(self._actions, live, observe=k == self.hold_periods - 1)
+            rewards[live] += res.reward[live]
+            if self.render_mode is not None:
+                for i in np.flatnonzero(live):
+                    record_history(self._histories[i], self.fleet, i)
+            ended = live & (res.terminated | res.truncated)
+            for i in np.flatnonzero(ended):
+                infos[i] = self.fleet.info(i, res.terms)
+                truncated[i] = res.truncated[i] and not res.terminated[i]
+            done |= ended
+            live = live & ~ended
+            if not live.any():
+                break
+        obs = res.obs if res.obs is not None else self.fleet.observe()
         # The returned (float32) rewards are summed, so ``r`` is what a caller adding them gets
+        rewards = rewards.astype(np.float32)
         self._ep_returns += rewards
         self._ep_lengths += 1
-        if self.render_mode is not None:
-            for i in range(self.num_envs):
-                record_history(self._histories[i], self.fleet, i)
-        done = res.terminated | res.truncated
-        full = self.full_infos
-        infos = [self.fleet.info(i, res.terms) if full or done[i] else
-                 {"driver": self.fleet.driver_name(i)} for i in range(self.num_envs)]
-        for i in np.flatnonzero(done):
-            infos[i]["terminal_observation"] = obs[i].copy()
-            infos[i]["TimeLimit.truncated"] = bool(res.truncated[i] and not res.terminated[i])
-            infos[i]["episode"] = {"r": float(self._ep_returns[i]),
-                                   "l": int(self._ep_lengths[i]),
-                                   "t": round(time.time() - self._t_start, 6)}
-            self._ep_returns[i] = 0.0
-            self._ep_lengths[i] = 0
-            self.fleet.reset(i, self.fleet.rngs[i])
-            self._start_history(i)
+        for i in range(n):
+            if done[i]:
+                infos[i]["terminal_observation"] = obs[i].copy()
+                infos[i]["TimeLimit.truncated"] = bool(truncated[i])
+                infos[i]["episode"] = {"r": float(self._ep_returns[i]),
+                                       "l": int(self._ep_lengths[i]),
+                                       "t": round(time.time() - self._t_start, 6)}
+                self._ep_returns[i] = 0.0
+                self._ep_lengths[i] = 0
+                self.fleet.reset(i, self.fleet.rngs[i])
+                self._start_history(i)
+            else:
+                infos[i] = (self.fleet.info(i, res.terms) if self.full_infos
+                            else {"driver": self.fleet.driver_name(i)})
         if done.any():
             obs = self.fleet.observe_rows(obs, done)
         return obs, rewards, done, infos

@@ -226,3 +226,31 @@ def test_warm_start_clones_the_teacher_and_saves_it(tmp_path):
     y = label(mpc_teacher(SHORT), rows)[:, 0]
     clone = adv.predict(rows)[0][:, 0]
     assert np.mean((clone - y) ** 2) < np.mean(y ** 2)
+
+
+def test_a_held_policy_saves_its_hold_and_is_held_where_it_is_loaded(tmp_path):
+    from agents.training import HOLD_ATTR
+
+    st = TrainSettings(driver="18", timesteps=64, n_envs=2, n_steps=32, batch_size=64,
+                       n_epochs=1, checkpoint_every=64, out=str(tmp_path), progress=False,
+                       warm_start="none", hold_periods=4, gamma=0.99)
+    res = train(st, **SHORT)
+    adv = PolicyAdvisor(res.policy_path)
+    assert adv.hold_periods == 4
+    assert getattr(adv.model, HOLD_ATTR) == 4
+    assert adv.model.gamma == pytest.approx(0.99 ** 4)
+    # 64 decisions of 4 periods: each 40-period episode is 10 decisions
+    assert res.timesteps == 64
+    obs = np.random.default_rng(0).uniform(0, 1, (6, 20)).astype(np.float32)
+    adv.bind(None)
+    got = [adv.predict(obs * (k + 1) % 1.0)[0][:, 0] for k in range(8)]
+    for k in range(8):
+        assert np.array_equal(got[k], got[k - k % 4])  # held for 4 calls
+    assert not np.array_equal(got[0], got[4])
+    unheld = adv.model.predict(obs * 5 % 1.0, deterministic=True)[0][:, 0]
+    assert np.array_equal(got[4], unheld)  # the 5th call asked the policy
+
+
+def test_a_hold_that_is_not_a_positive_int_is_refused_by_the_settings():
+    with pytest.raises(ValueError, match="hold_periods"):
+        TrainSettings(hold_periods=0)

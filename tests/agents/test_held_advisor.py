@@ -62,3 +62,28 @@ def test_a_hold_of_one_is_the_advisor_itself_in_an_episode():
 def test_a_hold_that_is_not_a_positive_int_is_refused(periods):
     with pytest.raises(ValueError, match="periods must be an int >= 1"):
         HeldAdvisor(Counting(), periods)
+
+
+def test_rows_restart_their_hold_at_their_own_episode_start():
+    inner = Counting()
+    held = HeldAdvisor(inner, 3)
+    obs = np.zeros((2, 5))
+    first = held.predict(obs)[0][:, 0].tolist()
+    second = held.predict(obs, episode_start=np.array([False, True]))[0][:, 0].tolist()
+    assert first == [1, 1]
+    assert second == [1, 2]  # row 1 restarted and took the new answer; row 0 still holds
+    third = held.predict(obs)[0][:, 0].tolist()
+    fourth = held.predict(obs)[0][:, 0].tolist()
+    # row 0 is due at its 4th call, the inner advisor's 3rd; row 1 (restarted) holds on
+    assert third == [1, 2] and fourth == [3, 2]
+
+
+def test_a_single_observation_is_one_row():
+    class Single(Counting):
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            self.calls += 1
+            return np.full(1, float(self.calls), np.float32), None
+
+    held = HeldAdvisor(Single(), 2)
+    got = [float(held.predict(np.zeros(20))[0][0]) for _ in range(5)]
+    assert got == [1, 1, 2, 2, 3]
