@@ -10,6 +10,14 @@ onwards, used by no evaluation, fidelity, transfer or personalisation report), a
 one is shipped. The people are never consulted: it is the choice a lab can make before
 trying the advisor on the person.
 
+Only advice the surrogates were checked on is trusted: a candidate whose action is held for
+less than the identification protocol's shortest hold (8 s;
+:func:`agents.common.hold.protocol_hold_periods`) is scored but not chosen while a held one is
+there. An unheld policy can win on the surrogates with advice that changes every second,
+which they were never fitted or checked for: the shipped population policy trained unheld
+lowered its training surrogates' J by 12.4 on the validation episodes and raised the
+people's by 27.8 on average (``results/transfer``).
+
 A retrained run can also be held against the advisor it would replace (``incumbent``, e.g. the
 shipped zip): it is scored on the same seats and seeds and kept unless a new candidate has a
 lower J. RL runs differ from one another by tens of J on the same seats, so a retrain alone
@@ -19,11 +27,15 @@ is no reason to give up an advisor that does better on them.
 from __future__ import annotations
 
 import shutil
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from agents.common.hold import protocol_hold_periods
+from koopenv.envs.config import EnvConfig
 
 VALIDATION_SEED = 100
 """First seed of the validation episodes (evaluation uses 1000+, fidelity 2000+, transfer
@@ -33,13 +45,19 @@ CANDIDATES = ("bc_init", "ppo_final")
 """The run's policies that are compared (file stems in the run folder)."""
 
 
-def choose(scores: dict[str, float]) -> str:
+class SelectionWarning(UserWarning):
+    """No candidate of a selection is held as long as the identification protocol holds."""
+
+
+def choose(scores: dict[str, float], eligible: Sequence[str] | None = None) -> str:
     """The candidate with the lowest mean J (the first listed on a tie).
 
     :param scores: candidate name -> mean J on the validation episodes
-    :raises ValueError: if no score is finite
+    :param eligible: the candidates that may be chosen (default all)
+    :raises ValueError: if no eligible score is finite
     """
-    finite = {k: v for k, v in scores.items() if np.isfinite(v)}
+    finite = {k: v for k, v in scores.items()
+              if np.isfinite(v) and (eligible is None or k in eligible)}
     if not finite:
         raise ValueError(f"no candidate has a finite validation J: {scores}")
     order = list(scores)
@@ -96,9 +114,26 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
         files = {"incumbent": Path(incumbent), **files}  # first: it wins a tie
     scores = {"dp": validation_j(None, seats, episodes, **config)}
     scores.update({c: validation_j(f, seats, episodes, **config) for c, f in files.items()})
-    chosen = choose({c: scores[c] for c in files})
+    holds = {c: hold_of(f) for c, f in files.items()}
+    least = protocol_hold_periods(EnvConfig.from_kwargs(None, **config).decision_period_s)
+    eligible = [c for c in files if holds[c] >= least]
+    if not eligible:
+        warnings.warn(f"{run}: no candidate is held {least} decision periods or more (the "
+                      "identification protocol's shortest hold); choosing among all of them, "
+                      "on advice the surrogates were not checked for", SelectionWarning,
+                      stacklevel=2)
+        eligible = list(files)
+    chosen = choose({c: scores[c] for c in files}, eligible)
     path = run / "selected.zip"
     shutil.copyfile(files[chosen], path)
     return {"seats": [str(s) for s in seats], "seeds_per_seat": episodes,
-            "first_seed": VALIDATION_SEED, "mean_J": scores, "chosen": chosen,
-            "path": str(path), **({"incumbent": str(incumbent)} if incumbent else {})}
+            "first_seed": VALIDATION_SEED, "mean_J": scores, "hold_periods": holds,
+            "eligible": eligible, "chosen": chosen, "path": str(path),
+            **({"incumbent": str(incumbent)} if incumbent else {})}
+
+
+def hold_of(path: Path) -> int:
+    """Decision periods a policy zip's action is held for (1: trained unheld)."""
+    from agents import load_advisor
+
+    return load_advisor(path).hold_periods

@@ -42,12 +42,30 @@ advice (the 80k-step trial: trip 894 s against the DP's 724 s). The defaults the
 (:mod:`agents.warmstart`; the MPC with the offline population model is a function of the
 observation, so it labels every state the student visits), value head included, (2) explore
 little (``log_std_init = -2``: 0.7 m/s), and (3) fine-tune with a small step and a tight
-clip (``learning_rate = 1e-4``, ``clip_range = 0.1``, ``target_kl = 0.02``) over 4096-step
-rollouts of 16 envs. Observation normalisation is not needed (the env normalises and clips
+clip (``learning_rate = 1e-4``, ``clip_range = 0.1``, ``target_kl = 0.02``) over rollouts of
+1024 decisions of 16 envs. Observation normalisation is not needed (the env normalises and clips
 every entry to about [0, 1]) and the shaped rewards are O(1), so no ``VecNormalize``
 statistics have to travel with the policy: the shipped zip is the whole advisor. The warm
 start is saved as ``<out>/bc_init.zip`` (with ``warm_start.json``) so that its share of the
 gain can be reported beside PPO's.
+
+Held advice (:attr:`TrainSettings.hold_periods`, default 8). The surrogates are fitted and
+checked on offsets from the DP profile held 8-20 s (the identification protocol); how they
+answer advice that changes every second nobody checked, and a policy trained unheld learns
+to use exactly that: the population policy trained unheld lowered its training surrogates'
+J and raised the people's by 27.8 on average, by up to 88 (``results/transfer`` before the
+hold). Each policy step therefore shows its action for 8 decision periods (the SB3 adapter's
+``hold_periods``), the policy is saved with its hold (:data:`HOLD_ATTR`), and every loader
+holds it so (:class:`PolicyAdvisor`). Trained held, the population policy's mean change of
+the people's J is +1.1 and both held-out people gain (``results/transfer``). Held steps are
+also cheap: 16 envs run 6,000-6,500 policy steps (48k-52k decision periods) per second in
+PPO on 2 cores, against about 5,000 periods per second unheld.
+
+The shipped personalised policies start from the shipped population policy
+(``warm_start=<population zip>``) and fine-tune it on the person's surrogate: the
+population's prior, trained on 16 people, transfers better than an MPC clone of one
+surrogate (driver 18: +16.6 on the surrogate and +9.1 on the person, against -1.9 / +8.4
+from the MPC warm start; ``agents/policies/README.md``).
 
 Outputs, all under ``out``:
 
@@ -109,7 +127,7 @@ from stable_baselines3.common.logger import CSVOutputFormat, Logger, make_output
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
 from agents.common import ADVICE_CHANGE_COST
-from agents.common.hold import HeldAdvisor, check_hold_periods
+from agents.common.hold import PROTOCOL_HOLD_PERIODS, HeldAdvisor, check_hold_periods
 from koopenv.atomic import write_atomic
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.sb3 import ArrayVecEnv, SB3SpeedAdvisoryVecEnv
@@ -149,9 +167,10 @@ class TrainSettings:
     model."""
     algo: str = "ppo"
     """``"ppo"`` (default) or ``"sac"``."""
-    timesteps: int = 600_000
-    """Total PPO environment steps (decision periods) to train for [-] (the warm start's
-    steps come on top: ``bc_rounds * bc_steps * n_envs``)."""
+    timesteps: int = 300_000
+    """Total PPO environment steps to train for [-], each one decision of the policy
+    (``hold_periods`` decision periods; the warm start's steps come on top: ``bc_rounds *
+    bc_steps * n_envs``). The population's shipped run trains 600,000."""
     seed: int = 0
     """Seed of the policy initialisation and of the episodes."""
     n_envs: int = 16
@@ -165,9 +184,9 @@ class TrainSettings:
     learning_rate: float = 1e-4
     """Adam step size of PPO [-] (small: fine-tuning a warm-started policy, not learning from
     scratch)."""
-    n_steps: int = 256
-    """PPO: steps per env between updates [-] (rollout = ``n_steps * n_envs`` = 4096 with 16
-    envs, about 6 trips' worth)."""
+    n_steps: int = 64
+    """PPO: steps per env between updates [-] (rollout = ``n_steps * n_envs`` = 1024
+    decisions with 16 envs, 8192 s of driving held 8: about 12 trips' worth)."""
     batch_size: int = 512
     """Minibatch size [-]."""
     n_epochs: int = 5
@@ -199,7 +218,7 @@ class TrainSettings:
     0, the DP profile), or the path of a saved policy zip of the same algorithm and network,
     e.g. an earlier run's ``bc_init.zip`` (its weights are the start; the costly DAgger is
     not repeated)."""
-    hold_periods: int = 1
+    hold_periods: int = PROTOCOL_HOLD_PERIODS
     """Decision periods each action is shown for [-] (the policy decides every
     ``hold_periods`` seconds; :class:`koopenv.envs.sb3.SB3SpeedAdvisoryVecEnv`). The
     surrogates' answer to changed advice is fitted and checked on offsets held 8-20 s (the
@@ -210,9 +229,9 @@ class TrainSettings:
     wherever it is loaded (:class:`PolicyAdvisor`)."""
     bc_rounds: int = 4
     """DAgger rounds of the warm start [-] (round 0 rolls out the teacher)."""
-    bc_steps: int = 900
+    bc_steps: int = 120
     """Decisions per env per DAgger round [-] (a trip's worth or more, so every env finishes
-    one and yields value targets: 900 periods unheld, about 120 decisions held 8)."""
+    one and yields value targets: 120 decisions held 8 periods are 960 s; unheld, 900)."""
     bc_epochs: int = 20
     """Passes over the aggregated labels after each DAgger round [-]."""
     bc_learning_rate: float = 1e-3

@@ -9,7 +9,9 @@ to ``<run>/selected.zip`` and writes ``<run>/selection.json``. ``--driver`` is t
 training seat: a study id (its surrogate), a seat specification or ``population`` (the
 population's training drivers, :data:`agents.training.HELD_OUT_DRIVERS` left out,
 ``--episodes`` seeds each). ``--incumbent`` adds the advisor the run would replace as a
-third candidate, kept on a tie.
+third candidate, kept on a tie. A candidate held for less than the identification
+protocol's shortest hold (an unheld policy) is scored but chosen only if no candidate is held
+that long (:mod:`agents.selection`).
 """
 
 from __future__ import annotations
@@ -50,8 +52,12 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(str(err)) from None
     out["driver"] = a.driver
     (Path(a.run) / "selection.json").write_text(json.dumps(out, indent=2) + "\n")
-    print(" | ".join(f"{k} J {v:.1f}" for k, v in out["mean_J"].items())
-          + f" -> {out['chosen']}")
+    def shown(name: str, j: float) -> str:
+        held = out["hold_periods"].get(name)
+        flag = "" if held is None or name in out["eligible"] else f" (held {held}: not eligible)"
+        return f"{name} J {j:.1f}{flag}"
+
+    print(" | ".join(shown(k, v) for k, v in out["mean_J"].items()) + f" -> {out['chosen']}")
     return out
 
 

@@ -45,9 +45,10 @@ class TransferSettings:
     population_episodes: int = 10
     """Episodes per person for the population policy over all 18 people [-]."""
     hold_periods: int = 1
-    """Decision periods each policy's action is held (1: the policies as trained); 8 holds
-    their offsets as long as the identification protocol's shortest hold
-    (:class:`agents.common.advisors.HeldAdvisor`)."""
+    """Decision periods the action of a policy trained *unheld* is held (1: as trained); 8
+    holds its offsets as long as the identification protocol's shortest hold
+    (:class:`agents.common.advisors.HeldAdvisor`). A policy trained with a hold
+    (``agents.training.TrainSettings.hold_periods``) is always held as it was trained."""
     out: str = "results/transfer"
     """Output folder."""
 
@@ -77,9 +78,14 @@ def main(argv=None) -> pd.DataFrame:
     if st.hold_periods < 1:
         raise SystemExit(f"--hold-periods must be >= 1, got {st.hold_periods}")
 
+    holds: dict[str, int] = {}
+
     def policy(kind: str):
         adv = PolicyAdvisor(SHIPPED_POLICIES[kind])
-        return adv if st.hold_periods == 1 else HeldAdvisor(adv, st.hold_periods)
+        if adv.hold_periods == 1 and st.hold_periods > 1:
+            adv = HeldAdvisor(adv, st.hold_periods)
+        holds[kind] = getattr(adv, "hold_periods", None) or adv.periods
+        return adv
 
     ids = [int(x) for x in st.drivers.split(",") if x.strip()]
     seeds = list(range(st.seed, st.seed + st.episodes))
@@ -106,7 +112,7 @@ def main(argv=None) -> pd.DataFrame:
     table = pd.concat(parts, ignore_index=True)
     table["study"] = table["study"].fillna("personalised")
     table.to_csv(out / "transfer.csv", index=False)
-    write_markdown(table, out / "transfer.md", st)
+    write_markdown(table, out / "transfer.md", st, holds)
     plot(table, out / "transfer.png")
     print((out / "transfer.md").read_text())
     return table
@@ -119,7 +125,8 @@ def _gains(table: pd.DataFrame) -> pd.DataFrame:
     return means.reset_index()
 
 
-def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings) -> None:
+def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings,
+                   holds: dict[str, int]) -> None:
     m = _gains(table)
     lines = ["# Transfer: advisors trained on surrogates, tried on the people", "",
              f"`python scripts/transfer.py --drivers {st.drivers} --seed {st.seed} --episodes "
@@ -128,8 +135,8 @@ def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings) -> Non
              "",
              f"Seeds {st.seed}-{st.seed + st.episodes - 1}: used by no fit, model choice or "
              "training. J in the env's cost units (lower is better); means over the seeds."
-             + (f" Every policy's action held for {st.hold_periods} decision periods."
-                if st.hold_periods != 1 else ""),
+             + " Decision periods each policy's action is held: "
+             + ", ".join(f"{k} {v}" for k, v in holds.items()) + ".",
              "", "## Personalised policies", "",
              "| driver | seat | advisor | J | trip time [s] | eq. fuel [g] | red lights | "
              "stop signs |", "|---|---|---|---|---|---|---|---|"]

@@ -10,9 +10,26 @@ shows advice of that kind. :class:`HeldAdvisor` holds any advisor at evaluation;
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
+
+from koopenv.data.protocol import HOLD_RANGE_S
+from koopenv.envs.config import EnvConfig
+
+
+def protocol_hold_periods(decision_period_s: float = EnvConfig.decision_period_s) -> int:
+    """The identification protocol's shortest hold (:data:`koopenv.data.protocol.HOLD_RANGE_S`)
+    in decision periods: the fastest-changing advice the surrogates are fitted and checked on.
+
+    :param decision_period_s: the env's decision period [s]
+    """
+    return max(1, math.ceil(HOLD_RANGE_S[0] / decision_period_s - 1e-9))
+
+
+PROTOCOL_HOLD_PERIODS = protocol_hold_periods()
+""":func:`protocol_hold_periods` of the default env (8 periods of 1 s)."""
 
 
 def check_hold_periods(periods: Any, owner: str) -> int:

@@ -60,6 +60,7 @@ def test_the_incumbent_is_kept_unless_a_new_candidate_beats_it(tmp_path, monkeyp
     scores = {None: 640.0, "bc_init.zip": 620.0, "ppo_final.zip": 610.0, "shipped.zip": 610.0}
     monkeypatch.setattr(selection, "validation_j",
                         lambda path, *a, **k: scores[None if path is None else path.name])
+    monkeypatch.setattr(selection, "hold_of", lambda path: 8)
     out = selection.select_run_policy(tmp_path, ["koopman:18"],
                                       incumbent=tmp_path / "shipped.zip")
     assert out["chosen"] == "incumbent"  # a tie keeps what is shipped
@@ -69,3 +70,34 @@ def test_the_incumbent_is_kept_unless_a_new_candidate_beats_it(tmp_path, monkeyp
                                       incumbent=tmp_path / "shipped.zip")
     assert out["chosen"] == "ppo_final"
     assert (tmp_path / "selected.zip").read_bytes() == b"ppo_final.zip"
+
+
+def test_a_candidate_held_less_than_the_protocol_is_not_chosen(tmp_path, monkeypatch):
+    from agents import selection
+
+    for name in ("bc_init.zip", "ppo_final.zip", "shipped.zip"):
+        (tmp_path / name).write_bytes(name.encode())
+    scores = {None: 640.0, "bc_init.zip": 630.0, "ppo_final.zip": 625.0, "shipped.zip": 600.0}
+    holds = {"bc_init.zip": 8, "ppo_final.zip": 8, "shipped.zip": 1}
+    monkeypatch.setattr(selection, "validation_j",
+                        lambda path, *a, **k: scores[None if path is None else path.name])
+    monkeypatch.setattr(selection, "hold_of", lambda path: holds[path.name])
+    out = selection.select_run_policy(tmp_path, ["koopman:18"],
+                                      incumbent=tmp_path / "shipped.zip")
+    assert out["chosen"] == "ppo_final"  # the unheld incumbent's lower J does not count
+    assert out["eligible"] == ["bc_init", "ppo_final"]
+    assert out["hold_periods"]["incumbent"] == 1
+    holds.update({"bc_init.zip": 1, "ppo_final.zip": 1})
+    with pytest.warns(selection.SelectionWarning, match="no candidate is held 8"):
+        out = selection.select_run_policy(tmp_path, ["koopman:18"],
+                                          incumbent=tmp_path / "shipped.zip")
+    assert out["chosen"] == "incumbent"
+
+
+def test_the_protocol_hold_in_decision_periods():
+    from agents.common.hold import PROTOCOL_HOLD_PERIODS, protocol_hold_periods
+
+    assert PROTOCOL_HOLD_PERIODS == 8
+    assert protocol_hold_periods(2.0) == 4
+    assert protocol_hold_periods(3.0) == 3  # 8 s needs three 3-s periods
+    assert protocol_hold_periods(10.0) == 1
