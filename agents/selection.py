@@ -18,6 +18,10 @@ which they were never fitted or checked for: the shipped population policy train
 lowered its training surrogates' J by 12.4 on the validation episodes and raised the
 people's by 27.8 on average (``results/transfer``).
 
+With several training seats (the population) the choice is by the *worst* seat: the
+largest change of a seat's mean J against the DP advice on it, ``max_d (J_d - J_DP,d)``, for
+what a population advisor must do is leave nobody worse off; the mean J is reported beside it.
+
 A retrained run can also be held against the advisor it would replace (``incumbent``, e.g. the
 shipped zip): it is scored on the same seats and seeds and kept unless a new candidate has a
 lower J. RL runs differ from one another by tens of J on the same seats, so a retrain alone
@@ -65,8 +69,8 @@ def choose(scores: dict[str, float], eligible: Sequence[str] | None = None) -> s
 
 
 def validation_j(advisor_path: Path | None, seats: Sequence[Any], episodes: int,
-                 **config: Any) -> float:
-    """Mean J over ``episodes`` validation seeds per seat (the DP advice for ``None``).
+                 **config: Any) -> np.ndarray:
+    """Mean J over ``episodes`` validation seeds, per seat (the DP advice for ``None``).
 
     :param advisor_path: an SB3 zip, or None for the DP advisor
     :param seats: the training seats (any ``driver=`` of the env)
@@ -85,7 +89,7 @@ def validation_j(advisor_path: Path | None, seats: Sequence[Any], episodes: int,
         else:
             tab, _ = rollout_rows(seat, None, seeds, advisor=advisor, **config)
         values.append(float(tab.J.mean()))
-    return float(np.mean(values))
+    return np.asarray(values)
 
 
 def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 10,
@@ -98,8 +102,9 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
     :param episodes: validation seeds per seat
     :param incumbent: an advisor zip the run would replace; a candidate too, chosen on a tie
     :param config: further env configuration
-    :return: ``{"mean_J": {"dp": ..., "bc_init": ..., "ppo_final": ...}, "chosen": name,
-        "path": <run>/selected.zip, ...}`` (and ``"incumbent"`` in ``mean_J`` with one)
+    :return: ``{"criterion": "mean" or "worst", "mean_J": {"dp": ..., "bc_init": ...,
+        "ppo_final": ...}, "worst_change_J": {...}, "per_seat_J": {...}, "chosen": name,
+        "path": <run>/selected.zip, ...}`` (and ``"incumbent"`` among the candidates with one)
     :raises FileNotFoundError: naming the candidates the run lacks, or a missing incumbent
     """
     run = Path(run)
@@ -112,8 +117,12 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
         if not Path(incumbent).is_file():
             raise FileNotFoundError(f"incumbent {incumbent}: no such file")
         files = {"incumbent": Path(incumbent), **files}  # first: it wins a tie
-    scores = {"dp": validation_j(None, seats, episodes, **config)}
-    scores.update({c: validation_j(f, seats, episodes, **config) for c, f in files.items()})
+    per_seat = {"dp": validation_j(None, seats, episodes, **config)}
+    per_seat.update({c: validation_j(f, seats, episodes, **config) for c, f in files.items()})
+    means = {c: float(np.mean(v)) for c, v in per_seat.items()}
+    worst = {c: float(np.max(per_seat[c] - per_seat["dp"])) for c in files}
+    criterion = "worst" if len(seats) > 1 else "mean"
+    scores = worst if criterion == "worst" else means
     holds = {c: hold_of(f) for c, f in files.items()}
     least = protocol_hold_periods(EnvConfig.from_kwargs(None, **config).decision_period_s)
     eligible = [c for c in files if holds[c] >= least]
@@ -127,7 +136,10 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
     path = run / "selected.zip"
     shutil.copyfile(files[chosen], path)
     return {"seats": [str(s) for s in seats], "seeds_per_seat": episodes,
-            "first_seed": VALIDATION_SEED, "mean_J": scores, "hold_periods": holds,
+            "first_seed": VALIDATION_SEED, "criterion": criterion, "mean_J": means,
+            "worst_change_J": worst,
+            "per_seat_J": {c: [float(x) for x in v] for c, v in per_seat.items()},
+            "hold_periods": holds,
             "eligible": eligible, "chosen": chosen, "path": str(path),
             **({"incumbent": str(incumbent)} if incumbent else {})}
 

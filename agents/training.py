@@ -117,6 +117,7 @@ import re
 import time
 import warnings
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -241,6 +242,10 @@ class TrainSettings:
     change_cost: float = ADVICE_CHANGE_COST
     """Price of changing the shown offset [cost units per m/s] added to the training reward
     (:class:`AdviceChangeCost`; :data:`agents.common.ADVICE_CHANGE_COST` says why); 0 off."""
+    dro_step: float = 0.0
+    """Population runs: weight each training driver's rewards by a soft maximum over the
+    drivers of their excess trip cost over the DP advice [1 / cost unit]
+    (:class:`agents.robust.DriverWeighting`); 0 trains for the mean over the drivers."""
     torch_threads: int = 1
     """Torch CPU threads (the machine is shared) [-]."""
     progress: bool = True
@@ -259,6 +264,11 @@ class TrainSettings:
             raise ValueError("TrainSettings.warm_start='mpc' needs algo='ppo' (use 'none')")
         if self.change_cost < 0:
             raise ValueError("TrainSettings.change_cost: must be >= 0")
+        if not self.dro_step >= 0:
+            raise ValueError("TrainSettings.dro_step: must be >= 0")
+        if self.dro_step > 0 and seat_ids(self.driver) is None:
+            raise ValueError("TrainSettings.dro_step: weights drivers against one another, so "
+                             "it needs several (driver='population' or a comma list of ids)")
         check_hold_periods(self.hold_periods, "TrainSettings.hold_periods")
         for name in ("timesteps", "n_envs", "checkpoint_every", "n_steps", "batch_size",
                      "n_epochs", "torch_threads", "bc_rounds", "bc_steps", "bc_epochs",
@@ -430,6 +440,16 @@ def dp_cost_to_go(route: Any = None, soc0: float = 0.40, gamma: float = 0.5,
     return np.asarray(prof.s, dtype=float), cum[-1] - cum
 
 
+def driver_counts(ids: Sequence[int], n_envs: int) -> list[int]:
+    """Envs per driver of a population env: ``n_envs`` dealt round-robin over ``ids``."""
+    return [len(range(j, n_envs, len(ids))) for j in range(len(ids))]
+
+
+def row_drivers(ids: Sequence[int], n_envs: int) -> list[int]:
+    """The driver of each env of :func:`make_vec_env`'s population env, in env order."""
+    return [i for i, c in zip(ids, driver_counts(ids, n_envs), strict=True) for _ in range(c)]
+
+
 def make_vec_env(driver: str, n_envs: int, seed: int, *, hold_periods: int = 1,
                  **config: Any) -> VecEnv:
     """The training env: one batched env, or one per driver for a population.
@@ -446,7 +466,7 @@ def make_vec_env(driver: str, n_envs: int, seed: int, *, hold_periods: int = 1,
             n_envs, driver=parse_seat(driver, allow_bare_id=True).env_value,
             hold_periods=hold_periods, **config)
     else:
-        counts = [len(range(j, n_envs, len(ids))) for j in range(len(ids))]
+        counts = driver_counts(ids, n_envs)
         venv = MultiDriverVecEnv([SB3SpeedAdvisoryVecEnv(c, driver=f"koopman:{i}",
                                                          hold_periods=hold_periods, **config)
                                   for i, c in zip(ids, counts, strict=True) if c > 0])
@@ -813,6 +833,13 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
     if st.change_cost > 0:
         venv = AdviceChangeCost(venv, st.change_cost,
                                 EnvConfig(**env_config).offset_range_mps)
+    weighting = None
+    if st.dro_step > 0:
+        from agents.robust import DriverWeighting, dp_baselines
+
+        ids = seat_ids(st.driver)
+        weighting = venv = DriverWeighting(venv, row_drivers(ids, st.n_envs),
+                                           dp_baselines(ids, **env_config), st.dro_step)
     csv_path = out / "logs" / "progress.csv"
     csv_path.parent.mkdir(exist_ok=True)
     model, ckpt, skipped = _load_checkpoint(st, venv, out) if st.resume else (None, None, [])
@@ -867,6 +894,9 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
                         reset_num_timesteps=ckpt is None)
         wall = time.perf_counter() - t0
         path = save_atomic(model, out / f"{st.algo}_final.zip")
+        if weighting is not None:
+            write_atomic(out / "driver_weights.json", json.dumps(
+                {"format_version": 1, "drivers": weighting.summary()}, indent=2))
     finally:
         logger.close()
         venv.close()

@@ -9,9 +9,10 @@ to ``<run>/selected.zip`` and writes ``<run>/selection.json``. ``--driver`` is t
 training seat: a study id (its surrogate), a seat specification or ``population`` (the
 population's training drivers, :data:`agents.training.HELD_OUT_DRIVERS` left out,
 ``--episodes`` seeds each). ``--incumbent`` adds the advisor the run would replace as a
-third candidate, kept on a tie. A candidate held for less than the identification
-protocol's shortest hold (an unheld policy) is scored but chosen only if no candidate is held
-that long (:mod:`agents.selection`).
+third candidate, kept on a tie. With several seats (``population``) the candidates are
+ranked by their worst seat's change of J against the DP advice. A candidate held for less
+than the identification protocol's shortest hold (an unheld policy) is scored but chosen
+only if no candidate is held that long (:mod:`agents.selection`).
 """
 
 from __future__ import annotations
@@ -58,6 +59,9 @@ def main(argv: list[str] | None = None) -> dict:
         return f"{name} J {j:.1f}{flag}"
 
     print(" | ".join(shown(k, v) for k, v in out["mean_J"].items()) + f" -> {out['chosen']}")
+    if out["criterion"] == "worst":
+        print("chosen by the worst seat's change of J against the DP advice: "
+              + " | ".join(f"{k} {v:+.1f}" for k, v in out["worst_change_J"].items()))
     return out
 
 

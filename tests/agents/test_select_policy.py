@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "select_policy.py"
@@ -58,8 +59,8 @@ def test_the_incumbent_is_kept_unless_a_new_candidate_beats_it(tmp_path, monkeyp
     for name in ("bc_init.zip", "ppo_final.zip", "shipped.zip"):
         (tmp_path / name).write_bytes(name.encode())
     scores = {None: 640.0, "bc_init.zip": 620.0, "ppo_final.zip": 610.0, "shipped.zip": 610.0}
-    monkeypatch.setattr(selection, "validation_j",
-                        lambda path, *a, **k: scores[None if path is None else path.name])
+    monkeypatch.setattr(selection, "validation_j", lambda path, *a, **k: np.array(
+        [scores[None if path is None else path.name]]))
     monkeypatch.setattr(selection, "hold_of", lambda path: 8)
     out = selection.select_run_policy(tmp_path, ["koopman:18"],
                                       incumbent=tmp_path / "shipped.zip")
@@ -79,8 +80,8 @@ def test_a_candidate_held_less_than_the_protocol_is_not_chosen(tmp_path, monkeyp
         (tmp_path / name).write_bytes(name.encode())
     scores = {None: 640.0, "bc_init.zip": 630.0, "ppo_final.zip": 625.0, "shipped.zip": 600.0}
     holds = {"bc_init.zip": 8, "ppo_final.zip": 8, "shipped.zip": 1}
-    monkeypatch.setattr(selection, "validation_j",
-                        lambda path, *a, **k: scores[None if path is None else path.name])
+    monkeypatch.setattr(selection, "validation_j", lambda path, *a, **k: np.array(
+        [scores[None if path is None else path.name]]))
     monkeypatch.setattr(selection, "hold_of", lambda path: holds[path.name])
     out = selection.select_run_policy(tmp_path, ["koopman:18"],
                                       incumbent=tmp_path / "shipped.zip")
@@ -101,3 +102,23 @@ def test_the_protocol_hold_in_decision_periods():
     assert protocol_hold_periods(2.0) == 4
     assert protocol_hold_periods(3.0) == 3  # 8 s needs three 3-s periods
     assert protocol_hold_periods(10.0) == 1
+
+
+def test_several_seats_choose_by_the_worst_seat(tmp_path, monkeypatch):
+    from agents import selection
+
+    for name in ("bc_init.zip", "ppo_final.zip"):
+        (tmp_path / name).write_bytes(name.encode())
+    # ppo_final has the lower mean J but raises the second seat's J against the DP advice
+    per_seat = {None: [640.0, 600.0], "bc_init.zip": [630.0, 598.0],
+                "ppo_final.zip": [600.0, 610.0]}
+    monkeypatch.setattr(selection, "validation_j", lambda path, *a, **k: np.array(
+        per_seat[None if path is None else path.name]))
+    monkeypatch.setattr(selection, "hold_of", lambda path: 8)
+    out = selection.select_run_policy(tmp_path, ["koopman:1", "koopman:2"])
+    assert out["criterion"] == "worst"
+    assert out["worst_change_J"] == {"bc_init": -2.0, "ppo_final": 10.0}
+    assert out["mean_J"]["ppo_final"] < out["mean_J"]["bc_init"]
+    assert out["chosen"] == "bc_init"
+    one = selection.select_run_policy(tmp_path, ["koopman:1"])
+    assert one["criterion"] == "mean"
