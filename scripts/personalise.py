@@ -24,8 +24,9 @@
    driver object) the same advisors are tried on the person too, with the surrogate's
    closed-loop fidelity against them (``OUT/fidelity.csv``).
 
-The defaults take about 4 minutes on 2 cores (most of it training: the shipped policies'
-recipe, ``agents/policies/README.md``).
+The defaults take about 2-2.5 minutes on 2 cores (most of it training, with the advice held
+8 s as the shipped policies are trained, ``agents/policies/README.md``; ``--warm-start
+population`` starts PPO from the shipped population policy instead of the MPC clone).
 
 Several people in one call
 --------------------------
@@ -62,7 +63,7 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from agents.training import TrainSettings  # noqa: E402
+from agents.training import SHIPPED_POLICIES, TrainSettings  # noqa: E402
 from koopenv.atomic import write_atomic  # noqa: E402
 
 
@@ -84,6 +85,10 @@ class PersonaliseSettings:
     """Episodes trained together [-]."""
     bc_rounds: int = TrainSettings.bc_rounds
     """DAgger rounds of the MPC warm start [-]."""
+    warm_start: str = "mpc"
+    """Where PPO starts: ``"mpc"`` (behaviour cloning of the MPC advisor predicting with the
+    surrogate), ``"population"`` (the shipped population policy, ``agents/policies``: how
+    the shipped personalised policies are trained) or the path of a policy zip."""
     eval_episodes: int = 8
     """Held-out episodes per advisor in the report [-]."""
     eval_seed: int = 5000
@@ -364,10 +369,12 @@ def personalise_settings(st: PersonaliseSettings) -> dict:
           f"({model.advice_map_rmse_start_:.2f} without the advice map); runaway check "
           f"{'passed' if runaway.ok.iloc[0] else 'FAILED'}")
 
-    stage("3/4 advisor: MPC warm start and PPO against the surrogate")
+    stage(f"3/4 advisor: {warm_start_label(st.warm_start)} and PPO against the surrogate")
     t0 = time.perf_counter()
+    warm = (str(SHIPPED_POLICIES["population"]) if st.warm_start == "population"
+            else st.warm_start)
     res = train(TrainSettings(driver=str(model_path), timesteps=st.timesteps, seed=st.seed,
-                              n_envs=st.n_envs, bc_rounds=st.bc_rounds,
+                              n_envs=st.n_envs, bc_rounds=st.bc_rounds, warm_start=warm,
                               checkpoint_every=max(st.timesteps // 4, 1),
                               out=str(out / "train"), progress=st.progress), **config)
     train_s = time.perf_counter() - t0
@@ -463,13 +470,19 @@ def write_report(out: Path, st: PersonaliseSettings, check, model, ev: pd.DataFr
                   f"{fid['n_cases']} cases; correlation {fid['correlation']:.2f}; DP-advice "
                   f"cost ratio {100 * fid['dp_ratio_median']:+.1f} %."]
     lines += ["", "## Training", "",
-              f"* {res.timesteps} PPO steps after an MPC warm start "
-              f"({res.warm_start.samples if res.warm_start else 0} cloned samples); "
-              f"{summary['train_s']:.0f} s",
+              f"* {res.timesteps} PPO steps after {warm_start_label(st.warm_start)}"
+              + (f" ({res.warm_start.samples} cloned samples)" if res.warm_start else "")
+              + f"; {summary['train_s']:.0f} s",
               f"* total wall time {summary['total_s']:.0f} s", "",
               "Load the advisor with `agents.load_advisor(\"" + str(out) + "\")`."]
     write_atomic(out / "report.md", "\n".join(lines) + "\n")
     write_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
+
+
+def warm_start_label(warm_start: str) -> str:
+    """How the report names a warm start."""
+    return {"mpc": "an MPC warm start", "population": "the population policy as warm start",
+            "none": "a random start"}.get(warm_start, f"warm start {warm_start}")
 
 
 def _jsonable(x):

@@ -83,14 +83,18 @@ def test_personalise_refuses_logs_of_one_advisory(tmp_path):
 
 
 @pytest.mark.slow
-def test_personalise_end_to_end_on_a_recorded_person(tmp_path):
+@pytest.mark.parametrize("warm_start,named", [("mpc", "an MPC warm start"),
+                                              ("population", "the population policy")])
+def test_personalise_end_to_end_on_a_recorded_person(tmp_path, warm_start, named):
     """Record the protocol for human:5, personalise with a tiny budget, load the advisor."""
     logs = _load("record_protocol").main(["--driver", "human:5", "--out", str(tmp_path / "logs")])
     files = sorted(str(p) for p in logs.glob("trip*.csv"))
     out = tmp_path / "p5"
     summary = _script().main(["--logs", *files, "--out", str(out), "--timesteps", "2048",
                               "--n-envs", "2", "--bc-rounds", "1", "--eval-episodes", "2",
-                              "--progress", "false"])
+                              "--warm-start", warm_start, "--progress", "false"])
+    assert named in (out / "report.md").read_text()
+    assert load_advisor(out).hold_periods == 8  # trained held, loaded held
     for name in ("model.npz", "advisor.zip", "advisor.json", "report.md", "evaluation.csv"):
         assert (out / name).is_file(), name
     assert summary["driver_id"] == 5 and summary["fidelity"]["runaway_ok"]
