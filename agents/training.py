@@ -58,8 +58,9 @@ hold). Each policy step therefore shows its action for 8 decision periods (the S
 ``hold_periods``), the policy is saved with its hold (:data:`HOLD_ATTR`), and every loader
 holds it so (:class:`PolicyAdvisor`). Trained held, the population policy's mean change of
 the people's J is +1.1 and both held-out people gain (``results/transfer``). Held steps are
-also cheap: 16 envs run 6,000-6,500 policy steps (48k-52k decision periods) per second in
-PPO on 2 cores, against about 5,000 periods per second unheld.
+also cheap: a personalised run's 16 envs take 6,000-6,500 policy steps (48k-52k decision
+periods) per second in PPO on 2 cores, against about 5,000 periods per second unheld (the
+population's 16 one-driver envs about 1,800 policy steps per second).
 
 The shipped personalised policies start from the shipped population policy
 (``warm_start=<population zip>``) and fine-tune it on the person's surrogate: the

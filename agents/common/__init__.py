@@ -191,7 +191,9 @@ class Episode:
 def run_episode(advisor: Any, env: gym.Env, seed: int, *, record: bool = False) -> Episode:
     """Roll one episode of ``advisor`` in ``env`` from ``env.reset(seed=seed)``.
 
-    :param advisor: object with SB3's ``predict(obs, deterministic=True)``
+    :param advisor: object with SB3's ``predict(obs, state, episode_start, deterministic)``;
+        the first call of the episode has ``episode_start=[True]`` (a held policy starts a
+        new hold there, as in SB3's own evaluation)
     :param env: the env (from :func:`make_env`)
     :param seed: episode seed (signal phases, population draw)
     :param record: keep the trace for figures
@@ -200,8 +202,10 @@ def run_episode(advisor: Any, env: gym.Env, seed: int, *, record: bool = False) 
     gaps = []
     rows = [(info["elapsed_s"], info["position_m"], info["speed_mps"], info["advisory_mps"])]
     ret = 0.0
+    start = np.array([True])
     while True:
-        action, _ = advisor.predict(obs, deterministic=True)
+        action, _ = advisor.predict(obs, episode_start=start, deterministic=True)
+        start = np.array([False])
         obs, reward, terminated, truncated, info = env.step(action)
         ret += reward
         gaps.append(info["speed_mps"] - info["advisory_mps"])

@@ -87,3 +87,22 @@ def test_a_single_observation_is_one_row():
     held = HeldAdvisor(Single(), 2)
     got = [float(held.predict(np.zeros(20))[0][0]) for _ in range(5)]
     assert got == [1, 1, 2, 2, 3]
+
+
+def test_a_held_policy_starts_a_new_hold_in_each_episode_of_one_env():
+    from agents.common import make_env, run_episode
+
+    class Single(Counting):
+        action_mode = "offset"
+
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            self.calls += 1
+            return np.zeros(1, np.float32), None
+
+    inner = Single()
+    held = HeldAdvisor(inner, 7)
+    env = make_env(held, "idm", max_time_s=10.0)  # 10 decisions: asked at 0 and 7
+    run_episode(held, env, seed=1)
+    assert inner.calls == 2
+    run_episode(held, env, seed=2)  # without the episode start the hold would run on
+    assert inner.calls == 4
