@@ -106,3 +106,13 @@ def test_a_held_policy_starts_a_new_hold_in_each_episode_of_one_env():
     assert inner.calls == 2
     run_episode(held, env, seed=2)  # without the episode start the hold would run on
     assert inner.calls == 4
+
+
+def test_a_shipped_policy_is_held_8_periods_and_the_bare_network_says_so():
+    from stable_baselines3 import PPO
+
+    from agents.training import HOLD_ATTR, SHIPPED_POLICIES, PolicyAdvisor
+
+    for path in SHIPPED_POLICIES.values():
+        assert PolicyAdvisor(path).hold_periods == 8
+        assert getattr(PPO.load(path, device="cpu"), HOLD_ATTR) == 8
