@@ -164,16 +164,24 @@ def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings,
             lines.append(f"| {i} | {adv} | {g_s:+.1f} | {g_p:+.1f} | "
                          f"{'' if np.isnan(share) else f'{100 * share:.0f} %'} | "
                          f"{viol[0]:.2f} vs {viol[1]:.2f} | {'yes' if ok else '**no**'} |")
-    pop = table[table.study == "population"].groupby(["driver", "advisor"]).J.mean().unstack()
+    crowd = table[table.study == "population"]
+    pop = crowd.groupby(["driver", "advisor"]).J.mean().unstack()
     change = pop["population"] - pop["dp"]
+    # the two advisors ran the same seeds, so the change is judged pair by pair
+    paired = crowd.pivot_table(index=["driver", "seed"], columns="advisor", values="J")
+    diff = (paired["population"] - paired["dp"]).groupby(level="driver")
+    se = diff.std(ddof=1) / np.sqrt(diff.count())
+    clear = change > 2.0 * se
     lines += ["", "## Population policy on all 18 people", "",
               f"J(population policy) - J(DP advice) per person, {st.population_episodes} "
               f"seeds each: mean {change.mean():+.1f}, raised for {int((change > 0).sum())} "
               f"of {len(change)} people (largest {change.max():+.1f}, driver "
-              f"{int(change.idxmax())}).", "",
+              f"{int(change.idxmax())}); more than two paired standard errors above zero "
+              f"for {int(clear.sum())}.", "",
               "| driver | " + " | ".join(str(i) for i in change.index) + " |",
               "|---|" + "---|" * len(change),
-              "| change of J | " + " | ".join(f"{x:+.1f}" for x in change) + " |"]
+              "| change of J | " + " | ".join(f"{x:+.1f}" for x in change) + " |",
+              "| paired SE | " + " | ".join(f"{x:.1f}" for x in se) + " |"]
     path.write_text("\n".join(lines) + "\n")
 
 
