@@ -386,7 +386,8 @@ def personalise_settings(st: PersonaliseSettings) -> dict:
         "algo": "ppo", "driver_model": "model.npz", "driver_id": check.driver_id,
         "logs": list(st.logs), "timesteps": res.timesteps, "seed": st.seed,
         "train_wall_s": train_s, "selected": selection["chosen"],
-        "validation_J": selection["mean_J"]}, indent=2) + "\n")
+        "validation_J": selection["mean_J"], "warm_start": st.warm_start,
+        "hold_periods": selection["hold_periods"][selection["chosen"]]}, indent=2) + "\n")
 
     stage("4/4 report: held-out episodes")
     seeds = list(range(st.eval_seed, st.eval_seed + st.eval_episodes))

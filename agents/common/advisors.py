@@ -107,8 +107,9 @@ def _with_algo(advisor: Any) -> Any:
 def load_advisor(path: str | Path) -> Any:
     """A trained advisor from ``scripts/personalise.py``'s folder or any SB3 zip.
 
-    The returned object has SB3's ``predict`` (deterministic by default) and the
-    ``action_mode`` it was trained in, ready for
+    The returned object has SB3's ``predict`` (deterministic by default, and held for the
+    ``hold_periods`` decision periods it was trained with) and the ``action_mode`` it was
+    trained in, ready for
     ``gym.make("koopenv/SpeedAdvisory-v0", driver=..., action_mode=advisor.action_mode)``.
 
     :param path: a folder holding ``advisor.zip`` (and :data:`ADVISOR_META`), or an SB3 zip

@@ -95,6 +95,8 @@ def test_personalise_end_to_end_on_a_recorded_person(tmp_path, warm_start, named
                               "--warm-start", warm_start, "--progress", "false"])
     assert named in (out / "report.md").read_text()
     assert load_advisor(out).hold_periods == 8  # trained held, loaded held
+    meta = json.loads((out / "advisor.json").read_text())
+    assert meta["hold_periods"] == 8 and meta["warm_start"] == warm_start
     for name in ("model.npz", "advisor.zip", "advisor.json", "report.md", "evaluation.csv"):
         assert (out / name).is_file(), name
     assert summary["driver_id"] == 5 and summary["fidelity"]["runaway_ok"]
