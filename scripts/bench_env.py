@@ -16,7 +16,8 @@ driving = 40 samples of 25 ms):
   in a vector env of 256 (>= 20k env-steps/s), and the IDM seat likewise;
 * the env's share of SB3 PPO's training time (16 envs, ``n_steps`` 256, MlpPolicy; target
   <= 10 %): the time spent in the vector env's ``step_wait`` and ``reset`` over the time of
-  ``learn``;
+  ``learn``; and the same for the training recipe's shape (advice held 8 periods per PPO
+  step, rollouts of 64 steps; ``agents.training``), with its decision periods per second;
 * first use: the time to the first step in a fresh process with an empty numba cache
   (compilation) and with the cache this run filled (:mod:`koopenv.jit`).
 
@@ -111,13 +112,19 @@ def vector(n: int, driver, seconds: float) -> float:
     return benchmark_vector_step(venv, target_duration=seconds, seed=0)
 
 
-def ppo_share(total_steps: int) -> tuple[float, float]:
-    """(env share of PPO's learn time, learn time [s])."""
+def ppo_share(total_steps: int, hold_periods: int = 1, n_steps: int = 256
+              ) -> tuple[float, float]:
+    """(env share of PPO's learn time, learn time [s]).
+
+    :param total_steps: PPO steps to time
+    :param hold_periods: decision periods per PPO step (the training's advice hold)
+    :param n_steps: PPO steps per env per rollout
+    """
     from stable_baselines3 import PPO
 
     from koopenv.envs.sb3 import SB3SpeedAdvisoryVecEnv
 
-    venv = SB3SpeedAdvisoryVecEnv(16, driver="koopman:17")
+    venv = SB3SpeedAdvisoryVecEnv(16, driver="koopman:17", hold_periods=hold_periods)
     spent = [0.0]
     for name in ("step_wait", "reset"):
         inner = getattr(venv, name)
@@ -130,9 +137,9 @@ def ppo_share(total_steps: int) -> tuple[float, float]:
                 spent[0] += time.perf_counter() - t0
 
         setattr(venv, name, timed)
-    model = PPO("MlpPolicy", venv, n_steps=256, batch_size=1024, seed=0, device="cpu",
+    model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=1024, seed=0, device="cpu",
                 verbose=0)
-    model.learn(16 * 256)  # warm-up rollout (allocation, first compiled calls)
+    model.learn(16 * n_steps)  # warm-up rollout (allocation, first compiled calls)
     spent[0] = 0.0
     t0 = time.perf_counter()
     model.learn(total_steps, reset_num_timesteps=False)
@@ -196,6 +203,10 @@ def main() -> None:
     share, learn = ppo_share(cfg.ppo_steps)
     row(f"env share of PPO learn ({cfg.ppo_steps} steps, {learn:.1f} s)", f"{100 * share:.1f}",
         "%", "<= 10 %", share <= 0.10)
+    # the training recipe's own shape: advice held 8 periods, rollouts of 64 decisions
+    held, learn_h = ppo_share(cfg.ppo_steps, hold_periods=8, n_steps=64)
+    row(f"the same held 8 periods, n_steps 64 ({8 * cfg.ppo_steps / learn_h:.0f} periods/s)",
+        f"{100 * held:.1f}", "%", "(reference)", True)
     with tempfile.TemporaryDirectory() as empty:
         cold = first_use_s(empty)
     warm = first_use_s(None)
