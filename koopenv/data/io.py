@@ -29,6 +29,7 @@ import json
 import os
 import shutil
 import tempfile
+import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -103,7 +104,7 @@ def save_study(study: Study, directory: PathLike) -> Path:
     :raises FileExistsError: if ``directory`` exists and is neither empty nor a study
     """
     target = Path(directory)
-    if target.exists() and not _replaceable(target):
+    if not _replaceable(target):
         raise FileExistsError(f"{target}: exists and is not a study folder (no {MANIFEST}); "
                               "refusing to replace it")
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -126,8 +127,28 @@ def save_study(study: Study, directory: PathLike) -> Path:
     return target
 
 
+FOREIGN_LOOKS = 3
+"""Looks, 1 ms apart, before a folder without a manifest counts as someone else's [-]."""
+
+
 def _replaceable(target: Path) -> bool:
-    return target.is_dir() and ((target / MANIFEST).is_file() or not any(target.iterdir()))
+    """Whether ``target`` may be replaced: absent, empty, or a study.
+
+    Another writer swapping its study in moves the old folder aside and renames its own in,
+    so for an instant the path is absent or changes between two looks (a check saw no
+    manifest, the next a full folder): a folder that looks foreign is looked at again before
+    it counts as foreign. A foreign folder looks the same every time.
+    """
+    for _ in range(FOREIGN_LOOKS):
+        try:
+            if not target.exists() or (target / MANIFEST).is_file():
+                return True
+            if target.is_dir() and not any(target.iterdir()):
+                return True
+        except FileNotFoundError:  # moved aside between two looks
+            return True
+        time.sleep(0.001)
+    return False
 
 
 def _swap_into_place(tmp: Path, target: Path) -> None:

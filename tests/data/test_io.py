@@ -286,3 +286,22 @@ def test_empty_or_unparsable_files_name_the_file(tmp_path, name, content, words)
     with pytest.raises(LogValidationError, match=words) as info:
         load_logs(path)
     assert str(info.value).startswith(f"{path}: table: ")
+
+
+def test_a_folder_caught_mid_swap_is_looked_at_again_before_it_counts_as_foreign(
+        study, tmp_path, monkeypatch):
+    """Another writer's swap can show the path as a folder without a manifest for an instant
+    (seen in CI under load); the saver looks again instead of refusing."""
+    target = tmp_path / "study"
+    target.mkdir()
+    (target / "driver_01.parquet").write_bytes(b"half-swapped")
+    looks = []
+
+    def the_other_writer_finishes(seconds):
+        looks.append(seconds)
+        (target / study_io.MANIFEST).write_text("{}")  # its whole study is in place now
+
+    monkeypatch.setattr(study_io.time, "sleep", the_other_writer_finishes)
+    save_study(_small(study, 2), target)
+    assert len(looks) == 1
+    assert load_study(target).equals(_small(study, 2))
