@@ -995,7 +995,7 @@ class PolicyAdvisor:
         self.name = name
         self.path = path
         self.hold_periods = check_hold_periods(getattr(self.model, HOLD_ATTR, 1),
-                                               f"{path} ({HOLD_ATTR})")
+                                               f"{path}: {HOLD_ATTR}")
         """Decision periods each action is held for [-] (1: unheld)."""
         self._held = HeldAdvisor(self.model, self.hold_periods)
 

@@ -82,10 +82,9 @@ def main(argv=None) -> pd.DataFrame:
 
     def policy(kind: str):
         adv = PolicyAdvisor(SHIPPED_POLICIES[kind])
-        if adv.hold_periods == 1 and st.hold_periods > 1:
-            adv = HeldAdvisor(adv, st.hold_periods)
-        holds[kind] = getattr(adv, "hold_periods", None) or adv.periods
-        return adv
+        # a policy trained held keeps its own hold; one trained unheld gets --hold-periods
+        holds[kind] = adv.hold_periods if adv.hold_periods > 1 else st.hold_periods
+        return adv if holds[kind] == adv.hold_periods else HeldAdvisor(adv, holds[kind])
 
     ids = [int(x) for x in st.drivers.split(",") if x.strip()]
     seeds = list(range(st.seed, st.seed + st.episodes))

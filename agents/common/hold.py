@@ -16,7 +16,11 @@ from typing import Any
 import numpy as np
 
 from koopenv.data.protocol import HOLD_RANGE_S
+from koopenv.envs.actions import check_hold_periods
 from koopenv.envs.config import EnvConfig
+
+__all__ = ["PROTOCOL_HOLD_PERIODS", "HeldAdvisor", "check_hold_periods",
+           "protocol_hold_periods"]
 
 
 def protocol_hold_periods(decision_period_s: float = EnvConfig.decision_period_s) -> int:
@@ -30,18 +34,6 @@ def protocol_hold_periods(decision_period_s: float = EnvConfig.decision_period_s
 
 PROTOCOL_HOLD_PERIODS = protocol_hold_periods()
 """:func:`protocol_hold_periods` of the default env (8 periods of 1 s)."""
-
-
-def check_hold_periods(periods: Any, owner: str) -> int:
-    """``periods`` if it is an int >= 1.
-
-    :param periods: decision periods per hold
-    :param owner: who asks, for the message
-    :raises ValueError: on anything else (a bool, a float, a string, 0 or less)
-    """
-    if isinstance(periods, bool) or not isinstance(periods, int | np.integer) or periods < 1:
-        raise ValueError(f"{owner}: periods must be an int >= 1, got {periods!r}")
-    return int(periods)
 
 
 class HeldAdvisor:
@@ -62,7 +54,7 @@ class HeldAdvisor:
     """
 
     def __init__(self, advisor: Any, periods: int) -> None:
-        self.periods = check_hold_periods(periods, "HeldAdvisor")
+        self.periods = check_hold_periods(periods, "HeldAdvisor: periods")
         self.advisor = advisor
         self.action_mode = getattr(advisor, "action_mode", "offset")
         self._age: np.ndarray | None = None
@@ -78,8 +70,7 @@ class HeldAdvisor:
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         """SB3's ``predict``: the held actions, the inner advisor's where a hold is due."""
         obs = np.asarray(observation)
-        single = obs.ndim == 1  # one observation, as a single env gives it
-        rows = 1 if single else len(obs)
+        rows = 1 if obs.ndim == 1 else len(obs)  # a single env gives one observation
         if self._age is None or len(self._age) != rows:
             self._age = np.zeros(rows, dtype=np.int64)
             self._held = None

@@ -57,3 +57,15 @@ def check_actions(action: Any, n: int) -> NDArray[np.float64]:
             (" ..." if rows.size > 10 else "")
         raise InvalidActionError(f"action must be finite, got {out[rows[0]]!r}{where}")
     return out
+
+
+def check_hold_periods(periods: Any, owner: str) -> int:
+    """``periods`` (decision periods an action is held) as an int, if it is an int >= 1.
+
+    :param periods: decision periods per hold
+    :param owner: what is being set, for the message (``"hold_periods"``, ...)
+    :raises ValueError: on anything else (a bool, a float, a string, 0 or less)
+    """
+    if isinstance(periods, bool) or not isinstance(periods, int | np.integer) or periods < 1:
+        raise ValueError(f"{owner} must be an int >= 1, got {periods!r}")
+    return int(periods)

@@ -60,7 +60,7 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from koopenv.envs.actions import check_actions
+from koopenv.envs.actions import check_actions, check_hold_periods
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import Fleet
 from koopenv.envs.registration import ENV_ID
@@ -176,10 +176,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
                  hold_periods: int = 1, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode {render_mode!r} is not one of {list(RENDER_MODES)}")
-        if (isinstance(hold_periods, bool) or not isinstance(hold_periods, int | np.integer)
-                or hold_periods < 1):
-            raise ValueError(f"hold_periods must be an int >= 1, got {hold_periods!r}")
-        self.hold_periods = int(hold_periods)
+        self.hold_periods = check_hold_periods(hold_periods, "hold_periods")
         self.config = EnvConfig.from_kwargs(config, **kwargs)
         self.fleet = Fleet(self.config, num_envs)
         self.render_mode = render_mode
