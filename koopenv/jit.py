@@ -28,7 +28,8 @@ into their callers (numba's IR inlining), which halved the cost of a car's sampl
 no reference counting of the tables passed along)."""
 
 JIT_SOURCES = ("npscalar.py", "route/signals.py", "drivers/road.py", "drivers/person.py",
-               "drivers/human.py", "drivers/advice_map.py", "envs/sample.py",
+               "drivers/human.py", "drivers/advice_map.py", "drivers/idm.py", "envs/traffic.py",
+               "envs/sample.py",
                "envs/bookkeeping.py", "envs/closed_form.py")
 """koopenv's modules with compiled functions (and the constants they read), relative to the
 package."""

@@ -13,7 +13,8 @@ with ``b = -a_min`` the comfortable deceleration; the interaction term is absent
 road. This is exactly the formula of highway-env's ``IDMVehicle.acceleration`` (including its
 conventions: ``d`` measured between vehicle reference points, so ``d_0 = 5 m + 5 m`` vehicle
 length; ``v0`` and ``d`` kept away from zero by +-0.01; ``v0`` clipped to ``[0, speed limit]``
-when a limit is given; no floor on ``d*``), written batched in numpy. highway-env clips the
+when a limit is given; no floor on ``d*``), compiled with numba (:func:`idm_accel_row`, one
+driver; :func:`idm_acceleration` over arrays). highway-env clips the
 command to +-``acc_max`` only when acting; :meth:`IDMDriver.step` does the same.
 
 A stop line (stop sign, red light) is a virtual stopped leader: :func:`stop_line_gap_m` turns
@@ -27,11 +28,14 @@ observations and microscopic simulations", Phys. Rev. E 62 (2000); highway-env 1
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from koopenv.drivers.kinematic import KinematicDriver
+from koopenv.jit import INLINE, JIT
 
 __all__ = ["IDMParams", "idm_acceleration", "stop_line_gap_m", "IDMDriver", "STOP_MARGIN_M"]
 
@@ -63,14 +67,46 @@ class IDMParams:
             raise ValueError("acc_max_mps2 must be > 0, distance_wanted_m and time_wanted_s >= 0")
 
 
-def _not_zero(x: np.ndarray, eps: float = _NOT_ZERO_EPS) -> np.ndarray:
-    """highway-env's ``not_zero``: values within ``eps`` of 0 become ``+-eps``."""
-    return np.where(np.abs(x) > eps, x, np.where(x >= 0, eps, -eps))
+@njit(**INLINE)
+def not_zero(x: float, eps: float = _NOT_ZERO_EPS) -> float:
+    """highway-env's ``not_zero``: a value within ``eps`` of 0 becomes ``+-eps``."""
+    if abs(x) > eps:
+        return x
+    return eps if x >= 0 else -eps
+
+
+@njit(**INLINE)
+def idm_accel_row(v: float, v0: float, gap: float, v_lead: float, ac: float, acc_min: float,
+                  d0: float, time_wanted: float, delta: float) -> float:
+    """IDM acceleration of one driver (unclipped) [m/s^2]: highway-env's
+    ``IDMVehicle.acceleration`` (module docstring). The one implementation; the compiled
+    leaders of :mod:`koopenv.envs.sample` call it per sample, :func:`idm_acceleration`
+    over arrays.
+
+    :param v: own speed [m/s]
+    :param v0: desired speed [m/s]
+    :param gap: distance to the leader between reference points [m] (``inf``: free road)
+    :param v_lead: leader speed [m/s]
+    :param ac: comfortable acceleration [m/s^2]; ``acc_min`` comfortable deceleration,
+        negative [m/s^2]; ``d0`` jam distance [m]; ``time_wanted`` [s]; ``delta`` [-]
+    """
+    acc = ac * (1.0 - math.pow((v if v > 0.0 else 0.0) / abs(not_zero(v0)), delta))
+    if gap < math.inf:
+        d_star = d0 + v * time_wanted + v * (v - v_lead) / (2.0 * math.sqrt(-ac * acc_min))
+        acc -= ac * math.pow(d_star / not_zero(gap), 2.0)
+    return acc
+
+
+@njit(**JIT)
+def _idm_rows(v, v0, gap, v_lead, ac, acc_min, d0, time_wanted, delta, out) -> None:
+    for i in range(v.shape[0]):
+        out[i] = idm_accel_row(v[i], v0[i], gap[i], v_lead[i], ac, acc_min, d0, time_wanted,
+                               delta)
 
 
 def idm_acceleration(v_mps, v_desired_mps, gap_m=np.inf, v_lead_mps=0.0,
                      params: IDMParams = IDMParams(), speed_limit_mps=None) -> np.ndarray:
-    """IDM acceleration (unclipped), vectorised by broadcasting.
+    """IDM acceleration (unclipped), vectorised by broadcasting (:func:`idm_accel_row`).
 
     :param v_mps: own speed [m/s].
     :param v_desired_mps: desired speed [m/s] (the advisory).
@@ -80,20 +116,18 @@ def idm_acceleration(v_mps, v_desired_mps, gap_m=np.inf, v_lead_mps=0.0,
     :param speed_limit_mps: if given, the desired speed is clipped to ``[0, limit]``.
     :return: acceleration [m/s^2].
     """
-    v = np.asarray(v_mps, dtype=float)
     v0 = np.asarray(v_desired_mps, dtype=float)
     if speed_limit_mps is not None:
         v0 = np.clip(v0, 0.0, speed_limit_mps)
-    ac = params.comfort_acc_max_mps2
-    acc = ac * (1.0 - np.power(np.maximum(v, 0.0) / np.abs(_not_zero(v0)), params.delta))
-    gap = np.asarray(gap_m, dtype=float)
-    has_leader = np.isfinite(gap)
-    ab = -ac * params.comfort_acc_min_mps2
-    d_star = (params.distance_wanted_m + v * params.time_wanted_s
-              + v * (v - np.asarray(v_lead_mps, dtype=float)) / (2.0 * np.sqrt(ab)))
-    safe_gap = _not_zero(np.where(has_leader, gap, 1.0))
-    interaction = ac * np.power(d_star / safe_gap, 2)
-    return acc - np.where(has_leader, interaction, 0.0)
+    arrays = np.broadcast_arrays(np.asarray(v_mps, dtype=float), v0,
+                                 np.asarray(gap_m, dtype=float),
+                                 np.asarray(v_lead_mps, dtype=float))
+    flat = [np.ascontiguousarray(a).ravel() for a in arrays]
+    out = np.empty(flat[0].size)
+    p = params
+    _idm_rows(*flat, p.comfort_acc_max_mps2, p.comfort_acc_min_mps2, p.distance_wanted_m,
+              p.time_wanted_s, p.delta, out)
+    return out.reshape(arrays[0].shape)
 
 
 STOP_MARGIN_M = 1.0

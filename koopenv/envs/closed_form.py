@@ -49,8 +49,8 @@ from koopenv.jit import JIT
 STATE_NAMES = ("tables", "sensor_tables", "prof_s", "prof_v", "preview_m", "absolute",
                "offset_range", "preview_s", "mapped", "advice", "rows", "gains", "s", "v", "f",
                "t", "clock", "soc", "arrived", "stop_idx", "light_idx", "dwell", "dwell_req",
-               "decision", "guarded", "v_adv", "fuel_g", "batt_j", "eqf_g", "ice_s", "n_red",
-               "n_stop", "speeding_s", "cost", "compliance", "runaway", "recent_limit",
+               "decision", "guarded", "lead", "plan", "v_adv", "fuel_g", "batt_j", "eqf_g", "ice_s",
+               "n_red", "n_stop", "speeding_s", "cost", "compliance", "runaway", "recent_limit",
                "weights", "extra", "length", "low", "high")
 """The arguments :func:`bind_state` binds, in the kernels' order (see :func:`closed_form_step`
 for each)."""
@@ -59,9 +59,9 @@ for each)."""
 @njit(**JIT)
 def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset_range,
                preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
-               DW, dwell_req, DEC, guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
-               speeding_s, cost, compliance, runaway, recent_limit, weights, extra, length, low,
-               high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward, terms,
+               DW, dwell_req, DEC, guarded, LEAD, PLAN, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red,
+               n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights, extra, length,
+               low, high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward, terms,
                terminated, truncated, obs) -> int:
     """Cars ``lo .. hi - 1``'s step; returns how many ran away in it. One loop for the serial
     step (all cars) and each task of the parallel one (a chunk): a call per car passing ~60
@@ -76,7 +76,7 @@ def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset
         taken = taken_row(sensor, v_adv[i], S[i], mapped[i], advice[i])
         u[i] = w[i] * taken + (1.0 - w[i]) * own[i] if blend else taken
         car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI,
-                   LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, work)
+                   LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS, work)
         ran += settle_row(i, SUMS, mask, VS, S, T, soc, fuel_g, batt_j, eqf_g, ice_s, n_red,
                           n_stop, speeding_s, cost, compliance, arrived, runaway, recent_limit,
                           weights, reward, terms, terminated, truncated)
@@ -89,25 +89,25 @@ def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset
 @njit(**JIT)
 def _step_serial(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, offset_range,
                  preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI,
-                 LI, DW, dwell_req, DEC, guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red,
-                 n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights, extra,
+                 LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, v_adv, fuel_g, batt_j, eqf_g, ice_s,
+                 n_red, n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights, extra,
                  length, low, high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS,
                  reward, terms, terminated, truncated, obs) -> int:
     return _step_cars(0, mask.shape[0], Road(*tables), RoadTables(*sensor_tables), prof_s,
                       prof_v, preview_m, absolute, offset_range, preview_s, mapped, advice,
                       rows, gains, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC,
-                      guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s,
-                      cost, compliance, runaway, recent_limit, weights, extra, length, low,
-                      high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward,
+                      guarded, LEAD, PLAN, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
+                      speeding_s, cost, compliance, runaway, recent_limit, weights, extra, length,
+                      low, high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward,
                       terms, terminated, truncated, obs)
 
 
 @njit(parallel=True, **JIT)
 def _step_parallel(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, offset_range,
                    preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI,
-                   LI, DW, dwell_req, DEC, guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red,
-                   n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights, extra,
-                   length, low, high, action, mask, blend, w, own, observe, u, VS, FS, DTS,
+                   LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, v_adv, fuel_g, batt_j, eqf_g, ice_s,
+                   n_red, n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights,
+                   extra, length, low, high, action, mask, blend, w, own, observe, u, VS, FS, DTS,
                    SUMS, reward, terms, terminated, truncated, obs) -> int:
     road = Road(*tables)
     sensor = RoadTables(*sensor_tables)
@@ -118,9 +118,9 @@ def _step_parallel(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, o
         ran += _step_cars(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS), road, sensor, prof_s,
                           prof_v, preview_m, absolute, offset_range, preview_s, mapped, advice,
                           rows, gains, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req,
-                          DEC, guarded, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
-                          speeding_s, cost, compliance, runaway, recent_limit, weights, extra,
-                          length, low, high, action, mask, blend, w, own, observe, u, VS, FS,
+                          DEC, guarded, LEAD, PLAN, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red,
+                          n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights,
+                          extra, length, low, high, action, mask, blend, w, own, observe, u, VS, FS,
                           DTS, SUMS, reward, terms, terminated, truncated, obs)
     return ran
 
@@ -165,11 +165,12 @@ def closed_form_step(state: tuple, action, mask, blend: bool, w, own, observe: b
     start [s], ``soc``, ``arrived``, ``stop_idx`` / ``light_idx`` the next stop sign / light,
     ``dwell`` time at rest at the line [s], ``dwell_req`` the dwell that serves a stop sign
     [s], ``decision`` the light decision (int8), ``guarded`` whether the stop guard clips the
-    commands, ``v_adv`` the advisory shown [m/s]; the episodes' totals ``fuel_g`` ...
-    ``compliance``, ``runaway``, ``recent_limit`` and ``weights`` as
-    :func:`koopenv.envs.bookkeeping.settle` takes them; ``extra`` (N, 0) (no appended
-    observation columns), ``length`` the route length [m], ``low`` / ``high`` the
-    observation's bounds.
+    commands, ``lead`` / ``plan`` the leaders' state and the episodes' leaders
+    (:mod:`koopenv.envs.traffic`; a plan of 0 rows: no traffic), ``v_adv`` the advisory shown [m/s];
+    the episodes' totals ``fuel_g`` ... ``compliance``, ``runaway``, ``recent_limit`` and
+    ``weights`` as :func:`koopenv.envs.bookkeeping.settle` takes them; ``extra`` (N, 0) (no appended
+    observation columns), ``length`` the route length [m], ``low`` / ``high`` the observation's
+    bounds.
 
     :param state: :func:`bind_state`'s tuple
     :param action: (N,) actions in [-1, 1]

@@ -95,6 +95,10 @@ class EnvConfig:
     """Range of the spell's duration [s] (driver 18's lasts 115 s)."""
     drift_start_s: tuple = (60.0, 400.0)
     """Range of the spell's start [s]."""
+    traffic: bool = False
+    """Lead vehicles on the route (:mod:`koopenv.envs.traffic`): IDM leaders pull in ahead
+    of the car and turn off again, drawn from the episode's seed; every seat keeps its gap
+    (the gap guard) and the observation gains the gap and relative speed to the leader."""
     obs_noise_mps: float = 0.0
     """Std of Gaussian noise on the observed speed [m/s] (sensor noise)."""
     seed: int | None = None
@@ -182,7 +186,7 @@ class EnvConfig:
 _FLOATS = {"decision_period_s", "offset_range_mps", "preview_s", "gamma", "red_light_penalty",
            "stop_sign_penalty", "speeding_penalty", "speeding_tolerance_mps", "max_time_s",
            "soc0", "rls_forgetting", "obs_noise_mps"}
-_BOOLS = {"random_signal_phase", "online_model", "drift"}
+_BOOLS = {"random_signal_phase", "online_model", "drift", "traffic"}
 
 
 def _type_problem(key: str, value: Any) -> str | None:

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from koopenv.advisory import DP_EQUIVALENCE_FACTOR
 from koopenv.drivers.advice_map import PARAM_NAMES as ADVICE_PARAMS
-from koopenv.envs import bookkeeping, models, sample
+from koopenv.envs import bookkeeping, models, sample, traffic
 from koopenv.envs.bookkeeping import (
     ERR_SCALE_MPS,
     F_SCALE_N,
@@ -148,7 +148,8 @@ class Fleet:
                 np.asarray(self.route.speed_cap_at(np.arange(self._grid_limit.size,
                                                              dtype=float)), dtype=float),
                 self._recent_limit + RUNAWAY_MARGIN_MPS, margin_mps=RUNAWAY_MARGIN_MPS,
-                decel_mps2=g.p.stop_decel_mps2))
+                decel_mps2=g.p.stop_decel_mps2),
+            lead_target=self._leader_target() if config.traffic else None)
         """The route, vehicle and guard as the compiled sample rules read them
         (:mod:`koopenv.envs.sample`)."""
         self.tables = tuple(self.road)
@@ -158,11 +159,22 @@ class Fleet:
         stepped sample by sample, :meth:`_period_by_sample`)."""
         self._sensor_tables = tuple(self.sensor.tables)
         self.online = config.online_model
-        self.obs_dim = len(OBS_NAMES) + (len(ONLINE_OBS_NAMES) if self.online else 0)
+        self.traffic = config.traffic
+        n_online = len(ONLINE_OBS_NAMES) if self.online else 0
+        self.obs_dim = len(OBS_NAMES) + n_online + (
+            len(traffic.TRAFFIC_OBS_NAMES) if self.traffic else 0)
         self.obs_low = np.zeros(self.obs_dim, dtype=np.float32)
         self.obs_low[OBS_NAMES.index("tractive_force")] = -1.0
         if self.online:
             self.obs_low[len(OBS_NAMES) + 1] = -1.0
+        if self.traffic:
+            self.obs_low[len(OBS_NAMES) + n_online:] = traffic.TRAFFIC_OBS_LOW
+        self.lead = traffic.empty_lead(n)
+        """Each car's leader (:data:`koopenv.envs.traffic.LEAD_FIELDS`), updated in place."""
+        self.plan = np.zeros((n, traffic.plan_rows(self.length) if self.traffic else 0,
+                              len(traffic.PLAN_FIELDS)))
+        """Each episode's leaders (:data:`koopenv.envs.traffic.PLAN_FIELDS`; no rows without
+        traffic)."""
         self.obs_high = np.ones(self.obs_dim, dtype=np.float32)
         self._preview_m = np.array(PREVIEW_DISTANCES_M)
         self._prof_s = np.ascontiguousarray(self.profile.s, dtype=float)
@@ -177,7 +189,8 @@ class Fleet:
         self._bound: tuple | None = None
         """The closed-form step's bound state (:meth:`_bind_closed_form`), made at the first
         step (the guard's arrays exist from the first reset)."""
-        self._observe_in_kernel = not config.online_model and config.obs_noise_mps <= 0
+        self._observe_in_kernel = (not config.online_model and config.obs_noise_mps <= 0
+                                   and not config.traffic)
         """Whether the closed-form step makes the observation (no RLS update or noise
         between the period and the observation)."""
         self._limit_starts_list = [float(x.start_m) for x in self.route.speed_limits]
@@ -223,6 +236,14 @@ class Fleet:
                 and self.k <= NOISE_BLOCK and driver.dt_s == self.dt):
             return driver
         return None
+
+    def _leader_target(self) -> FloatArray:
+        """The leaders' target speed per whole metre [m/s]: the speed cap on its braking
+        envelope (:mod:`koopenv.envs.traffic`)."""
+        caps = np.asarray(self.route.speed_cap_at(np.arange(self._grid_limit.size,
+                                                             dtype=float)), dtype=float)
+        return speed_bound_table(caps, np.full(caps.shape, np.inf), margin_mps=0.0,
+                                 decel_mps2=traffic.TARGET_DECEL_MPS2)
 
     def _alloc(self) -> None:
         n = self.n
@@ -270,7 +291,9 @@ class Fleet:
     def reset(self, index: int, rng: np.random.Generator) -> None:
         """Start a new episode in env ``index`` with Generator ``rng``.
 
-        Draws, in order: the signal-clock start, the population driver, the drift spell.
+        Draws, in order: the signal-clock start, the population driver, the drift spell,
+        and with traffic the seed of the episode's leaders (:func:`koopenv.envs.traffic.
+        draw_plan`).
         """
         cfg = self.cfg
         self.rngs[index] = rng
@@ -306,6 +329,11 @@ class Fleet:
         mask = np.zeros(self.n, dtype=bool)
         mask[i] = True
         self.guard.reset(mask)
+        traffic.clear_lead(self.lead, mask, traffic.person_headway_s(
+            self.driver_name(i), cfg.study_seed) if self.traffic else traffic.DEFAULT_HEADWAY_S)
+        if self.traffic:
+            plan_rng = np.random.default_rng(rng.integers(2 ** 63))
+            self.plan[i] = traffic.draw_plan(plan_rng, self.length)
         self.v_adv[i] = self._base_advisory(self.s[i:i + 1], self.v[i:i + 1])[0]
         if self.online:
             self._reset_online(i)
@@ -444,7 +472,8 @@ class Fleet:
             rows=self.rows, gains=self.gains, s=self.s, v=self.v, f=self.f, t=self.t,
             clock=self.clock, soc=self.soc, arrived=self.arrived, stop_idx=g.stop_idx,
             light_idx=g.light_idx, dwell=g.dwell, dwell_req=g.dwell_required,
-            decision=g.decision, guarded=self.guarded, v_adv=self.v_adv, fuel_g=self.fuel_g,
+            decision=g.decision, guarded=self.guarded, lead=self.lead, plan=self.plan,
+            v_adv=self.v_adv, fuel_g=self.fuel_g,
             batt_j=self.batt_j, eqf_g=self.eqf_g, ice_s=self.ice_s, n_red=self.n_red,
             n_stop=self.n_stop, speeding_s=self.speeding_s, cost=self.cost,
             compliance=self.compliance, runaway=self.runaway, recent_limit=self._recent_limit,
@@ -531,8 +560,8 @@ class Fleet:
                 f_cmd[bad] = 0.0
             sample.commanded_sample(self.tables, j, f_cmd, active, self.s, self.v, self.f, self.t,
                                     self.clock, g.stop_idx, g.light_idx, g.dwell, g.decision,
-                                    self.guarded, g.dwell_required, self.arrived, vs, fs, dts,
-                                    tf, tv, counts)
+                                    self.guarded, g.dwell_required, self.arrived, self.lead,
+                                    self.plan, vs, fs, dts, tf, tv, counts)
         sample.settle_period(self.tables, started, tf, tv, dts, self.soc, v_adv, counts, vs, sums)
         return vs, fs, dts, sums
 
@@ -548,7 +577,7 @@ class Fleet:
         sample.person_period(self.road, self._people, self._sensor_tables, mask, u_seen, v_adv,
                              self.s, self.v, self.f, self.t, self.clock, self.soc, self.arrived,
                              g.stop_idx, g.light_idx, g.dwell, g.dwell_required, g.decision,
-                             self.guarded, vs, fs, dts, sums)
+                             self.guarded, self.lead, self.plan, vs, fs, dts, sums)
         return vs, fs, dts, sums
 
     # ------------------------------------------------------------------------------ online
@@ -619,6 +648,9 @@ class Fleet:
         if self.online:
             extra = np.stack([self.pred_v / V_SCALE_MPS, self.pred_f / F_SCALE_N,
                               np.sqrt(self.err2) / ERR_SCALE_MPS], axis=1)
+        if self.traffic:
+            extra = np.concatenate([extra, traffic.traffic_observation(self.lead, self.v)],
+                                   axis=1)
         g = self.guard
         out = np.empty((self.n, self.obs_dim), dtype=np.float32)
         bookkeeping.observe(out, self.tables, self._sensor_tables, self._prof_s, self._prof_v,
@@ -666,6 +698,23 @@ class Fleet:
             "runaway": bool(self.runaway[i]),
             "driver_fault": bool(self.driver_fault[i]),
             "driver": self.driver_name(i),
+            **({"traffic": self.traffic_info(i)} if self.traffic else {}),
+        }
+
+    def traffic_info(self, i: int) -> dict:
+        """Env ``i``'s leader now and its episode's gap statistics (``info["traffic"]``)."""
+        lead = self.lead[i]
+        present = bool(lead[traffic.L_PRESENT])
+        follow = float(lead[traffic.L_FOLLOW_S])
+        return {
+            "leader": present,
+            "gap_m": float(lead[traffic.L_GAP]) if present else math.inf,
+            "leader_speed_mps": float(lead[traffic.L_V]) if present else math.nan,
+            "headway_s": float(lead[traffic.L_HEADWAY]),
+            "collisions": int(lead[traffic.L_COLLISIONS]),
+            "min_gap_m": float(lead[traffic.L_MIN_GAP]),
+            "following_s": follow,
+            "mean_gap_m": float(lead[traffic.L_GAP_INT]) / follow if follow > 0 else math.nan,
         }
 
     def driver_name(self, i: int) -> str:

@@ -57,9 +57,31 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from koopenv.drivers.idm import idm_accel_row
 from koopenv.drivers.person import person_row
 from koopenv.drivers.road import RoadTables, sense_row
+from koopenv.envs import traffic
 from koopenv.envs.physics import DT_S
+from koopenv.envs.traffic import (
+    L_COLLISIONS,
+    L_DWELL,
+    L_FOLLOW_S,
+    L_GAP,
+    L_GAP_INT,
+    L_HEADWAY,
+    L_LEAVE,
+    L_LI,
+    L_MIN_GAP,
+    L_NEXT,
+    L_PRESENT,
+    L_S,
+    L_SI,
+    L_V,
+    P_ENTER,
+    P_GAP,
+    P_RATIO,
+    P_STAY,
+)
 from koopenv.jit import INLINE, JIT
 from koopenv.npscalar import np_interp, np_maximum, np_minimum
 from koopenv.route.signals import signal_phase_row
@@ -72,15 +94,18 @@ CONSTANT_NAMES = (
     "REGEN_FRACTION", "INV_REGEN_FADE", "REGEN_MAX_FORCE", "REGEN_MAX_POWER", "ETA_M",
     "ETA_EVT", "AUX", "CHARGE_P", "ENG_MIN", "ENG_MAX", "GEN_EFF", "BEST_P", "WILLANS",
     "IDLE_FUEL", "FRICTION", "Q_LHV", "S_EQ", "MOTOR_MAX", "GEN_MAX", "BATT_DIS",
-    "BATT_CHG", "R_BATT", "SOC_MIN", "SOC_MAX", "CAPACITY")
+    "BATT_CHG", "R_BATT", "SOC_MIN", "SOC_MAX", "CAPACITY", "LEAD_LEN", "LEAD_AC", "LEAD_AMIN",
+    "LEAD_AMAX", "LEAD_D0", "LEAD_T", "LEAD_DELTA", "LEAD_MARGIN", "LEAD_DWELL", "LEAD_SERVED",
+    "LEAD_REST", "JAM_GAP", "FOLLOW")
 """Names of the entries of :attr:`Road.c`, in order (built by :func:`make_road`)."""
 
 (DT, A_RL, B_RL, C_RL, INV_M, M_EFF, MG, F_MIN, F_ADH, P_MAX, STANDOFF, B_ENV, K_ENV, EMERG,
  YTHR, STOP_ZONE, STOPPED, CREEP_SPEED, LENGTH, FINISH, TOL, INV_SV, INV_SF, SF,
  REGEN_FRACTION, INV_REGEN_FADE, REGEN_MAX_FORCE, REGEN_MAX_POWER, ETA_M, ETA_EVT, AUX,
  CHARGE_P, ENG_MIN, ENG_MAX, GEN_EFF, BEST_P, WILLANS, IDLE_FUEL, FRICTION, Q_LHV, S_EQ,
- MOTOR_MAX, GEN_MAX, BATT_DIS, BATT_CHG, R_BATT, SOC_MIN, SOC_MAX, CAPACITY) = range(
-    len(CONSTANT_NAMES))
+ MOTOR_MAX, GEN_MAX, BATT_DIS, BATT_CHG, R_BATT, SOC_MIN, SOC_MAX, CAPACITY, LEAD_LEN, LEAD_AC,
+ LEAD_AMIN, LEAD_AMAX, LEAD_D0, LEAD_T, LEAD_DELTA, LEAD_MARGIN, LEAD_DWELL, LEAD_SERVED,
+ LEAD_REST, JAM_GAP, FOLLOW) = range(len(CONSTANT_NAMES))
 
 SUM_FIELDS = ("fuel_g", "batt_j", "eqf_g", "dsoc", "ice_s", "red", "stop", "speeding_m",
               "dt_used", "gap")
@@ -135,6 +160,9 @@ class Road(NamedTuple):
     """Yellow time of each light [s] (sentinel 0)."""
     offset: np.ndarray
     """Offset of each light's cycle [s] (sentinel 0)."""
+    lead_target: np.ndarray
+    """Speed a leader's wanted ratio applies to at every whole metre [m/s]
+    (:mod:`koopenv.envs.traffic`)."""
     ocv_soc: np.ndarray
     """SoC break points of the open-circuit-voltage table [-]."""
     ocv_v: np.ndarray
@@ -149,7 +177,8 @@ def make_road(*, grade: np.ndarray, slope: np.ndarray, limits: np.ndarray,
               green: np.ndarray, yellow: np.ndarray, offset: np.ndarray, length_m: float,
               finish_zone_m: float, tolerance_mps: float, guard: object,
               equivalence_factor: float, vehicle: PHEVParams = PACIFICA_HYBRID,
-              lifting: object | None = None, bound: np.ndarray | None = None) -> Road:
+              lifting: object | None = None, bound: np.ndarray | None = None,
+              lead_target: np.ndarray | None = None) -> Road:
     """The :class:`Road` of one fleet.
 
     :param grade: grade per whole metre [-]
@@ -170,8 +199,10 @@ def make_road(*, grade: np.ndarray, slope: np.ndarray, limits: np.ndarray,
     :param lifting: the closed-form seats' template (``exponents``, ``include_constant``,
         ``inv_sv``, ``inv_sf``, ``sf``; :class:`koopenv.envs.seats.KoopmanSeat`), or None
     :param bound: the guard's speed bound per whole metre [m/s] (None: nowhere)
+    :param lead_target: the leaders' target speed per whole metre [m/s] (None: the limits)
     """
     from koopenv.drivers.human import DRIVE_AXLE_WEIGHT_SHARE, TYRE_ROAD_FRICTION
+    from koopenv.drivers.idm import STOP_MARGIN_M
     from koopenv.envs.seats import CREEP_SPEED_MPS, STOP_ZONE_M, STOPPED_MPS
 
     veh = vehicle
@@ -201,6 +232,13 @@ def make_road(*, grade: np.ndarray, slope: np.ndarray, limits: np.ndarray,
         "BATT_DIS": veh.battery_max_discharge_w, "BATT_CHG": veh.battery_max_charge_w,
         "R_BATT": veh.battery_resistance_ohm, "SOC_MIN": veh.soc_min, "SOC_MAX": veh.soc_max,
         "CAPACITY": veh.battery_capacity_as,
+        "LEAD_LEN": traffic.LEADER_LENGTH_M, "LEAD_AC": traffic.LEADER.comfort_acc_max_mps2,
+        "LEAD_AMIN": traffic.LEADER.comfort_acc_min_mps2,
+        "LEAD_AMAX": traffic.LEADER.acc_max_mps2, "LEAD_D0": traffic.LEADER.distance_wanted_m,
+        "LEAD_T": traffic.LEADER.time_wanted_s, "LEAD_DELTA": traffic.LEADER.delta,
+        "LEAD_MARGIN": STOP_MARGIN_M, "LEAD_DWELL": traffic.LEADER_DWELL_S,
+        "LEAD_SERVED": traffic.LEADER_SERVED_M, "LEAD_REST": traffic.LEADER_AT_REST_MPS,
+        "JAM_GAP": traffic.JAM_GAP_M, "FOLLOW": traffic.FOLLOW_RANGE_M,
     }
     if lifting is None:
         expo = np.zeros((0, 2), dtype=np.int64)
@@ -218,6 +256,7 @@ def make_road(*, grade: np.ndarray, slope: np.ndarray, limits: np.ndarray,
                 stop_pos=table(stop_pos),
                 light_pos=table(light_pos), cycle=table(cycle), green=table(green),
                 yellow=table(yellow), offset=table(offset),
+                lead_target=table(limits if lead_target is None else lead_target),
                 ocv_soc=table(veh.battery_ocv_soc), ocv_v=table(veh.battery_ocv_v),
                 expo=np.ascontiguousarray(expo))
 
@@ -378,9 +417,130 @@ def deliverable(c: np.ndarray, v: float, f_cmd: float) -> float:
 
 # ------------------------------------------------------------------------------ one sample
 @njit(**INLINE)
+def envelope_cap(c: np.ndarray, d: float, v: float, f_rl: float, fg: float) -> float:
+    """The braking envelope's force cap [N] for a stop point ``d`` ahead [m]: track
+    ``sqrt(2 b d)`` with gain ``k`` while braking at ``b``, at most the emergency
+    deceleration; at rest the brakes hold the car (the stop guard's rule, used for lines,
+    and for a leader by the gap guard)."""
+    v_allow = math.sqrt(2.0 * c[B_ENV] * np_maximum(d, 0.0))
+    acc = c[K_ENV] * (v_allow - v) - (c[B_ENV] if d > 0.0 else 0.0)
+    acc = np_maximum(acc, -c[EMERG])
+    cap = c[M_EFF] * acc + f_rl + fg
+    if not v > 0.0 and cap < 0.0:
+        cap = 0.0
+    return cap
+
+
+@njit(**INLINE)
+def lead_stop_distance(c: np.ndarray, lead: np.ndarray, s: float, v: float) -> float:
+    """How far ahead the gap guard's stop point lies [m]: the leader's rear less the jam gap
+    and the seat's headway distance ``T_h v``, plus the distance the leader needs to stop
+    at its hardest braking (:mod:`koopenv.envs.traffic`)."""
+    lv = lead[L_V]
+    return (lead[L_S] - c[LEAD_LEN] - s - c[JAM_GAP] - lead[L_HEADWAY] * v
+            + lv * lv / (2.0 * c[LEAD_AMAX]))
+
+
+@njit(**INLINE)
+def _first_after(pos: np.ndarray, start: int, s: float) -> int:
+    """Index of the first of the sorted ``pos`` (from ``start``) beyond ``s``."""
+    i = start
+    while pos[i] <= s:
+        i += 1
+    return i
+
+
+@njit(**INLINE)
+def leader_sample(road: Road, lead: np.ndarray, plan: np.ndarray, s: float, v: float,
+                  si: int, li: int, t_sig: float) -> None:
+    """The car's leader over one sample, in ``lead`` (:mod:`koopenv.envs.traffic`): the
+    plan's next leader pulls in once the car (at ``s``, ``v``, next lines ``si``, ``li``) is
+    past its entry point, a leader turns off where planned; a leader present drives by IDM
+    towards its wanted speed with highway-env's obstacles at the lines, integrated as
+    highway-env does.
+
+    :param t_sig: signal time at the sample's start [s]
+    """
+    c = road.c
+    dt = c[DT]
+    k = int(lead[L_NEXT])
+    if lead[L_PRESENT] == 0.0:
+        if k >= plan.shape[0] or s < plan[k, P_ENTER]:
+            return
+        s_l = s + plan[k, P_GAP] + lead[L_HEADWAY] * v + c[LEAD_LEN]
+        if s_l >= c[LENGTH]:  # no road left for it
+            lead[L_NEXT] = k + 1.0
+            return
+        lead[L_PRESENT] = 1.0
+        lead[L_S] = s_l
+        lead[L_V] = v
+        lead[L_SI] = _first_after(road.stop_pos, si, s_l)
+        lead[L_LI] = _first_after(road.light_pos, li, s_l)
+        lead[L_DWELL] = 0.0
+        lead[L_LEAVE] = s_l + plan[k, P_STAY]
+    s_l, v_l = lead[L_S], lead[L_V]
+    if s_l >= lead[L_LEAVE] or s_l >= c[LENGTH]:  # it turns off (or the route ends)
+        lead[L_PRESENT] = 0.0
+        lead[L_NEXT] = k + 1.0
+        return
+    # stops as highway-env obstacles: a stop sign until served, a red light, a yellow one
+    # it can still stop for comfortably
+    lsi, lli = int(lead[L_SI]), int(lead[L_LI])
+    d_stop = road.stop_pos[lsi] - s_l
+    dwell = lead[L_DWELL]
+    if v_l < c[LEAD_REST] and d_stop < c[LEAD_SERVED]:
+        dwell += dt
+        if dwell >= c[LEAD_DWELL]:
+            lsi += 1
+            dwell = 0.0
+            d_stop = road.stop_pos[lsi] - s_l
+    else:
+        dwell = 0.0
+    phase = light_phase(road, lli, t_sig)[0]
+    d_light = road.light_pos[lli] - s_l
+    halt = phase == 2 or (phase == 1 and d_light > v_l * v_l / (-2.0 * c[LEAD_AMIN]))
+    d_line = np_minimum(d_stop, d_light if halt else math.inf)
+    gap = d_line + c[LEAD_D0] - c[LEAD_MARGIN] if d_line < math.inf else math.inf
+    n = road.lead_target.shape[0]
+    idx = int(s_l)
+    idx = 0 if idx < 0 else (idx if idx < n else n - 1)
+    acc = idm_accel_row(v_l, plan[k, P_RATIO] * road.lead_target[idx], gap, 0.0, c[LEAD_AC],
+                        c[LEAD_AMIN], c[LEAD_D0], c[LEAD_T], c[LEAD_DELTA])
+    acc = np_minimum(np_maximum(acc, -c[LEAD_AMAX]), c[LEAD_AMAX])
+    s_l = s_l + v_l * dt
+    v_l = np_maximum(v_l + acc * dt, 0.0)
+    if s_l > road.stop_pos[lsi]:
+        lsi += 1
+        dwell = 0.0
+    if s_l > road.light_pos[lli]:
+        lli += 1
+    lead[L_S], lead[L_V], lead[L_SI], lead[L_LI], lead[L_DWELL] = s_l, v_l, lsi, lli, dwell
+
+
+@njit(**INLINE)
+def gap_after_sample(c: np.ndarray, lead: np.ndarray, s: float, dt: float) -> None:
+    """The bumper-to-bumper gap after a sample into ``lead``, with its statistics: a gap
+    turning negative is a collision, the smallest one, time following and the gap's
+    integral over it."""
+    if lead[L_PRESENT] == 0.0:
+        lead[L_GAP] = math.inf
+        return
+    gap = lead[L_S] - c[LEAD_LEN] - s
+    if gap < 0.0 and not lead[L_GAP] < 0.0:
+        lead[L_COLLISIONS] += 1.0
+    lead[L_GAP] = gap
+    lead[L_MIN_GAP] = np_minimum(lead[L_MIN_GAP], gap)
+    if gap < c[FOLLOW]:
+        lead[L_FOLLOW_S] += dt
+        lead[L_GAP_INT] += gap * dt
+
+
+@njit(**INLINE)
 def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: float, si: int,
-               li: int, dwell: float, dec: int, guarded: bool, dwell_req: float):
-    """One car, one sample: limits, stop guard, vehicle, lines crossed, speeding, arrival.
+               li: int, dwell: float, dec: int, guarded: bool, dwell_req: float,
+               lead: np.ndarray):
+    """One car, one sample: limits, stop guard, gap guard, vehicle, lines crossed, speeding,
+    arrival.
 
     :param f_cmd: the driver's force command [N]
     :param s: position [m]
@@ -393,6 +553,7 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
     :param dec: light decision (0 none, 1 stop, 2 go)
     :param guarded: whether the stop guard clips the command
     :param dwell_req: time at rest that serves a stop sign [s]
+    :param lead: the car's leader state (:data:`koopenv.envs.traffic.LEAD_FIELDS`), read
     :return: ``(s, v, f, si, li, dwell, dec, ran_stop, ran_red, speeding_m, arrived)`` after
         the sample (``f`` the force applied [N], ``speeding_m`` the sample's excess speed
         integral [m])
@@ -424,20 +585,13 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
     n_lim = road.limits.shape[0]
     idx = int(s)
     idx = 0 if idx < 0 else (idx if idx < n_lim else n_lim - 1)
+    f_rl = c[A_RL] + v * (c[B_RL] + c[C_RL] * v) if v > 0.0 else 0.0
     if guarded:  # the creep floor, then the braking envelope's caps
-        f_rl = c[A_RL] + v * (c[B_RL] + c[C_RL] * v) if v > 0.0 else 0.0
         if v < c[CREEP_SPEED]:
             floor = c[M_EFF] * (c[K_ENV] * (c[CREEP_SPEED] - v)) + f_rl + fg
             f_cmd = np_maximum(f_cmd, floor)
         if d < math.inf:
-            v_allow = math.sqrt(2.0 * c[B_ENV] * np_maximum(d, 0.0))
-            acc = c[K_ENV] * (v_allow - v) - (c[B_ENV] if d > 0.0 else 0.0)
-            acc = np_maximum(acc, -c[EMERG])
-            cap = c[M_EFF] * acc + f_rl + fg
-            if not v > 0.0 and cap < 0.0:  # at rest the brakes hold the car
-                cap = 0.0
-            if cap < f_cmd:
-                f_cmd = cap
+            f_cmd = np_minimum(f_cmd, envelope_cap(c, d, v, f_rl, fg))
         # turns and lower limits: follow the bound down, read at the first whole metre past
         # the sample's end (the table's metres and the sample's travel would otherwise lag)
         ib = int(s + v * dt) + 1
@@ -450,6 +604,9 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
             cap = c[M_EFF] * acc + f_rl + fg
             if cap < f_cmd:
                 f_cmd = cap
+    if lead[L_PRESENT] > 0.0:  # the gap guard, every seat: the leader's stopping point
+        f_cmd = np_minimum(f_cmd, envelope_cap(c, lead_stop_distance(c, lead, s, v), v, f_rl,
+                                               fg))
     v_new = rk4_speed(c, v, f_cmd - fg)
     s_new = s + (0.5 * dt) * (v + v_new)
     ran_stop = False
@@ -618,13 +775,21 @@ def _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv) -> None:
 
 @njit(**INLINE)
 def _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req,
-                  VS, FS, DTS, tf, tv):
-    """Sample ``j`` of car ``i`` under the command ``f_cmd`` (:func:`car_sample`), recorded
-    in the period's arrays; returns ``(s, v, f, t, si, li, dwell, dec, ran_stop, ran_red,
-    speeding_m, arrived)`` after it."""
+                  VS, FS, DTS, tf, tv, lead, plan):
+    """Sample ``j`` of car ``i`` under the command ``f_cmd`` (:func:`car_sample`), then its
+    leader's (:func:`leader_sample`, with a plan of leaders), recorded in the period's
+    arrays; returns ``(s, v, f, t, si, li, dwell, dec, ran_stop, ran_red, speeding_m,
+    arrived)`` after it.
+
+    :param lead: the car's leader state, updated; ``plan`` its episode's leaders (0 rows:
+        no traffic)
+    """
     dt = road.c[DT]
     s_new, v_new, f, si, li, dwell, dec, ran_stop, ran_red, exc, done = car_sample(
-        road, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req)
+        road, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req, lead)
+    if plan.shape[0]:
+        leader_sample(road, lead, plan, s_new, v_new, si, li, t + clk)
+        gap_after_sample(road.c, lead, s_new, dt)
     tf[j] = f
     tv[j] = 0.5 * (v + v_new)
     DTS[i, j] = dt
@@ -635,10 +800,12 @@ def _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, 
 
 @njit(**JIT)
 def car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
-               DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, work):
+               DW, dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS, work):
     """Car ``i``'s period of a closed-form seat (commands from its lifted state, K samples,
     energy); returns whether it passed a light. The arrays are those of
-    :func:`koopenv.envs.closed_form.closed_form_step`; ``work`` is :func:`period_work`."""
+    :func:`koopenv.envs.closed_form.closed_form_step` (``LEAD`` (N, len(LEAD_FIELDS)) the
+    leaders' state, ``PLAN`` (N, M, len(PLAN_FIELDS)) the episodes' leaders,
+    :mod:`koopenv.envs.traffic`); ``work`` is :func:`period_work`."""
     k = DTS.shape[1]
     n_obs = road.expo.shape[0]
     psi = work[4, :n_obs]
@@ -671,7 +838,7 @@ def car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arr
             continue
         s, v, f, t, si, li, dwell, dec, ran_stop, ran_red, exc, done = _drive_sample(
             road, i, j, plan[j], s, v, t, clock[i], si, li, dwell, dec, guarded[i],
-            dwell_req[i], VS, FS, DTS, tf, tv)
+            dwell_req[i], VS, FS, DTS, tf, tv, LEAD[i], PLAN[i])
         stops += 1.0 if ran_stop else 0.0
         red += 1.0 if ran_red else 0.0
         speeding += exc
@@ -708,7 +875,7 @@ def period_work(k: int, n_obs: int) -> np.ndarray:
 
 @njit(**JIT)
 def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DEC, guarded,
-                     dwell_req, arrived, VS, FS, DTS, TF, TV, counts) -> int:
+                     dwell_req, arrived, LEAD, PLAN, VS, FS, DTS, TF, TV, counts) -> int:
     """Sample ``j`` of a period of sample-by-sample seats, given every car's command.
 
     Cars not ``active`` keep their state (their sample lasts 0 s); a car that arrives is
@@ -717,6 +884,8 @@ def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DE
     :param tables: ``tuple(road)`` of a :class:`Road`
     :param f_cmd: (N,) force commands [N]
     :param active: (N,) bool, updated
+    :param LEAD: (N, len(LEAD_FIELDS)) the leaders' state, updated; ``PLAN`` the episodes'
+        leaders (:mod:`koopenv.envs.traffic`)
     :param TF: out, applied forces (N, K); ``TV`` mean speeds (N, K)
     :param counts: (N, 3) running :data:`COUNT_FIELDS` of the period
     :return: number of cars that passed a light
@@ -731,7 +900,7 @@ def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DE
         (S[i], V[i], F[i], T[i], SI[i], LI[i], DW[i], DEC[i], ran_stop, ran_red, exc,
          done) = _drive_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i], li0,
                                DW[i], DEC[i], guarded[i], dwell_req[i], VS, FS, DTS, TF[i],
-                               TV[i])
+                               TV[i], LEAD[i], PLAN[i])
         counts[i, 0] += 1.0 if ran_red else 0.0
         counts[i, 1] += 1.0 if ran_stop else 0.0
         counts[i, 2] += exc
@@ -764,7 +933,7 @@ def settle_period(tables, started, TF, TV, DTS, soc, v_adv, counts, VS, SUMS) ->
 # ------------------------------------------------------------------- people, compiled too
 @njit(**JIT)
 def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW,
-                dwell_req, DEC, guarded, VS, FS, DTS, SUMS, params, pf, buffer, noise,
+                dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS, params, pf, buffer, noise,
                 noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen, decision, kk,
                 ep_start, ep_end, work) -> bool:
     """Person ``i``'s period (each sample: the road, the person's command, the car); returns
@@ -794,7 +963,7 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
             f_cmd = 0.0               # kernel bug then coasts rather than poison the car
         s, v, f, t, si, li, dw, dec, ran_stop, ran_red, exc, done = _drive_sample(
             road, i, j, f_cmd, s, v, t, clock[i], si, li, dw, dec, guarded[i], dwell_req[i],
-            VS, FS, DTS, tf, tv)
+            VS, FS, DTS, tf, tv, LEAD[i], PLAN[i])
         stops += 1.0 if ran_stop else 0.0
         red += 1.0 if ran_red else 0.0
         speeding += exc
@@ -810,8 +979,8 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
 
 @njit(**JIT)
 def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI,
-                   LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, params, pf, buffer,
-                   noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
+                   LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS, params, pf,
+                   buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
                    decision, kk, ep_start, ep_end) -> int:
     road = Road(*tables)
     sensor = RoadTables(*sensor_tables)
@@ -819,15 +988,15 @@ def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc
     crossed = 0
     for i in range(mask.shape[0]):
         crossed += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived,
-                               SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, params,
-                               pf, buffer, noise, noise_ring, noise_drawn, w, cleared_stop,
+                               SI, LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS,
+                               params, pf, buffer, noise, noise_ring, noise_drawn, w, cleared_stop,
                                dwell_p, light_seen, decision, kk, ep_start, ep_end, work)
     return crossed
 
 
 @njit(parallel=True, **JIT)
 def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived,
-                     SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS, SUMS, params, pf,
+                     SI, LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS, params, pf,
                      buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p,
                      light_seen, decision, kk, ep_start, ep_end) -> int:
     road = Road(*tables)
@@ -840,9 +1009,9 @@ def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, s
         part = 0
         for i in range(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS)):
             part += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc,
-                                arrived, SI, LI, DW, dwell_req, DEC, guarded, VS, FS, DTS,
-                                SUMS, params, pf, buffer, noise, noise_ring, noise_drawn, w,
-                                cleared_stop, dwell_p, light_seen, decision, kk, ep_start,
+                                arrived, SI, LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, VS,
+                                FS, DTS, SUMS, params, pf, buffer, noise, noise_ring, noise_drawn,
+                                w, cleared_stop, dwell_p, light_seen, decision, kk, ep_start,
                                 ep_end, work)
         crossed += part
     return crossed
@@ -850,7 +1019,7 @@ def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, s
 
 def person_period(road: Road, people: object, sensor_tables: tuple, mask, u, v_adv, s, v, f,
                   t, clock, soc, arrived, stop_idx, light_idx, dwell, dwell_req, decision,
-                  guarded, vs, fs, dts, sums) -> int:
+                  guarded, lead, plan, vs, fs, dts, sums) -> int:
     """One decision period of N synthetic people (:class:`koopenv.drivers.human.HumanDriver`
     rows shown the advisory itself, no profile), compiled: each sample the car's road
     (:func:`koopenv.drivers.road.sense_row`), the person's command
@@ -868,4 +1037,4 @@ def person_period(road: Road, people: object, sensor_tables: tuple, mask, u, v_a
     run = _person_parallel if mask.shape[0] >= PARALLEL_MIN_CARS else _person_serial
     return int(run(tuple(road), sensor_tables, mask, u, v_adv, s, v, f, t, clock,
                               soc, arrived, stop_idx, light_idx, dwell, dwell_req, decision,
-                              guarded, vs, fs, dts, sums, *people.kernel_args()))
+                              guarded, lead, plan, vs, fs, dts, sums, *people.kernel_args()))
