@@ -1004,10 +1004,24 @@ class PolicyAdvisor:
         self._held.bind(env)
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        """SB3's ``predict``; deterministic by default; held as trained."""
+        """SB3's ``predict``; deterministic by default; held as trained. A policy trained
+        without traffic, run in an env with it, is shown the observation without the traffic
+        columns (:data:`koopenv.envs.traffic.TRAFFIC_OBS_NAMES`, the last ones): it advises
+        blind to the leader, as the DP advice does."""
+        observation = self._traffic_blind(observation)
         if self.hold_periods == 1:
             return self.model.predict(observation, state, episode_start, deterministic)
         return self._held.predict(observation, state, episode_start, deterministic)
+
+
+    def _traffic_blind(self, observation):
+        from koopenv.envs.traffic import TRAFFIC_OBS_NAMES
+
+        obs = np.asarray(observation)
+        trained = self.model.observation_space.shape[0]
+        if obs.shape[-1] == trained + len(TRAFFIC_OBS_NAMES):
+            return obs[..., :trained]
+        return observation
 
 
 def _zip_algo(path: Path) -> str | None:

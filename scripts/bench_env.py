@@ -12,6 +12,8 @@ driving = 40 samples of 25 ms):
   spaces is printed beside it: the most the harness lets a ``Box``-action env reach;
 * ``human:<id>`` (the synthetic person) single env (>= 5,000 steps/s) and vector env of 1024
   (>= 100k env-steps/s);
+* the cost of traffic (``traffic=True``, lead vehicles): the Koopman single and vector envs
+  and the people's vector env, each without over with traffic (target <= 2x);
 * a custom driver object working on arrays (a proportional speed tracker, as light as IDM)
   in a vector env of 256 (>= 20k env-steps/s), and the IDM seat likewise;
 * the env's share of SB3 PPO's training time (16 envs, ``n_steps`` 256, MlpPolicy; target
@@ -100,15 +102,15 @@ def noop_single(seconds: float) -> float:
     return benchmark_step(env, target_duration=seconds, seed=0)
 
 
-def single(driver, seconds: float) -> float:
-    env = gym.make(ENV_ID, driver=driver)
+def single(driver, seconds: float, traffic: bool = False) -> float:
+    env = gym.make(ENV_ID, driver=driver, traffic=traffic)
     env.reset(seed=0)
     env.step(env.action_space.sample())  # compile / load outside the measurement
     return benchmark_step(env, target_duration=seconds, seed=0)
 
 
-def vector(n: int, driver, seconds: float) -> float:
-    venv = SpeedAdvisoryVectorEnv(n, driver=driver)
+def vector(n: int, driver, seconds: float, traffic: bool = False) -> float:
+    venv = SpeedAdvisoryVectorEnv(n, driver=driver, traffic=traffic)
     return benchmark_vector_step(venv, target_duration=seconds, seed=0)
 
 
@@ -190,11 +192,20 @@ def main() -> None:
     kv = vector(cfg.vector_n, cfg.koopman, cfg.seconds)
     row(f"{cfg.koopman} vector env, N = {cfg.vector_n}", f"{kv:.0f}", "env-steps/s",
         ">= 600000", kv >= 600_000)
+    k1t = single(cfg.koopman, cfg.seconds, traffic=True)
+    row(f"{cfg.koopman} single env, no traffic / traffic", f"{k1 / k1t:.2f}x",
+        f"({k1:.0f} / {k1t:.0f})", "<= 2x", k1 / k1t <= 2.0)
+    kvt = vector(cfg.vector_n, cfg.koopman, cfg.seconds, traffic=True)
+    row(f"{cfg.koopman} vector env N = {cfg.vector_n}, no traffic / traffic", f"{kv / kvt:.2f}x",
+        f"({kv:.0f} / {kvt:.0f})", "<= 2x", kv / kvt <= 2.0)
     h1 = single(cfg.human, cfg.seconds)
     row(f"{cfg.human} single env", f"{h1:.0f}", "steps/s", ">= 5000", h1 >= 5000)
     hv = vector(cfg.vector_n, cfg.human, cfg.seconds)
     row(f"{cfg.human} vector env, N = {cfg.vector_n}", f"{hv:.0f}", "env-steps/s",
         ">= 100000", hv >= 100_000)
+    hvt = vector(cfg.vector_n, cfg.human, cfg.seconds, traffic=True)
+    row(f"{cfg.human} vector env N = {cfg.vector_n}, no traffic / traffic", f"{hv / hvt:.2f}x",
+        f"({hv:.0f} / {hvt:.0f})", "<= 2x", hv / hvt <= 2.0)
     cv = vector(cfg.custom_n, Tracker(), cfg.seconds)
     row(f"custom array driver, vector env N = {cfg.custom_n}", f"{cv:.0f}", "env-steps/s",
         ">= 20000", cv >= 20_000)

@@ -5,6 +5,7 @@ Usage::
     python scripts/evaluate.py --advisors dp,speed_limit,mpc,ppo --drivers 17,18 \\
         --episodes 3 --out results/agents
     python scripts/evaluate.py --advisors dp,mpc,ppo --drivers 18 --seat human --out DIR
+    python scripts/evaluate.py --advisors dp,mpc,ppo --drivers 17,18 --traffic --out DIR
     python scripts/evaluate.py --advisors dp --drivers 17 --policy runs/a/ppo_final.zip \\
         --policy sac18=runs/b/sac_final.zip --out DIR
 
@@ -16,7 +17,8 @@ and ``gap_closed_se``, the ``algo`` and ``policy`` file of learned advisors; plu
 the command line and package version that made it, what every column means) and the
 figures ``DIR/J_by_driver.png`` and ``DIR/speed_driver18.png``.
 ``--seat human`` (or drivers written ``human:18``) puts the synthetic person in the seat: the
-transfer test of policies trained against the Koopman surrogate.
+transfer test of policies trained against the Koopman surrogate. ``--traffic`` puts lead
+vehicles on the route (:mod:`koopenv.envs.traffic`) and adds their gap statistics to the table.
 
 ``--policy [NAME=]PATH`` (repeatable) adds a learned policy of one's own, an SB3 zip (PPO or
 SAC, told apart by the zip itself) or a ``scripts/personalise.py`` folder, as its own row
@@ -70,14 +72,16 @@ TABLE_COLUMNS = ("advisor", "driver", "algo", "episodes", "n_seeds", "J", "J_se"
                  "gap_closed_se", "penalties", "fuel_g", "battery_kwh", "eq_fuel_g",
                  "eq_fuel_g_se", "mpge", "trip_time_s", "trip_time_s_se",
                  "compliance_rmse_mph", "violations", "red_light", "stop_sign", "speeding_m",
-                 "finished", "policy")
+                 "finished", "collisions", "min_gap_m", "mean_gap_m", "following_s", "policy")
 """Columns of ``results.csv``."""
 
 MARKDOWN_COLUMNS = ("advisor", "driver", "algo", "n_seeds", "J", "gap_closed", "penalties",
                     "fuel_g", "battery_kwh", "eq_fuel_g", "mpge", "trip_time_s",
                     "compliance_rmse_mph", "violations", "red_light", "stop_sign",
-                    "speeding_m", "finished")
-"""Columns of the table in ``results.md`` (a mean with a ``<col>_se`` is shown ``mean ± se``)."""
+                    "speeding_m", "finished", "collisions", "min_gap_m", "mean_gap_m",
+                    "following_s")
+"""Columns of the table in ``results.md`` (a mean with a ``<col>_se`` is shown ``mean ± se``;
+the gap statistics with ``--traffic`` only)."""
 
 RESERVED_LABELS = (*ADVISOR_NAMES, "perfect")
 """Labels a ``--policy`` may not take: the built-in advisors keep their meaning."""
@@ -119,6 +123,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--population-policy", default=None,
                    help="population policy zip of ppo_pop and of ppo's fallback; None: the "
                         "shipped agents/policies/ppo_population.zip")
+    p.add_argument("--traffic", action="store_true",
+                   help="lead vehicles on the route (EnvConfig.traffic): the table gains the "
+                        "gap statistics")
     p.add_argument("--no-perfect", action="store_true",
                    help="skip the perfect follower (gap_closed is then n/a)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
@@ -132,8 +139,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def evaluate_pair(advisor: str, driver: str, *, episodes: int, seed: int, record: bool,
-                  population_policy: str | None = None,
-                  policy: str | None = None) -> tuple[pd.DataFrame, dict | None]:
+                  population_policy: str | None = None, policy: str | None = None,
+                  traffic: bool = False) -> tuple[pd.DataFrame, dict | None]:
     """One advisor with one driver for ``episodes`` seeds: the function every task of this
     script runs, with either executor (:func:`agents.common.evaluate` on the pair).
 
@@ -145,6 +152,7 @@ def evaluate_pair(advisor: str, driver: str, *, episodes: int, seed: int, record
     :param record: keep the first episode's trace
     :param population_policy: ``--population-policy``
     :param policy: the policy file of a ``--policy`` label
+    :param traffic: lead vehicles on the route (``--traffic``)
     :return: the per-episode rows and the first episode's trace (None unless ``record``)
     """
     if advisor == "perfect":
@@ -156,7 +164,8 @@ def evaluate_pair(advisor: str, driver: str, *, episodes: int, seed: int, record
                                                         population_policy=population_policy)}
     per_ep, traces = evaluate(factories, [driver], episodes, seed=seed,
                               perfect=advisor == "perfect",
-                              record_driver=driver if record else None, progress=False)
+                              record_driver=driver if record else None, progress=False,
+                              **({"traffic": True} if traffic else {}))
     return per_ep, traces.get(advisor)
 
 
@@ -172,7 +181,7 @@ def pair_tasks(names: list[str], policies: dict[str, Path], drivers: list[str], 
     return [Task(f"{name} @ {drv}", "scripts.evaluate:evaluate_pair",
                  {"advisor": name, "driver": drv, "episodes": args.episodes, "seed": args.seed,
                   "record": drv == record, "population_policy": args.population_policy,
-                  "policy": policy})
+                  "policy": policy, "traffic": args.traffic})
             for name, drv, policy in jobs]
 
 
@@ -325,7 +334,11 @@ def write_markdown(table: pd.DataFrame, path: Path, args, dp_ref: dict, command:
              "Written by", "", "```sh", command, "```", "",
              f"with koopenv {version}. Drivers {', '.join(dict.fromkeys(table.driver))}; "
              f"seeds {args.seed}..{args.seed + args.episodes - 1} ({args.episodes} per advisor "
-             "and driver: the same seeds, hence the same signal phases, for every advisor).",
+             "and driver: the same seeds, hence the same signal phases, for every advisor)."
+             + (" With traffic (`--traffic`): lead vehicles pull in and turn off as the "
+                "episode's seed draws them, the same for every advisor; the advisors do not "
+                "see them (learned policies are shown the observation without the traffic "
+                "columns)." if args.traffic else ""),
              "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(markdown_cell(row, c) for c in cols) + " |"
@@ -390,6 +403,10 @@ def write_markdown(table: pd.DataFrame, path: Path, args, dp_ref: dict, command:
                  *policies] if policies else []),
               "* `speeding_m`: integral of (v - limit - 0.5 m/s)+ dt [m]; `violations` = "
               "red_light + stop_sign.",
+              *(["* With traffic: `collisions` per trip (a bumper-to-bumper gap turning "
+                 "negative), `min_gap_m` the smallest gap to a leader [m], `mean_gap_m` the "
+                 "mean gap while following within 100 m [m], `following_s` the time spent so "
+                 "[s] (`koopenv.envs.traffic`)."] if args.traffic else []),
               f"* {n_text} seeds are few: one trip's red-light luck moves J by tens, and an SE "
               "from a handful of seeds is itself rough. The transfer from surrogate to person "
               "is measured on 20 held-out seeds in `results/transfer/transfer.md` "

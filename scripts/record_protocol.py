@@ -2,14 +2,16 @@
 
     python scripts/record_protocol.py --driver human:17 --out logs/person17
     python scripts/record_protocol.py --driver mypkg.people:Alice --out logs/alice
+    python scripts/record_protocol.py --driver human:17 --traffic --out logs/person17_traffic
 
 Drives the trips of :class:`koopenv.data.protocol.IdentificationProtocol`
 (``docs/identification_protocol.md``; its DP trip included) with the given driver in the
 seat and writes one CSV per trip in the log schema (``docs/log_schema.md``), plus
 ``trips.json`` saying which advice each trip showed: the input ``scripts/personalise.py``
-expects. ``--driver`` takes ``human:<id>``, ``koopman:<id>``, a model file (``.npz``) or
-``package.module:Class`` of a driver object built without arguments (the batched driver
-interface, ``docs/driver_interface.md``).
+expects. ``--traffic`` drives them with lead vehicles on the route (``docs/traffic.md``);
+``trips.json`` says so. ``--driver`` takes ``human:<id>``, ``koopman:<id>``, a model file
+(``.npz``) or ``package.module:Class`` of a driver object built without arguments (the
+batched driver interface, ``docs/driver_interface.md``).
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ class RecordSettings:
     """``driver_id`` written into the logs (>= 1); ``human:<id>`` uses its own id."""
     seed: int = 0
     """Seed of the protocol (its advice and episode seeds)."""
+    traffic: bool = False
+    """Drive the trips with lead vehicles on the route (``docs/traffic.md``)."""
 
 
 def parse_args(argv=None) -> RecordSettings:
@@ -63,7 +67,7 @@ def main(argv=None) -> Path:
     out = Path(st.out)
     out.mkdir(parents=True, exist_ok=True)
     study = record_rows(lambda n, idx: driver, trips, driver_ids=[person] * len(trips),
-                        progress=True)
+                        progress=True, **({"traffic": True} if st.traffic else {}))
     logs = []
     for k, key in enumerate(study.trip_keys(person), start=1):
         advisor, seed = trips[k - 1]
@@ -73,7 +77,8 @@ def main(argv=None) -> Path:
                      "seed": seed})
         print(f"{path}: {logs[-1]['advisor']}, seed {seed}", flush=True)
     write_atomic(out / "trips.json", json.dumps(
-        {"driver": st.driver, "protocol": IdentificationProtocol(seed=st.seed, dp_trip=True)
+        {"driver": st.driver, "traffic": st.traffic,
+         "protocol": IdentificationProtocol(seed=st.seed, dp_trip=True)
          .to_dict(), "trips": logs}, indent=2) + "\n")
     return out
 

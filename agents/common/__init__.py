@@ -82,8 +82,10 @@ LAUNCH_LOOKAHEAD_M = 3.0
 
 METRIC_COLUMNS = ("J", "penalties", "return", "fuel_g", "battery_kwh", "eq_fuel_g", "mpge",
                   "trip_time_s", "finished", "compliance_rmse_mph", "violations", "red_light",
-                  "stop_sign", "speeding_m")
-"""Per-episode metrics, in the order of the results table."""
+                  "stop_sign", "speeding_m", "collisions", "min_gap_m", "mean_gap_m",
+                  "following_s")
+"""Per-episode metrics, in the order of the results table (the last four with traffic only,
+:func:`traffic_metrics`)."""
 
 
 def driver_spec(driver: str | int) -> str:
@@ -225,6 +227,17 @@ def run_episode(advisor: Any, env: gym.Env, seed: int, *, record: bool = False) 
     return Episode(metrics, trace)
 
 
+def traffic_metrics(info: dict) -> dict[str, float]:
+    """An episode's gap statistics with traffic (``info["traffic"]``; none without):
+    ``collisions``, ``min_gap_m`` (smallest bumper-to-bumper gap), ``mean_gap_m`` (mean gap
+    while following within 100 m) and ``following_s`` (time spent so)."""
+    tr = info.get("traffic")
+    if tr is None:
+        return {}
+    return {"collisions": float(tr["collisions"]), "min_gap_m": tr["min_gap_m"],
+            "mean_gap_m": tr["mean_gap_m"], "following_s": tr["following_s"]}
+
+
 def episode_metrics(info: dict, gaps_mps: np.ndarray, episode_return: float,
                     finished: bool) -> dict[str, float]:
     """Metrics of a finished rollout from its last ``info`` (see the module docstring).
@@ -249,6 +262,7 @@ def episode_metrics(info: dict, gaps_mps: np.ndarray, episode_return: float,
         "violations": float(viol["red_light"] + viol["stop_sign"]),
         "red_light": float(viol["red_light"]), "stop_sign": float(viol["stop_sign"]),
         "speeding_m": viol["speeding_excess_m"],
+        **traffic_metrics(info),
     }
 
 

@@ -161,8 +161,10 @@ class Fleet:
         self.online = config.online_model
         self.traffic = config.traffic
         n_online = len(ONLINE_OBS_NAMES) if self.online else 0
-        self.obs_dim = len(OBS_NAMES) + n_online + (
-            len(traffic.TRAFFIC_OBS_NAMES) if self.traffic else 0)
+        self.obs_names = (OBS_NAMES + (ONLINE_OBS_NAMES if self.online else ())
+                          + (traffic.TRAFFIC_OBS_NAMES if self.traffic else ()))
+        """The observation's columns, in order."""
+        self.obs_dim = len(self.obs_names)
         self.obs_low = np.zeros(self.obs_dim, dtype=np.float32)
         self.obs_low[OBS_NAMES.index("tractive_force")] = -1.0
         if self.online:

@@ -21,6 +21,9 @@ headless). Every part is labelled on the frame itself:
   route's end, and the car's speed (green dot).
 * **Trace** (bottom right): speed, displayed advisory and limit [mph] over the last 120 s of
   elapsed time [s].
+* **Top-down view** (below, with ``traffic=True``): highway-env's view of the car, its
+  leader and the next stop line or light (:mod:`koopenv.envs.topdown`); the frame is then
+  ``640 x 520``.
 """
 
 from __future__ import annotations
@@ -171,7 +174,8 @@ class HudRenderer:
     :param fps: frame rate of the human window
     """
 
-    def __init__(self, route: Any, render_mode: str, fps: int = 10) -> None:
+    def __init__(self, route: Any, render_mode: str, fps: int = 10,
+                 traffic: bool = False) -> None:
         if render_mode != "human" and "DISPLAY" not in os.environ:
             os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
@@ -182,7 +186,17 @@ class HudRenderer:
         self.route = route
         self.mode = render_mode
         self.fps = fps
-        self.surface = pygame.Surface((WIDTH, HEIGHT))
+        self.topdown = None
+        """highway-env's top-down strip below the display, with traffic
+        (:class:`koopenv.envs.topdown.TopDownView`)."""
+        self.height = HEIGHT
+        """Frame height [px]: :data:`HEIGHT`, plus the top-down strip with traffic."""
+        if traffic:
+            from koopenv.envs.topdown import STRIP_HEIGHT, TopDownView
+
+            self.topdown = TopDownView(route, WIDTH, pygame)
+            self.height = HEIGHT + STRIP_HEIGHT
+        self.surface = pygame.Surface((WIDTH, self.height))
         self.small = pygame.font.Font(None, 16)
         self.font = pygame.font.Font(None, 18)
         self.mid = pygame.font.Font(None, 28)
@@ -208,10 +222,12 @@ class HudRenderer:
         self._trip(surf, info, history)
         self._strip(surf, fleet, i)
         self._trace(surf, history)
+        if self.topdown is not None:
+            surf.blit(self.topdown.draw(fleet, i), (0, HEIGHT))
         if self.mode == "human":
             if self.window is None:
                 pg.display.init()
-                self.window = pg.display.set_mode((WIDTH, HEIGHT))
+                self.window = pg.display.set_mode((WIDTH, self.height))
                 self.clock = pg.time.Clock()
             self.window.blit(surf, (0, 0))
             pg.event.pump()
@@ -219,7 +235,7 @@ class HudRenderer:
             self.clock.tick(self.fps)
             return None
         buf = pg.image.tobytes(surf, "RGB")
-        return np.frombuffer(buf, dtype=np.uint8).reshape(HEIGHT, WIDTH, 3).copy()
+        return np.frombuffer(buf, dtype=np.uint8).reshape(self.height, WIDTH, 3).copy()
 
     # ------------------------------------------------------------------------------ text
     def _render(self, text: str, font, color):

@@ -16,6 +16,11 @@ motion, violations and energy, car by car, with one implementation of each rule:
   below the breakaway force; position by the trapezoid ``s += (v_k + v_{k+1}) dt / 2``;
 * **lines crossed**: a stop sign passed without being served, a light passed at red;
   speeding as the integral of the speed above limit + tolerance; arrival at the route's end;
+* **traffic** (a plan of leaders, :mod:`koopenv.envs.traffic`): the gap guard caps every
+  seat's command, guarded or not, at IDM's interaction with its leader
+  (:func:`gap_guard_cap`); after the car's sample its leader's (:func:`leader_sample`:
+  entry and leaving, IDM with highway-env's obstacles at the lines), then the gap and its
+  statistics (:func:`gap_after_sample`);
 * **energy (ECMS)**: the engine mode, off or on, with the smaller equivalent fuel rate
   ``mdot_f + s P_batt / Q_lhv`` among the feasible ones (:func:`koopenv.vehicle.power_flow`'s
   equations), battery current from the OCV-R model; the open-circuit voltage and SoC window
@@ -420,8 +425,7 @@ def deliverable(c: np.ndarray, v: float, f_cmd: float) -> float:
 def envelope_cap(c: np.ndarray, d: float, v: float, f_rl: float, fg: float) -> float:
     """The braking envelope's force cap [N] for a stop point ``d`` ahead [m]: track
     ``sqrt(2 b d)`` with gain ``k`` while braking at ``b``, at most the emergency
-    deceleration; at rest the brakes hold the car (the stop guard's rule, used for lines,
-    and for a leader by the gap guard)."""
+    deceleration; at rest the brakes hold the car (the stop guard's rule)."""
     v_allow = math.sqrt(2.0 * c[B_ENV] * np_maximum(d, 0.0))
     acc = c[K_ENV] * (v_allow - v) - (c[B_ENV] if d > 0.0 else 0.0)
     acc = np_maximum(acc, -c[EMERG])
@@ -432,13 +436,20 @@ def envelope_cap(c: np.ndarray, d: float, v: float, f_rl: float, fg: float) -> f
 
 
 @njit(**INLINE)
-def lead_stop_distance(c: np.ndarray, lead: np.ndarray, s: float, v: float) -> float:
-    """How far ahead the gap guard's stop point lies [m]: the leader's rear less the jam gap
-    and the seat's headway distance ``T_h v``, plus the distance the leader needs to stop
-    at its hardest braking (:mod:`koopenv.envs.traffic`)."""
-    lv = lead[L_V]
-    return (lead[L_S] - c[LEAD_LEN] - s - c[JAM_GAP] - lead[L_HEADWAY] * v
-            + lv * lv / (2.0 * c[LEAD_AMAX]))
+def gap_guard_cap(c: np.ndarray, lead: np.ndarray, s: float, v: float, f_rl: float,
+                  fg: float) -> float:
+    """The gap guard's force cap [N]: IDM's interaction with the leader (highway-env's
+    ``IDMVehicle.acceleration`` with no free-road limit, :func:`koopenv.drivers.idm.
+    idm_accel_row`), desired gap ``s0 + T_h v + v dv / (2 sqrt(a b))`` with the jam gap
+    ``s0`` and the seat's headway ``T_h``, at most the emergency deceleration; at rest the
+    brakes hold the car (:mod:`koopenv.envs.traffic`)."""
+    dist = lead[L_S] - s  # front to front: the leader's gap plus its length
+    acc = idm_accel_row(v, math.inf, dist, lead[L_V], c[LEAD_AC], c[LEAD_AMIN],
+                        c[JAM_GAP] + c[LEAD_LEN], lead[L_HEADWAY], c[LEAD_DELTA])
+    cap = c[M_EFF] * np_maximum(acc, -c[EMERG]) + f_rl + fg
+    if not v > 0.0 and cap < 0.0:
+        cap = 0.0
+    return cap
 
 
 @njit(**INLINE)
@@ -604,9 +615,8 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
             cap = c[M_EFF] * acc + f_rl + fg
             if cap < f_cmd:
                 f_cmd = cap
-    if lead[L_PRESENT] > 0.0:  # the gap guard, every seat: the leader's stopping point
-        f_cmd = np_minimum(f_cmd, envelope_cap(c, lead_stop_distance(c, lead, s, v), v, f_rl,
-                                               fg))
+    if lead[L_PRESENT] > 0.0:  # the gap guard, every seat
+        f_cmd = np_minimum(f_cmd, gap_guard_cap(c, lead, s, v, f_rl, fg))
     v_new = rk4_speed(c, v, f_cmd - fg)
     s_new = s + (0.5 * dt) * (v + v_new)
     ran_stop = False

@@ -323,7 +323,8 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         if self._renderer is None:
             from koopenv.envs.render import HudRenderer  # pygame only when rendering
 
-            self._renderer = HudRenderer(self.fleet.route, self.render_mode, fps=RENDER_FPS)
+            self._renderer = HudRenderer(self.fleet.route, self.render_mode, fps=RENDER_FPS,
+                                         traffic=self.fleet.traffic)
         return self._renderer.draw(self.fleet, i, self._histories[i])
 
     def get_images(self) -> list[np.ndarray | None]:

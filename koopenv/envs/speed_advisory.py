@@ -10,7 +10,7 @@ from gymnasium import spaces
 
 from koopenv.envs.actions import check_actions
 from koopenv.envs.config import EnvConfig
-from koopenv.envs.fleet import OBS_NAMES, ONLINE_OBS_NAMES, Fleet
+from koopenv.envs.fleet import Fleet
 from koopenv.envs.render import HistoryRow, record_history
 
 
@@ -42,8 +42,8 @@ class SpeedAdvisoryEnv(gym.Env):
 
     ## Observation Space
 
-    ``Box(low, high, (20,), float32)`` (23 with ``online_model=True``); every entry is
-    normalised and clipped to its bounds:
+    ``Box(low, high, (20,), float32)`` (23 with ``online_model=True``, 2 more with
+    ``traffic=True``); every entry is normalised and clipped to its bounds:
 
     | idx | observation                          | unit / scale          | min | max |
     |-----|--------------------------------------|-----------------------|-----|-----|
@@ -66,6 +66,11 @@ class SpeedAdvisoryEnv(gym.Env):
     | 20  | online model: speed after one period if the display is held | m/s / 40 | 0 | 1 |
     | 21  | online model: force after one period | N / 10 000            | -1  | 1   |
     | 22  | online model: recent RMS speed error | m/s / 5               | 0   | 1   |
+    | +0  | traffic: gap to the leader, bumper to bumper | m / 100 (none or farther = 1) | 0 | 1 |
+    | +1  | traffic: leader's speed less the car's | m/s / 40 (none = 0) | -1  | 1   |
+
+    The traffic columns (``traffic=True``, :mod:`koopenv.envs.traffic`) come last: 20-21, or
+    23-24 with the online model.
 
     The online model (``online_model=True``) is the advisory system's own model of its
     driver: the study's population Koopman model updated by RLS (:class:`koopenv.drivers.rls.
@@ -89,8 +94,17 @@ class SpeedAdvisoryEnv(gym.Env):
 
     At rest (``v = 0``, ``F = 0``) at the start of the route with ``SoC = soc0`` (0.40, the
     DP's). Drawn from the episode's seed: the signal clocks' start in ``[0, longest cycle)``
-    (``random_signal_phase``), the study driver for ``koopman:population``, and the
-    inattentive spell for ``drift=True``.
+    (``random_signal_phase``), the study driver for ``koopman:population``, the
+    inattentive spell for ``drift=True``, and the plan of lead vehicles for ``traffic=True``
+    (where each pulls in and turns off, its gap, its wanted speed; ``docs/traffic.md``).
+
+    ## Traffic
+
+    With ``traffic=True`` IDM leaders (highway-env's formula and constants) drive ahead of
+    the car in stretches, stopping at the stop signs and lights; every seat's force command
+    is capped by the gap guard (IDM's interaction with the leader at the seat's time
+    headway); ``info["traffic"]`` holds the leader's gap and speed and the episode's gap
+    statistics, collisions included (:mod:`koopenv.envs.traffic`).
 
     ## Episode End
 
@@ -117,8 +131,10 @@ class SpeedAdvisoryEnv(gym.Env):
     ``profile``, ``study_seed``, ``decision_period_s``, ``action_mode``, ``offset_range_mps``,
     ``preview_s``, ``gamma``, ``mdot_norm_gps``, the penalty weights, ``max_time_s``,
     ``soc0``, ``random_signal_phase``, ``online_model``, ``rls_forgetting``, ``drift``,
-    ``drift_start_s``, ``drift_duration_s``, ``obs_noise_mps``, ``seed``. ``render_mode``:
-    ``"rgb_array"`` or ``"human"`` (the head-up display, :mod:`koopenv.envs.render`).
+    ``drift_start_s``, ``drift_duration_s``, ``traffic``, ``obs_noise_mps``, ``seed``.
+    ``render_mode``: ``"rgb_array"`` or ``"human"`` (the head-up display,
+    :mod:`koopenv.envs.render`; with ``traffic`` highway-env's top-down view below it,
+    :mod:`koopenv.envs.topdown`).
 
     ## Vectorized Environment
 
@@ -138,7 +154,8 @@ class SpeedAdvisoryEnv(gym.Env):
       driver object's non-finite force truncates its episode (``info["driver_fault"]``)
       instead of being replaced by 0 N for good; guarded seats keep under the cap + 15 mph
       at turns and lower limits; in a drift spell a seat's own speed is blended in after its
-      advice map, not passed through it.
+      advice map, not passed through it; lead vehicles (``traffic``, default off, so every
+      earlier episode is unchanged).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -154,7 +171,7 @@ class SpeedAdvisoryEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.observation_space = spaces.Box(self.fleet.obs_low, self.fleet.obs_high,
                                             dtype=np.float32)
-        self.obs_names = OBS_NAMES + (ONLINE_OBS_NAMES if self.config.online_model else ())
+        self.obs_names = self.fleet.obs_names
         self._mask = np.ones(1, dtype=bool)
         self._history: list[HistoryRow] = []
         self._renderer = None
@@ -197,7 +214,8 @@ class SpeedAdvisoryEnv(gym.Env):
 
         if self._renderer is None:
             self._renderer = HudRenderer(self.fleet.route, self.render_mode,
-                                         fps=self.metadata["render_fps"])
+                                         fps=self.metadata["render_fps"],
+                                         traffic=self.fleet.traffic)
         return self._renderer.draw(self.fleet, 0, self._history)
 
     def close(self) -> None:

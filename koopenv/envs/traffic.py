@@ -19,13 +19,15 @@ sample lives there, for every seat):
   IDM halts at the line (:func:`koopenv.drivers.idm.stop_line_gap_m`) at every stop sign
   until the leader has stood :data:`LEADER_DWELL_S` there, at a red light, and at a yellow
   light it can still stop for at IDM's comfortable deceleration ``b``.
-* **the seat's gap guard** caps every seat's force command, guarded or not, with the stop
-  guard's braking envelope (:class:`koopenv.envs.seats.GuardParams`) towards a moving stop
-  point: the leader's rear, less a jam gap :data:`JAM_GAP_M` and the seat's time headway
-  ``T_h v`` (drawn per person, :func:`person_headway_s`), plus the distance the leader needs
-  to stop from its speed at its hardest braking (IDM's ``6 m/s^2``). A car on that envelope
-  can stop behind the leader whatever the leader does; :data:`LEAD_FIELDS` counts the
-  collisions anyway (``info["traffic"]``), so a test can show there are none.
+* **the seat's gap guard** caps every seat's force command, guarded or not, at IDM's
+  interaction with the leader: highway-env's ``IDMVehicle.acceleration`` without a free-road
+  limit, ``a_c [1 - (d*/d)^2]`` with ``d* = s0 + T_h v + v (v - v_l) / (2 sqrt(a_c b))``,
+  the jam gap :data:`JAM_GAP_M` and the seat's time headway ``T_h`` (drawn per person,
+  :func:`person_headway_s`), and at most the stop guard's emergency deceleration. Behind a
+  steady leader a car that wants to go faster settles at the bumper gap ``s0 + T_h v``; the
+  synthetic people, who do not model a leader themselves, follow by it with their own
+  headway. :data:`LEAD_FIELDS` counts collisions (a gap turning negative,
+  ``info["traffic"]``); ``scripts/traffic.py`` and the tests show there are none.
 * **entry and leaving**: a leader pulls in ahead of the car when the car passes the plan's
   entry point (a gap of :data:`ENTRY_GAP_M` plus the car's own headway distance, at the
   car's speed), drives until it has covered :data:`STAY_M` and turns off (or reaches the

@@ -30,7 +30,7 @@ from gymnasium.vector.utils import batch_space
 
 from koopenv.envs.actions import check_actions
 from koopenv.envs.config import EnvConfig
-from koopenv.envs.fleet import OBS_NAMES, ONLINE_OBS_NAMES, Fleet
+from koopenv.envs.fleet import Fleet
 from koopenv.envs.render import HistoryRow, record_history
 
 INFO_KEYS = ("fuel_g", "battery_kwh", "eqf_g", "elapsed_s", "position_m", "speed_mps", "soc",
@@ -71,7 +71,7 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
                                                    dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
-        self.obs_names = OBS_NAMES + (ONLINE_OBS_NAMES if self.config.online_model else ())
+        self.obs_names = self.fleet.obs_names
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._started = False
         self._renderer = None
@@ -158,7 +158,8 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
         from koopenv.envs.render import HudRenderer
 
         if self._renderer is None:
-            self._renderer = HudRenderer(self.fleet.route, "rgb_array")
+            self._renderer = HudRenderer(self.fleet.route, "rgb_array",
+                                         traffic=self.fleet.traffic)
         return self._renderer.draw(self.fleet, 0, self._history)
 
     def close_extras(self, **kwargs: Any) -> None:

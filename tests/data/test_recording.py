@@ -87,3 +87,16 @@ def test_record_trips_rejects_empty_input(short_route):
         record_trips("human:17", [], [1], route=short_route)
     with pytest.raises(ValueError, match=">= 1"):
         record_trips("human:17", [CapAdvisor()], [1], route=short_route, driver_id=0)
+
+
+def test_trips_recorded_with_traffic_follow_their_leaders_and_stay_in_the_schema(short_route):
+    from koopenv.data.schema import validate_log
+
+    adv = [ScaledProfileAdvisor(1.0)]
+    free = record_trips("human:17", adv, [5], route=short_route, driver_id=17)
+    busy = record_trips("human:17", adv, [5], route=short_route, driver_id=17, traffic=True)
+    log_free, log_busy = (s[s.trip_keys(17)[0]] for s in (free, busy))
+    validate_log(log_busy)
+    assert list(log_busy.columns) == list(log_free.columns)
+    n = min(len(log_free), len(log_busy))
+    assert not np.array_equal(log_busy["v_mps"].to_numpy()[:n], log_free["v_mps"].to_numpy()[:n])
