@@ -436,17 +436,23 @@ def envelope_cap(c: np.ndarray, d: float, v: float, f_rl: float, fg: float) -> f
 
 
 @njit(**INLINE)
-def gap_guard_cap(c: np.ndarray, lead: np.ndarray, s: float, v: float, f_rl: float,
-                  fg: float) -> float:
+def road_load(c: np.ndarray, v: float) -> float:
+    """``A + B v + C v^2`` [N] of a moving car, 0 at rest."""
+    return c[A_RL] + v * (c[B_RL] + c[C_RL] * v) if v > 0.0 else 0.0
+
+
+@njit(**INLINE)
+def gap_guard_cap(road: Road, lead: np.ndarray, s: float, v: float) -> float:
     """The gap guard's force cap [N]: IDM's interaction with the leader (highway-env's
     ``IDMVehicle.acceleration`` with no free-road limit, :func:`koopenv.drivers.idm.
     idm_accel_row`), desired gap ``s0 + T_h v + v dv / (2 sqrt(a b))`` with the jam gap
     ``s0`` and the seat's headway ``T_h``, at most the emergency deceleration; at rest the
     brakes hold the car (:mod:`koopenv.envs.traffic`)."""
+    c = road.c
     dist = lead[L_S] - s  # front to front: the leader's gap plus its length
     acc = idm_accel_row(v, math.inf, dist, lead[L_V], c[LEAD_AC], c[LEAD_AMIN],
                         c[JAM_GAP] + c[LEAD_LEN], lead[L_HEADWAY], c[LEAD_DELTA])
-    cap = c[M_EFF] * np_maximum(acc, -c[EMERG]) + f_rl + fg
+    cap = c[M_EFF] * np_maximum(acc, -c[EMERG]) + road_load(c, v) + grade_force(road, s)
     if not v > 0.0 and cap < 0.0:
         cap = 0.0
     return cap
@@ -549,7 +555,7 @@ def gap_after_sample(c: np.ndarray, lead: np.ndarray, s: float, dt: float) -> No
 @njit(**INLINE)
 def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: float, si: int,
                li: int, dwell: float, dec: int, guarded: bool, dwell_req: float,
-               lead: np.ndarray):
+               f_cap: float = math.inf):
     """One car, one sample: limits, stop guard, gap guard, vehicle, lines crossed, speeding,
     arrival.
 
@@ -564,7 +570,7 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
     :param dec: light decision (0 none, 1 stop, 2 go)
     :param guarded: whether the stop guard clips the command
     :param dwell_req: time at rest that serves a stop sign [s]
-    :param lead: the car's leader state (:data:`koopenv.envs.traffic.LEAD_FIELDS`), read
+    :param f_cap: the gap guard's force cap [N] (:func:`gap_guard_cap`; ``inf``: no leader)
     :return: ``(s, v, f, si, li, dwell, dec, ran_stop, ran_red, speeding_m, arrived)`` after
         the sample (``f`` the force applied [N], ``speeding_m`` the sample's excess speed
         integral [m])
@@ -596,7 +602,7 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
     n_lim = road.limits.shape[0]
     idx = int(s)
     idx = 0 if idx < 0 else (idx if idx < n_lim else n_lim - 1)
-    f_rl = c[A_RL] + v * (c[B_RL] + c[C_RL] * v) if v > 0.0 else 0.0
+    f_rl = road_load(c, v)
     if guarded:  # the creep floor, then the braking envelope's caps
         if v < c[CREEP_SPEED]:
             floor = c[M_EFF] * (c[K_ENV] * (c[CREEP_SPEED] - v)) + f_rl + fg
@@ -615,8 +621,8 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
             cap = c[M_EFF] * acc + f_rl + fg
             if cap < f_cmd:
                 f_cmd = cap
-    if lead[L_PRESENT] > 0.0:  # the gap guard, every seat
-        f_cmd = np_minimum(f_cmd, gap_guard_cap(c, lead, s, v, f_rl, fg))
+    if f_cap < f_cmd:  # the gap guard, every seat
+        f_cmd = f_cap
     v_new = rk4_speed(c, v, f_cmd - fg)
     s_new = s + (0.5 * dt) * (v + v_new)
     ran_stop = False
@@ -785,27 +791,38 @@ def _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv) -> None:
 
 @njit(**INLINE)
 def _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req,
-                  VS, FS, DTS, tf, tv, lead, plan):
-    """Sample ``j`` of car ``i`` under the command ``f_cmd`` (:func:`car_sample`), then its
-    leader's (:func:`leader_sample`, with a plan of leaders), recorded in the period's
-    arrays; returns ``(s, v, f, t, si, li, dwell, dec, ran_stop, ran_red, speeding_m,
-    arrived)`` after it.
-
-    :param lead: the car's leader state, updated; ``plan`` its episode's leaders (0 rows:
-        no traffic)
-    """
+                  VS, FS, DTS, tf, tv, f_cap):
+    """Sample ``j`` of car ``i`` under the command ``f_cmd`` (:func:`car_sample`, the gap
+    guard's cap ``f_cap``), recorded in the period's arrays; returns ``(s, v, f, t, si, li,
+    dwell, dec, ran_stop, ran_red, speeding_m, arrived)`` after it."""
     dt = road.c[DT]
     s_new, v_new, f, si, li, dwell, dec, ran_stop, ran_red, exc, done = car_sample(
-        road, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req, lead)
-    if plan.shape[0]:
-        leader_sample(road, lead, plan, s_new, v_new, si, li, t + clk)
-        gap_after_sample(road.c, lead, s_new, dt)
+        road, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req, f_cap)
     tf[j] = f
     tv[j] = 0.5 * (v + v_new)
     DTS[i, j] = dt
     VS[i, j + 1] = v_new
     FS[i, j + 1] = f
     return s_new, v_new, f, t + dt, si, li, dwell, dec, ran_stop, ran_red, exc, done
+
+
+@njit(**INLINE)
+def _led_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req,
+                VS, FS, DTS, tf, tv, lead, leaders):
+    """:func:`_drive_sample` with traffic: the gap guard's cap from the car's leader
+    ``lead``, then the leader's sample (:func:`leader_sample`, the plan ``leaders``) and the
+    gap (:func:`gap_after_sample`).
+
+    The sample loops run this only for a fleet with traffic and :func:`_drive_sample`
+    otherwise, in two loops: a leader's code in the loop of a fleet without traffic, even
+    never run, made the Koopman seats' period 2.4x slower (LLVM then keeps less of the
+    loop's state in registers)."""
+    cap = gap_guard_cap(road, lead, s, v) if lead[L_PRESENT] > 0.0 else math.inf
+    out = _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded,
+                        dwell_req, VS, FS, DTS, tf, tv, cap)
+    leader_sample(road, lead, leaders, out[0], out[1], out[4], out[5], t + clk)
+    gap_after_sample(road.c, lead, out[0], road.c[DT])
+    return out
 
 
 @njit(**JIT)
@@ -842,24 +859,42 @@ def car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arr
     stops = 0.0
     speeding = 0.0
     active = True
-    for j in range(k):
-        if not active:
-            _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
-            continue
-        s, v, f, t, si, li, dwell, dec, ran_stop, ran_red, exc, done = _drive_sample(
-            road, i, j, plan[j], s, v, t, clock[i], si, li, dwell, dec, guarded[i],
-            dwell_req[i], VS, FS, DTS, tf, tv, LEAD[i], PLAN[i])
-        stops += 1.0 if ran_stop else 0.0
-        red += 1.0 if ran_red else 0.0
-        speeding += exc
-        if done:
-            arrived[i] = True
-            active = False
+    if PLAN.shape[1]:  # traffic: its own loop (see _led_sample)
+        lead, leaders = LEAD[i], PLAN[i]
+        for j in range(k):
+            if not active:
+                _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
+                continue
+            s, v, f, t, si, li, dwell, dec, ran_stop, ran_red, exc, done = _led_sample(
+                road, i, j, plan[j], s, v, t, clock[i], si, li, dwell, dec, guarded[i],
+                dwell_req[i], VS, FS, DTS, tf, tv, lead, leaders)
+            red, stops, speeding, active = _tally(red, stops, speeding, ran_stop, ran_red,
+                                                  exc, done, arrived, i)
+    else:
+        for j in range(k):
+            if not active:
+                _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
+                continue
+            s, v, f, t, si, li, dwell, dec, ran_stop, ran_red, exc, done = _drive_sample(
+                road, i, j, plan[j], s, v, t, clock[i], si, li, dwell, dec, guarded[i],
+                dwell_req[i], VS, FS, DTS, tf, tv, math.inf)
+            red, stops, speeding, active = _tally(red, stops, speeding, ran_stop, ran_red,
+                                                  exc, done, arrived, i)
     _settle_car(road, i, tf, tv, soc[i], v_adv[i], red, stops, speeding, VS, DTS, SUMS, gap,
                 work)
     S[i], V[i], F[i], T[i] = s, v, f, t
     SI[i], LI[i], DW[i], DEC[i] = si, li, dwell, dec
     return li != li0
+
+
+@njit(**INLINE)
+def _tally(red, stops, speeding, ran_stop, ran_red, exc, done, arrived, i):
+    """A sample's red light, stop sign and speeding added to the period's; car ``i`` marked
+    arrived when ``done``; returns ``(red, stops, speeding, drives_on)``."""
+    if done:
+        arrived[i] = True
+    return (red + (1.0 if ran_red else 0.0), stops + (1.0 if ran_stop else 0.0),
+            speeding + exc, not done)
 
 
 @njit(**INLINE)
@@ -902,22 +937,25 @@ def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DE
     """
     road = Road(*tables)
     crossed = 0
+    traffic = PLAN.shape[1] > 0
     for i in range(active.shape[0]):
         if not active[i]:
             _hold_sample(i, j, V[i], F[i], VS, FS, DTS, TF[i], TV[i])
             continue
         li0 = LI[i]
-        (S[i], V[i], F[i], T[i], SI[i], LI[i], DW[i], DEC[i], ran_stop, ran_red, exc,
-         done) = _drive_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i], li0,
-                               DW[i], DEC[i], guarded[i], dwell_req[i], VS, FS, DTS, TF[i],
-                               TV[i], LEAD[i], PLAN[i])
-        counts[i, 0] += 1.0 if ran_red else 0.0
-        counts[i, 1] += 1.0 if ran_stop else 0.0
-        counts[i, 2] += exc
+        if traffic:
+            out = _led_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i], li0,
+                              DW[i], DEC[i], guarded[i], dwell_req[i], VS, FS, DTS, TF[i],
+                              TV[i], LEAD[i], PLAN[i])
+        else:
+            out = _drive_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i], li0,
+                                DW[i], DEC[i], guarded[i], dwell_req[i], VS, FS, DTS, TF[i],
+                                TV[i], math.inf)
+        S[i], V[i], F[i], T[i], SI[i], LI[i], DW[i], DEC[i] = out[:8]
+        counts[i, 0], counts[i, 1], counts[i, 2], active[i] = _tally(
+            counts[i, 0], counts[i, 1], counts[i, 2], out[8], out[9], out[10], out[11],
+            arrived, i)
         crossed += LI[i] != li0
-        if done:
-            arrived[i] = True
-            active[i] = False
     return crossed
 
 
@@ -941,6 +979,20 @@ def settle_period(tables, started, TF, TV, DTS, soc, v_adv, counts, VS, SUMS) ->
 
 
 # ------------------------------------------------------------------- people, compiled too
+@njit(**INLINE)
+def _person_command(sensor, i, t_sig, s, v, u, params, pf, buffer, noise, noise_ring,
+                    noise_drawn, w, cleared_stop, dwell_p, light_seen, decision, kk, ep_start,
+                    ep_end) -> float:
+    """Person ``i``'s force command for a sample [N]: the road as they see it
+    (:func:`koopenv.drivers.road.sense_row`), then :func:`koopenv.drivers.person.person_row`."""
+    seen = sense_row(sensor, t_sig, s, v)
+    f_cmd = person_row(i, u, seen, params, pf, buffer, noise, noise_ring, noise_drawn, w,
+                       cleared_stop, dwell_p, light_seen, decision, kk, ep_start, ep_end)
+    if not math.isfinite(f_cmd):  # never seen (tests/drivers: people are finite); a kernel
+        f_cmd = 0.0               # bug then coasts rather than poison the car
+    return f_cmd
+
+
 @njit(**JIT)
 def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW,
                 dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS, params, pf, buffer, noise,
@@ -961,25 +1013,33 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
     stops = 0.0
     speeding = 0.0
     active = True
-    for j in range(k):
-        if not active:
-            _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
-            continue
-        seen = sense_row(sensor, t + clock[i], s, v)
-        f_cmd = person_row(i, u[i], seen, params, pf, buffer, noise, noise_ring, noise_drawn,
-                           w, cleared_stop, dwell_p, light_seen, decision, kk, ep_start,
-                           ep_end)
-        if not math.isfinite(f_cmd):  # never seen (tests/drivers: people are finite); a
-            f_cmd = 0.0               # kernel bug then coasts rather than poison the car
-        s, v, f, t, si, li, dw, dec, ran_stop, ran_red, exc, done = _drive_sample(
-            road, i, j, f_cmd, s, v, t, clock[i], si, li, dw, dec, guarded[i], dwell_req[i],
-            VS, FS, DTS, tf, tv, LEAD[i], PLAN[i])
-        stops += 1.0 if ran_stop else 0.0
-        red += 1.0 if ran_red else 0.0
-        speeding += exc
-        if done:
-            arrived[i] = True
-            active = False
+    if PLAN.shape[1]:  # traffic: its own loop (see _led_sample)
+        lead, leaders = LEAD[i], PLAN[i]
+        for j in range(k):
+            if not active:
+                _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
+                continue
+            f_cmd = _person_command(sensor, i, t + clock[i], s, v, u[i], params, pf, buffer,
+                                    noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p,
+                                    light_seen, decision, kk, ep_start, ep_end)
+            s, v, f, t, si, li, dw, dec, ran_stop, ran_red, exc, done = _led_sample(
+                road, i, j, f_cmd, s, v, t, clock[i], si, li, dw, dec, guarded[i],
+                dwell_req[i], VS, FS, DTS, tf, tv, lead, leaders)
+            red, stops, speeding, active = _tally(red, stops, speeding, ran_stop, ran_red,
+                                                  exc, done, arrived, i)
+    else:
+        for j in range(k):
+            if not active:
+                _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
+                continue
+            f_cmd = _person_command(sensor, i, t + clock[i], s, v, u[i], params, pf, buffer,
+                                    noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p,
+                                    light_seen, decision, kk, ep_start, ep_end)
+            s, v, f, t, si, li, dw, dec, ran_stop, ran_red, exc, done = _drive_sample(
+                road, i, j, f_cmd, s, v, t, clock[i], si, li, dw, dec, guarded[i],
+                dwell_req[i], VS, FS, DTS, tf, tv, math.inf)
+            red, stops, speeding, active = _tally(red, stops, speeding, ran_stop, ran_red,
+                                                  exc, done, arrived, i)
     _settle_car(road, i, tf, tv, soc[i], v_adv[i], red, stops, speeding, VS, DTS, SUMS, gap,
                 work)
     S[i], V[i], F[i], T[i] = s, v, f, t

@@ -169,11 +169,13 @@ def test_render_frames_are_not_black():
     assert frame.std() > 10
 
 
-def test_record_video_writes_a_file(tmp_path):
+@pytest.mark.parametrize("traffic", [False, True])
+def test_record_video_writes_a_file(tmp_path, traffic):
     pytest.importorskip("moviepy")
     from gymnasium.wrappers import RecordVideo
 
-    env = RecordVideo(gym.make(ENV_ID, driver="idm", render_mode="rgb_array", max_time_s=20.0),
+    env = RecordVideo(gym.make(ENV_ID, driver="idm", render_mode="rgb_array", max_time_s=20.0,
+                               traffic=traffic),  # with traffic: the top-down view too
                       str(tmp_path), episode_trigger=lambda e: True)
     env.reset(seed=0)
     done = False

@@ -19,11 +19,9 @@ import numpy as np
 import pytest
 
 from koopenv.envs import SpeedAdvisoryEnv, SpeedAdvisoryVectorEnv, sample
-from koopenv.envs.traffic import empty_lead
 from koopenv.vehicle import PACIFICA_HYBRID as V
 from koopenv.vehicle import grade_force_n, step_speed
 
-NO_LEADER = empty_lead(1)[0]
 SCENARIOS = {
     # name: (env kwargs, action, steps (None: to the end), vector size (0: single env))
     "koopman_to_finish": (dict(driver="koopman:17"), 0.0, None, 0),
@@ -206,12 +204,12 @@ def test_guard_creeps_a_slow_car_on_unless_a_stop_holds_it():
     # rolling at 3 m/s 10 m short, and at rest 200 m short; a seat commanding no force
     cases = [(10.0, 0.0), (0.3, 0.0), (10.0, 3.0), (200.0, 0.0)]
     applied = [sample.car_sample(road, 0.0, line - standoff - d, v, 0.0, 0.0, 0, 0, 0.0, 0,
-                                 True, 1.2, NO_LEADER)[2] for d, v in cases]
+                                 True, 1.2)[2] for d, v in cases]
     assert applied[0] > 0.0 and applied[3] > 0.0  # creeps on
     assert applied[1] == 0.0  # the stop holds it: the cap wins
     assert applied[2] == 0.0 and 3.0 > CREEP_SPEED_MPS  # fast enough: no floor
     unguarded = sample.car_sample(road, 0.0, line - standoff - 10.0, 0.0, 0.0, 0.0, 0, 0, 0.0,
-                                  0, False, 0.0, NO_LEADER)
+                                  0, False, 0.0)
     assert unguarded[2] == 0.0  # people are not pushed
 
 
@@ -219,12 +217,10 @@ def test_a_car_served_at_a_stop_sign_moves_on_and_one_that_runs_it_is_counted():
     road = _default_road()
     line = float(road.stop_pos[0])
     # at rest in the stop zone with the dwell done: served, the next sign becomes the target
-    out = sample.car_sample(road, 500.0, line - 1.0, 0.0, 0.0, 0.0, 0, 0, 1.2, 0, True, 1.2,
-                            NO_LEADER)
+    out = sample.car_sample(road, 500.0, line - 1.0, 0.0, 0.0, 0.0, 0, 0, 1.2, 0, True, 1.2)
     assert out[3] == 1 and not out[7]
     # 14 m/s, 0.2 m before the line, unguarded: passes it unserved
-    out = sample.car_sample(road, 0.0, line - 0.2, 14.0, 0.0, 0.0, 0, 0, 0.0, 0, False, 0.0,
-                            NO_LEADER)
+    out = sample.car_sample(road, 0.0, line - 0.2, 14.0, 0.0, 0.0, 0, 0, 0.0, 0, False, 0.0)
     assert out[3] == 1 and out[7]
 
 

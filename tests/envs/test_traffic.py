@@ -122,8 +122,9 @@ def test_the_gap_guard_stops_a_full_throttle_car_behind_a_stopped_leader(guarded
     s, v, t = 0.0, 20.0, 0.0
     gaps = []
     for _ in range(int(60.0 / DT)):
+        cap = sample.gap_guard_cap(road, lead, s, v)
         s, v, f, *_ = sample.car_sample(road, 1e5, s, v, t, 0.0, 0, 0, 0.0, 0, guarded, 0.0,
-                                        lead)
+                                        cap)
         t += DT
         gaps.append(lead[traffic.L_S] - traffic.LEADER_LENGTH_M - s)
     assert min(gaps) > 0.0
@@ -136,7 +137,8 @@ def test_the_gap_guard_keeps_the_headway_behind_a_steady_leader():
     lead[[traffic.L_PRESENT, traffic.L_S, traffic.L_V, traffic.L_HEADWAY]] = 1.0, 60.0, 15.0, 1.5
     s, v = 0.0, 15.0
     for _ in range(int(120.0 / DT)):
-        s, v, *_ = sample.car_sample(road, 1e5, s, v, 0.0, 0.0, 0, 0, 0.0, 0, True, 0.0, lead)
+        cap = sample.gap_guard_cap(road, lead, s, v)
+        s, v, *_ = sample.car_sample(road, 1e5, s, v, 0.0, 0.0, 0, 0, 0.0, 0, True, 0.0, cap)
         lead[traffic.L_S] += 15.0 * DT
     gap = lead[traffic.L_S] - traffic.LEADER_LENGTH_M - s
     # IDM's equilibrium behind a steady leader: the bumper gap s0 + T v
@@ -259,19 +261,3 @@ def test_the_frame_gains_highway_envs_top_down_view_of_car_leader_and_line():
     free.reset(seed=0)
     assert free.render().shape == (HEIGHT, WIDTH, 3)
 
-
-def test_record_video_works_with_traffic(tmp_path):
-    pytest.importorskip("moviepy")
-    pytest.importorskip("highway_env")
-    from gymnasium.wrappers import RecordVideo
-
-    env = RecordVideo(SpeedAdvisoryEnv(driver="idm", traffic=True, render_mode="rgb_array",
-                                       max_time_s=20.0), str(tmp_path),
-                      episode_trigger=lambda e: True)
-    env.reset(seed=0)
-    done = False
-    while not done:
-        *_, te, tr, _ = env.step(env.action_space.sample())
-        done = te or tr
-    env.close()
-    assert list(tmp_path.glob("*.mp4"))
