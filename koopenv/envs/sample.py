@@ -937,26 +937,37 @@ def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DE
     """
     road = Road(*tables)
     crossed = 0
-    traffic = PLAN.shape[1] > 0
-    for i in range(active.shape[0]):
-        if not active[i]:
-            _hold_sample(i, j, V[i], F[i], VS, FS, DTS, TF[i], TV[i])
-            continue
-        li0 = LI[i]
-        if traffic:
-            out = _led_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i], li0,
+    if PLAN.shape[1]:  # traffic: its own loop (see _led_sample)
+        for i in range(active.shape[0]):
+            if not active[i]:
+                _hold_sample(i, j, V[i], F[i], VS, FS, DTS, TF[i], TV[i])
+                continue
+            out = _led_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i], LI[i],
                               DW[i], DEC[i], guarded[i], dwell_req[i], VS, FS, DTS, TF[i],
                               TV[i], LEAD[i], PLAN[i])
-        else:
-            out = _drive_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i], li0,
-                                DW[i], DEC[i], guarded[i], dwell_req[i], VS, FS, DTS, TF[i],
-                                TV[i], math.inf)
-        S[i], V[i], F[i], T[i], SI[i], LI[i], DW[i], DEC[i] = out[:8]
-        counts[i, 0], counts[i, 1], counts[i, 2], active[i] = _tally(
-            counts[i, 0], counts[i, 1], counts[i, 2], out[8], out[9], out[10], out[11],
-            arrived, i)
-        crossed += LI[i] != li0
+            crossed += _store_car(out, i, S, V, F, T, SI, LI, DW, DEC, counts, active, arrived)
+    else:
+        for i in range(active.shape[0]):
+            if not active[i]:
+                _hold_sample(i, j, V[i], F[i], VS, FS, DTS, TF[i], TV[i])
+                continue
+            out = _drive_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i],
+                                LI[i], DW[i], DEC[i], guarded[i], dwell_req[i], VS, FS, DTS,
+                                TF[i], TV[i], math.inf)
+            crossed += _store_car(out, i, S, V, F, T, SI, LI, DW, DEC, counts, active, arrived)
     return crossed
+
+
+@njit(**INLINE)
+def _store_car(out, i, S, V, F, T, SI, LI, DW, DEC, counts, active, arrived) -> int:
+    """Car ``i``'s state after a sample (``out`` of :func:`_drive_sample`) into the fleet's
+    arrays, its counts added up; returns whether it passed a light."""
+    li0 = LI[i]
+    S[i], V[i], F[i], T[i], SI[i], LI[i], DW[i], DEC[i] = out[:8]
+    counts[i, 0], counts[i, 1], counts[i, 2], active[i] = _tally(
+        counts[i, 0], counts[i, 1], counts[i, 2], out[8], out[9], out[10], out[11], arrived,
+        i)
+    return 1 if LI[i] != li0 else 0
 
 
 @njit(**JIT)
