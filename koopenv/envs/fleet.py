@@ -82,6 +82,13 @@ DRIFT_SPEED_RATIO = (1.05, 1.25)
 
 
 
+def leader_target(caps_mps: FloatArray) -> FloatArray:
+    """The leaders' target speed per whole metre [m/s]: the speed cap ``caps_mps`` on its
+    braking envelope (:mod:`koopenv.envs.traffic`)."""
+    return speed_bound_table(caps_mps, np.full(caps_mps.shape, np.inf), margin_mps=0.0,
+                             decel_mps2=traffic.TARGET_DECEL_MPS2)
+
+
 class RunawayWarning(RuntimeWarning):
     """A seated driver went faster than the limit plus :data:`RUNAWAY_MARGIN_MPS`; its episode
     was truncated (once per fleet)."""
@@ -137,6 +144,8 @@ class Fleet:
         self.max_cycle = max([x.cycle_s for x in self.route.traffic_lights] + [1.0])
         self._build_seats()
         g = self.guard
+        caps = np.asarray(self.route.speed_cap_at(np.arange(self._grid_limit.size,
+                                                             dtype=float)), dtype=float)
         self.road = sample.make_road(
             grade=self._grade_tab, slope=self._grade_slope, limits=self._grid_limit,
             stop_pos=g.stop_pos, light_pos=g.light_pos, cycle=g.cycle, green=g.green,
@@ -144,12 +153,10 @@ class Fleet:
             finish_zone_m=FINISH_ZONE_M, tolerance_mps=config.speeding_tolerance_mps,
             guard=g.p, equivalence_factor=DP_EQUIVALENCE_FACTOR, vehicle=self.vehicle,
             lifting=self.template if self.closed_form else None,
-            bound=speed_bound_table(
-                np.asarray(self.route.speed_cap_at(np.arange(self._grid_limit.size,
-                                                             dtype=float)), dtype=float),
-                self._recent_limit + RUNAWAY_MARGIN_MPS, margin_mps=RUNAWAY_MARGIN_MPS,
-                decel_mps2=g.p.stop_decel_mps2),
-            lead_target=self._leader_target() if config.traffic else None)
+            bound=speed_bound_table(caps, self._recent_limit + RUNAWAY_MARGIN_MPS,
+                                    margin_mps=RUNAWAY_MARGIN_MPS,
+                                    decel_mps2=g.p.stop_decel_mps2),
+            lead_target=leader_target(caps) if config.traffic else None)
         """The route, vehicle and guard as the compiled sample rules read them
         (:mod:`koopenv.envs.sample`)."""
         self.tables = tuple(self.road)
@@ -238,14 +245,6 @@ class Fleet:
                 and self.k <= NOISE_BLOCK and driver.dt_s == self.dt):
             return driver
         return None
-
-    def _leader_target(self) -> FloatArray:
-        """The leaders' target speed per whole metre [m/s]: the speed cap on its braking
-        envelope (:mod:`koopenv.envs.traffic`)."""
-        caps = np.asarray(self.route.speed_cap_at(np.arange(self._grid_limit.size,
-                                                             dtype=float)), dtype=float)
-        return speed_bound_table(caps, np.full(caps.shape, np.inf), margin_mps=0.0,
-                                 decel_mps2=traffic.TARGET_DECEL_MPS2)
 
     def _alloc(self) -> None:
         n = self.n
