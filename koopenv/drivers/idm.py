@@ -92,9 +92,18 @@ def idm_accel_row(v: float, v0: float, gap: float, v_lead: float, ac: float, acc
     """
     acc = ac * (1.0 - math.pow((v if v > 0.0 else 0.0) / abs(not_zero(v0)), delta))
     if gap < math.inf:
-        d_star = d0 + v * time_wanted + v * (v - v_lead) / (2.0 * math.sqrt(-ac * acc_min))
-        acc -= ac * math.pow(d_star / not_zero(gap), 2.0)
+        acc -= idm_interaction_row(v, gap, v_lead, ac, acc_min, d0, time_wanted)
     return acc
+
+
+@njit(**INLINE)
+def idm_interaction_row(v: float, gap: float, v_lead: float, ac: float, acc_min: float,
+                        d0: float, time_wanted: float) -> float:
+    """The interaction term of :func:`idm_accel_row` [m/s^2], ``a (d*/d)^2`` with the
+    desired gap ``d* = d0 + v T + v (v - v_lead) / (2 sqrt(-a acc_min))``: what the leader at
+    ``gap`` [m] (finite) takes off the free-road acceleration (parameters as there)."""
+    d_star = d0 + v * time_wanted + v * (v - v_lead) / (2.0 * math.sqrt(-ac * acc_min))
+    return ac * math.pow(d_star / not_zero(gap), 2.0)
 
 
 @njit(**JIT)

@@ -13,7 +13,8 @@ the rules of the period itself, in one implementation for the single and the vec
   :func:`~koopenv.drivers.advice_map.perceived_cap_row`);
 * :func:`settle`: the period's energy, violations and time into the episode's totals; the
   reward ``-(gamma eqf / mdot_norm + (1 - gamma) dt) - w_red n_red - w_stop n_stop -
-  w_speed speeding``; compliance; arrival, time limit and the runaway guard;
+  w_speed speeding - w_coll n_coll`` (collisions with the leader, 0 without traffic);
+  compliance; arrival, time limit and the runaway guard;
 * :func:`observe`: the observation table of :class:`koopenv.envs.speed_advisory.
   SpeedAdvisoryEnv` (normalised, clipped to its bounds, float32).
 
@@ -32,6 +33,7 @@ from koopenv.drivers.human import PREVIEW_MIN_SPEED_MPS  # the display reads ahe
 from koopenv.drivers.road import RoadTables, limit_and_cap
 from koopenv.envs.sample import (
     SUM_BATT,
+    SUM_COLLIDE,
     SUM_DSOC,
     SUM_DT,
     SUM_EQF,
@@ -44,6 +46,7 @@ from koopenv.envs.sample import (
     Road,
     light_phase,
 )
+from koopenv.envs.traffic import GAP_SCALE_M, L_GAP, L_PRESENT, L_V, REL_SPEED_SCALE_MPS
 from koopenv.jit import INLINE, JIT
 from koopenv.npscalar import np_interp, np_maximum, np_minimum, searchsorted_right
 
@@ -66,7 +69,7 @@ OBS_NAMES = ("position", "speed", "tractive_force", "soc", "limit", "next_limit"
              "dp_200m", "dp_400m", "last_advisory", "elapsed")
 ONLINE_OBS_NAMES = ("model_speed_prediction", "model_force_prediction", "model_recent_error")
 
-TERM_NAMES = ("stage_cost", "red_light", "stop_sign", "speeding")
+TERM_NAMES = ("stage_cost", "red_light", "stop_sign", "speeding", "collision")
 """The reward's terms, rows of :func:`settle`'s ``terms`` (``info["rewards"]``)."""
 
 
@@ -139,8 +142,9 @@ def settle_row(i, sums, mask, vs, s, t, soc, fuel_g, batt_j, eqf_g, ice_s, n_red
                speeding_s, cost, compliance, arrived, runaway, recent_limit, weights, reward,
                terms, terminated, truncated) -> bool:
     """Car ``i``'s part of :func:`settle`; returns whether it ran away in this period."""
-    gamma, mdot_norm, w_red, w_stop, w_speed, max_time, margin = (
-        weights[0], weights[1], weights[2], weights[3], weights[4], weights[5], weights[6])
+    gamma, mdot_norm, w_red, w_stop, w_speed, max_time, margin, w_coll = (
+        weights[0], weights[1], weights[2], weights[3], weights[4], weights[5], weights[6],
+        weights[7])
     x = sums[i]
     soc[i] = np_minimum(np_maximum(soc[i] + x[SUM_DSOC], 0.0), 1.0)
     fuel_g[i] += x[SUM_FUEL]
@@ -155,12 +159,13 @@ def settle_row(i, sums, mask, vs, s, t, soc, fuel_g, batt_j, eqf_g, ice_s, n_red
     terms[1, i] = -w_red * x[SUM_RED]
     terms[2, i] = -w_stop * x[SUM_STOP]
     terms[3, i] = -w_speed * x[SUM_SPEEDING]
+    terms[4, i] = -w_coll * x[SUM_COLLIDE]
     terminated[i] = False
     truncated[i] = False
     if not mask[i]:
         reward[i] = 0.0
         return False
-    reward[i] = terms[0, i] + terms[1, i] + terms[2, i] + terms[3, i]
+    reward[i] = terms[0, i] + terms[1, i] + terms[2, i] + terms[3, i] + terms[4, i]
     cost[i] += stage
     compliance[i] = x[SUM_GAP] / np_maximum(x[SUM_DT], 1e-9)
     if arrived[i]:
@@ -187,8 +192,8 @@ def settle(sums, mask, vs, s, t, soc, fuel_g, batt_j, eqf_g, ice_s, n_red, n_sto
     :param recent_limit: the highest limit of the last stretch per whole metre [m/s]
         (the runaway guard's yardstick, :data:`koopenv.envs.fleet.RUNAWAY_LOOKBACK_M`)
     :param weights: ``(gamma, mdot_norm, red_light_penalty, stop_sign_penalty,
-        speeding_penalty, max_time_s, runaway_margin_mps)``
-    :param reward: out, (N,) (0 outside ``mask``); ``terms`` out, (4, N) of
+        speeding_penalty, max_time_s, runaway_margin_mps, collision_penalty)``
+    :param reward: out, (N,) (0 outside ``mask``); ``terms`` out, (len(TERM_NAMES), N) of
         :data:`TERM_NAMES`; ``terminated``, ``truncated`` out, (N,) bool
     :return: number of cars that ran away in this period (flagged in ``runaway``)
     """
@@ -198,6 +203,27 @@ def settle(sums, mask, vs, s, t, soc, fuel_g, batt_j, eqf_g, ice_s, n_red, n_sto
                           n_stop, speeding_s, cost, compliance, arrived, runaway, recent_limit,
                           weights, reward, terms, terminated, truncated)
     return ran
+
+
+@njit(**INLINE)
+def traffic_columns_row(lead: np.ndarray, v: float, out: np.ndarray) -> None:
+    """The observation's traffic columns (:data:`koopenv.envs.traffic.TRAFFIC_OBS_NAMES`)
+    of a car at ``v`` [m/s] with the leader state ``lead`` into ``out[:2]``: the gap over
+    ``GAP_SCALE_M`` clipped to [0, 1] (1: no leader, or one farther) and the leader's speed
+    less the car's over ``REL_SPEED_SCALE_MPS`` clipped to [-1, 1] (0: no leader)."""
+    if lead[L_PRESENT] > 0.0:
+        out[0] = np_minimum(np_maximum(lead[L_GAP] / GAP_SCALE_M, 0.0), 1.0)
+        out[1] = np_minimum(np_maximum((lead[L_V] - v) / REL_SPEED_SCALE_MPS, -1.0), 1.0)
+    else:
+        out[0] = 1.0
+        out[1] = 0.0
+
+
+@njit(**JIT)
+def traffic_columns(lead: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+    """:func:`traffic_columns_row` of N cars into ``out`` (N, 2)."""
+    for i in range(v.shape[0]):
+        traffic_columns_row(lead[i], v[i], out[i])
 
 
 @njit(**INLINE)

@@ -42,7 +42,13 @@ from numba import njit, prange
 
 from koopenv.drivers.road import RoadTables
 from koopenv.envs import sample
-from koopenv.envs.bookkeeping import display_row, observe_row, settle_row, taken_row
+from koopenv.envs.bookkeeping import (
+    display_row,
+    observe_row,
+    settle_row,
+    taken_row,
+    traffic_columns_row,
+)
 from koopenv.envs.sample import CHUNK_CARS, Road, car_period, period_work
 from koopenv.jit import JIT
 
@@ -81,6 +87,8 @@ def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset
                           n_stop, speeding_s, cost, compliance, arrived, runaway, recent_limit,
                           weights, reward, terms, terminated, truncated)
         if observe:
+            if PLAN.shape[1]:
+                traffic_columns_row(LEAD[i], V[i], extra[i])
             observe_row(obs, i, road, sensor, prof_s, prof_v, preview_m, S, V, F, soc, T,
                         v_adv, SI, LI, clock, extra, length, weights[5], low, high, cols)
     return ran
@@ -166,11 +174,12 @@ def closed_form_step(state: tuple, action, mask, blend: bool, w, own, observe: b
     ``dwell`` time at rest at the line [s], ``dwell_req`` the dwell that serves a stop sign
     [s], ``decision`` the light decision (int8), ``guarded`` whether the stop guard clips the
     commands, ``lead`` / ``plan`` the leaders' state and the episodes' leaders
-    (:mod:`koopenv.envs.traffic`; a plan of 0 rows: no traffic), ``v_adv`` the advisory shown [m/s];
-    the episodes' totals ``fuel_g`` ... ``compliance``, ``runaway``, ``recent_limit`` and
-    ``weights`` as :func:`koopenv.envs.bookkeeping.settle` takes them; ``extra`` (N, 0) (no appended
-    observation columns), ``length`` the route length [m], ``low`` / ``high`` the observation's
-    bounds.
+    (:mod:`koopenv.envs.traffic`; a plan of 0 rows: no traffic), ``v_adv`` the advisory
+    shown [m/s]; the episodes' totals ``fuel_g`` ... ``compliance``, ``runaway``,
+    ``recent_limit`` and ``weights`` as :func:`koopenv.envs.bookkeeping.settle` takes them;
+    ``extra`` (N, 0), or with traffic (N, 2) scratch for the observation's traffic columns
+    (:func:`koopenv.envs.bookkeeping.traffic_columns_row`); ``length`` the route length [m],
+    ``low`` / ``high`` the observation's bounds.
 
     :param state: :func:`bind_state`'s tuple
     :param action: (N,) actions in [-1, 1]

@@ -73,6 +73,11 @@ class EnvConfig:
     """Penalty per stop sign passed without stopping [cost units = s]."""
     speeding_penalty: float = 0.5
     """Penalty per (m/s above the limit + tolerance) per second [cost units per m]."""
+    collision_penalty: float = 100.0
+    """Penalty per collision with the leader (``traffic=True``; a bumper gap turning
+    negative) [cost units = s]: five red lights. Design choice; the gap guard makes
+    collisions rare (none in the safety runs of ``scripts/traffic.py``), the term makes an
+    advisor that provokes one pay for it."""
     speeding_tolerance_mps: float = 0.5
     """Speed above the posted limit that is not yet speeding [m/s]."""
     max_time_s: float = 1500.0
@@ -123,14 +128,15 @@ class EnvConfig:
                              f"{self.decision_period_s!r}")
         for name in ("offset_range_mps", "max_time_s", "preview_s", "speeding_tolerance_mps",
                      "red_light_penalty", "stop_sign_penalty", "speeding_penalty",
-                     "obs_noise_mps"):
+                     "collision_penalty", "obs_noise_mps"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"EnvConfig.{name}: must be finite and >= 0, got {value!r}")
         if not self.decision_period_s <= self.max_time_s <= MAX_TIME_S:
             raise ValueError(f"EnvConfig.max_time_s: must be at least one decision period and "
                              f"at most {MAX_TIME_S:g} s, got {self.max_time_s!r}")
-        for name in ("red_light_penalty", "stop_sign_penalty", "speeding_penalty"):
+        for name in ("red_light_penalty", "stop_sign_penalty", "speeding_penalty",
+                     "collision_penalty"):
             if getattr(self, name) > MAX_PENALTY:
                 raise ValueError(f"EnvConfig.{name}: must be at most {MAX_PENALTY:g}, got "
                                  f"{getattr(self, name)!r}")
@@ -184,8 +190,8 @@ class EnvConfig:
 
 
 _FLOATS = {"decision_period_s", "offset_range_mps", "preview_s", "gamma", "red_light_penalty",
-           "stop_sign_penalty", "speeding_penalty", "speeding_tolerance_mps", "max_time_s",
-           "soc0", "rls_forgetting", "obs_noise_mps"}
+           "stop_sign_penalty", "speeding_penalty", "collision_penalty",
+           "speeding_tolerance_mps", "max_time_s", "soc0", "rls_forgetting", "obs_noise_mps"}
 _BOOLS = {"random_signal_phase", "online_model", "drift", "traffic"}
 
 

@@ -190,16 +190,19 @@ class Fleet:
         self._prof_v = np.ascontiguousarray(self.profile.v, dtype=float)
         self._weights = np.array([config.gamma, self.mdot_norm, config.red_light_penalty,
                                   config.stop_sign_penalty, config.speeding_penalty,
-                                  config.max_time_s, RUNAWAY_MARGIN_MPS])
+                                  config.max_time_s, RUNAWAY_MARGIN_MPS,
+                                  config.collision_penalty])
         """The reward's and the episode end's numbers, as :func:`koopenv.envs.bookkeeping.
         settle` takes them."""
         self._no_extra = np.zeros((n, 0))
+        self._traffic_cols = np.zeros((n, len(traffic.TRAFFIC_OBS_NAMES)))
+        """The observation's traffic columns (:func:`koopenv.envs.bookkeeping.
+        traffic_columns`), scratch."""
         self._ones = np.ones(n)
         self._bound: tuple | None = None
         """The closed-form step's bound state (:meth:`_bind_closed_form`), made at the first
         step (the guard's arrays exist from the first reset)."""
-        self._observe_in_kernel = (not config.online_model and config.obs_noise_mps <= 0
-                                   and not config.traffic)
+        self._observe_in_kernel = not config.online_model and config.obs_noise_mps <= 0
         """Whether the closed-form step makes the observation (no RLS update or noise
         between the period and the observation)."""
         self._limit_starts_list = [float(x.start_m) for x in self.route.speed_limits]
@@ -478,8 +481,9 @@ class Fleet:
             batt_j=self.batt_j, eqf_g=self.eqf_g, ice_s=self.ice_s, n_red=self.n_red,
             n_stop=self.n_stop, speeding_s=self.speeding_s, cost=self.cost,
             compliance=self.compliance, runaway=self.runaway, recent_limit=self._recent_limit,
-            weights=self._weights, extra=self._no_extra, length=self.length, low=self.obs_low,
-            high=self.obs_high)
+            weights=self._weights,
+            extra=self._traffic_cols if self.traffic else self._no_extra, length=self.length,
+            low=self.obs_low, high=self.obs_high)
 
     def _trailing_max_limit(self, lookback_m: float) -> FloatArray:
         """Per whole metre ``m`` of the route, the highest posted limit on ``[m - lookback_m,
@@ -552,6 +556,10 @@ class Fleet:
         fs[:, 0] = self.f
         started = mask & ~self.arrived
         active = started.copy()
+        track = np.empty((n, len(sample.TRACK_FIELDS) if self.traffic else 0, k + 1))
+        if self.traffic:
+            sample.leader_periods(self.tables, started, self.lead, self.plan, self.s, self.v,
+                                  self.t, self.clock, g.stop_idx, g.light_idx, track)
         for j in range(k):
             road = self.sensor.sense(self.t + self.clock, self.s, self.v)
             f_cmd = np.where(active, self.batch.step(u_seen, road, active), self.f)
@@ -562,8 +570,9 @@ class Fleet:
             sample.commanded_sample(self.tables, j, f_cmd, active, self.s, self.v, self.f, self.t,
                                     self.clock, g.stop_idx, g.light_idx, g.dwell, g.decision,
                                     self.guarded, g.dwell_required, self.arrived, self.lead,
-                                    self.plan, vs, fs, dts, tf, tv, counts)
-        sample.settle_period(self.tables, started, tf, tv, dts, self.soc, v_adv, counts, vs, sums)
+                                    track, vs, fs, dts, tf, tv, counts)
+        sample.settle_period(self.tables, started, tf, tv, dts, self.soc, v_adv, counts,
+                             self.lead, track, vs, sums)
         return vs, fs, dts, sums
 
     def _period_people(self, u_seen: FloatArray, v_adv: FloatArray, mask: NDArray[np.bool_]):
@@ -650,8 +659,8 @@ class Fleet:
             extra = np.stack([self.pred_v / V_SCALE_MPS, self.pred_f / F_SCALE_N,
                               np.sqrt(self.err2) / ERR_SCALE_MPS], axis=1)
         if self.traffic:
-            extra = np.concatenate([extra, traffic.traffic_observation(self.lead, self.v)],
-                                   axis=1)
+            bookkeeping.traffic_columns(self.lead, self.v, self._traffic_cols)
+            extra = np.concatenate([extra, self._traffic_cols], axis=1)
         g = self.guard
         out = np.empty((self.n, self.obs_dim), dtype=np.float32)
         bookkeeping.observe(out, self.tables, self._sensor_tables, self._prof_s, self._prof_v,
@@ -680,7 +689,7 @@ class Fleet:
 
     def info(self, i: int, terms: dict[str, FloatArray] | None = None) -> dict:
         """The info dict of env ``i``."""
-        zero = {"stage_cost": 0.0, "red_light": 0.0, "stop_sign": 0.0, "speeding": 0.0}
+        zero = dict.fromkeys(bookkeeping.TERM_NAMES, 0.0)
         rewards = zero if terms is None else {k: float(val[i]) for k, val in terms.items()}
         return {
             "rewards": rewards,
@@ -695,7 +704,8 @@ class Fleet:
             "compliance_mps": float(self.compliance[i]),
             "cost": float(self.cost[i]),
             "violations": {"red_light": int(self.n_red[i]), "stop_sign": int(self.n_stop[i]),
-                           "speeding_excess_m": float(self.speeding_s[i])},
+                           "speeding_excess_m": float(self.speeding_s[i]),
+                           "collisions": int(self.lead[i, traffic.L_COLLISIONS])},
             "runaway": bool(self.runaway[i]),
             "driver_fault": bool(self.driver_fault[i]),
             "driver": self.driver_name(i),

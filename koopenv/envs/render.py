@@ -112,31 +112,25 @@ class HistoryRow(NamedTuple):
     """Speeding integral so far [m]."""
 
 
-def record_history(history: list[tuple[float, ...]], fleet: Any, i: int = 0) -> None:
+def record_history(history: list[tuple[float, ...]], fleet: Any, i: int = 0,
+                   reward: float = 0.0) -> None:
     """Append env ``i``'s state as a :class:`HistoryRow` to the HUD's history.
 
-    The step's reward is the change of the episode's cost and violation counts since the
-    previous row, weighted as in the env's reward. A row earlier in time than the last one (a
-    new episode, e.g. a vector env's autoreset) starts the history anew.
+    A row earlier in time than the last one (a new episode, e.g. a vector env's autoreset)
+    starts the history anew.
 
     :param history: the env's history list (bounded to :data:`HISTORY_MAX` entries)
     :param fleet: the env's :class:`koopenv.envs.fleet.Fleet`
     :param i: which env of the fleet
+    :param reward: the reward of the step that ended here (0 at a reset)
     """
     t, s = float(fleet.t[i]), float(fleet.s[i])
     cost, speeding = float(fleet.cost[i]), float(fleet.speeding_s[i])
     n_red, n_stop = int(fleet.n_red[i]), int(fleet.n_stop[i])
     if history and t < history[-1][0]:
         history.clear()
-    reward = 0.0
-    if history and len(history[-1]) == len(HistoryRow._fields):
-        prev = HistoryRow(*history[-1])
-        cfg = fleet.cfg
-        reward = -((cost - prev.cost) + cfg.red_light_penalty * (n_red - prev.n_red)
-                   + cfg.stop_sign_penalty * (n_stop - prev.n_stop)
-                   + cfg.speeding_penalty * (speeding - prev.speeding_m))
     lim = fleet.limit_at(min(s, fleet.length))
-    history.append(HistoryRow(t, float(fleet.v[i]), float(fleet.v_adv[i]), lim, s, reward,
+    history.append(HistoryRow(t, float(fleet.v[i]), float(fleet.v_adv[i]), lim, s, float(reward),
                               cost, n_red, n_stop, speeding))
     if len(history) > HISTORY_MAX:
         del history[:100]

@@ -16,11 +16,13 @@ motion, violations and energy, car by car, with one implementation of each rule:
   below the breakaway force; position by the trapezoid ``s += (v_k + v_{k+1}) dt / 2``;
 * **lines crossed**: a stop sign passed without being served, a light passed at red;
   speeding as the integral of the speed above limit + tolerance; arrival at the route's end;
-* **traffic** (a plan of leaders, :mod:`koopenv.envs.traffic`): the gap guard caps every
-  seat's command, guarded or not, at IDM's interaction with its leader
-  (:func:`gap_guard_cap`); after the car's sample its leader's (:func:`leader_sample`:
-  entry and leaving, IDM with highway-env's obstacles at the lines), then the gap and its
-  statistics (:func:`gap_after_sample`);
+* **traffic** (a plan of leaders, :mod:`koopenv.envs.traffic`): at a period's start the
+  car's leader pulls in or not (:func:`leader_enter`) and drives the period's K samples
+  (:func:`leader_period`: :func:`leader_sample`, IDM with highway-env's obstacles at the
+  lines, turning off where planned) into the period's *track*; then, every sample, the gap
+  guard caps the seat's command, guarded or not, at IDM's interaction with the leader on
+  the track (:func:`gap_guard_accel`); after the period the gaps, their statistics and the
+  collisions (:func:`gap_period`);
 * **energy (ECMS)**: the engine mode, off or on, with the smaller equivalent fuel rate
   ``mdot_f + s P_batt / Q_lhv`` among the feasible ones (:func:`koopenv.vehicle.power_flow`'s
   equations), battery current from the OCV-R model; the open-circuit voltage and SoC window
@@ -62,7 +64,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from koopenv.drivers.idm import idm_accel_row
+from koopenv.drivers.idm import idm_accel_row, idm_interaction_row
 from koopenv.drivers.person import person_row
 from koopenv.drivers.road import RoadTables, sense_row
 from koopenv.envs import traffic
@@ -113,15 +115,20 @@ CONSTANT_NAMES = (
  LEAD_REST, JAM_GAP, FOLLOW) = range(len(CONSTANT_NAMES))
 
 SUM_FIELDS = ("fuel_g", "batt_j", "eqf_g", "dsoc", "ice_s", "red", "stop", "speeding_m",
-              "dt_used", "gap")
+              "dt_used", "gap", "collisions")
 """Columns of a period's per-car sums (:func:`car_period`, :func:`settle_period`):
 fuel [g], battery energy [J], equivalent fuel [g], SoC change [-], engine-on time [s], red
 lights run, stop signs run, speeding integral [m], time driven [s], ``int |v - v_adv| dt``
-[m]."""
+[m], collisions with the leader (:func:`gap_period`; 0 without traffic)."""
 (SUM_FUEL, SUM_BATT, SUM_EQF, SUM_DSOC, SUM_ICE, SUM_RED, SUM_STOP, SUM_SPEEDING, SUM_DT,
- SUM_GAP) = range(len(SUM_FIELDS))
+ SUM_GAP, SUM_COLLIDE) = range(len(SUM_FIELDS))
 COUNT_FIELDS = ("red", "stop", "speeding_m")
 """Columns of the running counts of a sample-by-sample period (:func:`commanded_sample`)."""
+TRACK_FIELDS = ("lead_s", "lead_v", "car_s")
+"""Rows of a car's *track* over a period, (3, K + 1), one column per sample instant: its
+leader's front [m] (``inf``: no leader), the leader's speed [m/s] (:func:`leader_period`)
+and the car's position [m] (written by the sample loop, read by :func:`gap_period`)."""
+TR_LEAD_S, TR_LEAD_V, TR_CAR_S = range(len(TRACK_FIELDS))
 
 PARALLEL_MIN_CARS = 1024
 """Batches at least this large are split over numba's threads (``NUMBA_NUM_THREADS``);
@@ -442,20 +449,21 @@ def road_load(c: np.ndarray, v: float) -> float:
 
 
 @njit(**INLINE)
-def gap_guard_cap(road: Road, lead: np.ndarray, s: float, v: float) -> float:
-    """The gap guard's force cap [N]: IDM's interaction with the leader (highway-env's
-    ``IDMVehicle.acceleration`` with no free-road limit, :func:`koopenv.drivers.idm.
-    idm_accel_row`), desired gap ``s0 + T_h v + v dv / (2 sqrt(a b))`` with the jam gap
-    ``s0`` and the seat's headway ``T_h``, at most the emergency deceleration; at rest the
-    brakes hold the car (:mod:`koopenv.envs.traffic`)."""
-    c = road.c
-    dist = lead[L_S] - s  # front to front: the leader's gap plus its length
-    acc = idm_accel_row(v, math.inf, dist, lead[L_V], c[LEAD_AC], c[LEAD_AMIN],
-                        c[JAM_GAP] + c[LEAD_LEN], lead[L_HEADWAY], c[LEAD_DELTA])
-    cap = c[M_EFF] * np_maximum(acc, -c[EMERG]) + road_load(c, v) + grade_force(road, s)
-    if not v > 0.0 and cap < 0.0:
-        cap = 0.0
-    return cap
+def gap_guard_accel(c: np.ndarray, s_l: float, v_l: float, headway: float, s: float,
+                    v: float) -> float:
+    """The gap guard's acceleration cap [m/s^2] on a car at ``s`` [m], ``v`` [m/s] behind a
+    leader whose front is at ``s_l`` [m] (``inf``: none, no cap) driving at ``v_l`` [m/s]:
+    IDM's acceleration with no free-road limit (highway-env's ``IDMVehicle.acceleration``,
+    :func:`koopenv.drivers.idm.idm_interaction_row`), desired gap
+    ``s0 + T_h v + v dv / (2 sqrt(a b))`` with the jam gap ``s0`` and the seat's headway
+    ``T_h = headway`` [s], at least minus the emergency deceleration
+    (:mod:`koopenv.envs.traffic`). :func:`car_sample` turns it into a force cap."""
+    if s_l == math.inf:
+        return math.inf
+    dist = s_l - s  # front to front: the leader's gap plus its length
+    acc = c[LEAD_AC] - idm_interaction_row(v, dist, v_l, c[LEAD_AC], c[LEAD_AMIN],
+                                           c[JAM_GAP] + c[LEAD_LEN], headway)
+    return np_maximum(acc, -c[EMERG])
 
 
 @njit(**INLINE)
@@ -468,33 +476,42 @@ def _first_after(pos: np.ndarray, start: int, s: float) -> int:
 
 
 @njit(**INLINE)
-def leader_sample(road: Road, lead: np.ndarray, plan: np.ndarray, s: float, v: float,
-                  si: int, li: int, t_sig: float) -> None:
-    """The car's leader over one sample, in ``lead`` (:mod:`koopenv.envs.traffic`): the
-    plan's next leader pulls in once the car (at ``s``, ``v``, next lines ``si``, ``li``) is
-    past its entry point, a leader turns off where planned; a leader present drives by IDM
-    towards its wanted speed with highway-env's obstacles at the lines, integrated as
-    highway-env does.
+def leader_enter(road: Road, lead: np.ndarray, plan: np.ndarray, s: float, v: float,
+                 si: int, li: int) -> None:
+    """The plan's next leader pulls in ahead of a car at ``s`` [m], ``v`` [m/s] (next lines
+    ``si``, ``li``) if the car has none and is past the leader's entry point: a gap of the
+    plan's plus the car's headway distance ahead, at the car's speed."""
+    c = road.c
+    k = int(lead[L_NEXT])
+    if lead[L_PRESENT] != 0.0 or k >= plan.shape[0] or s < plan[k, P_ENTER]:
+        return
+    s_l = s + plan[k, P_GAP] + lead[L_HEADWAY] * v + c[LEAD_LEN]
+    if s_l >= c[LENGTH]:  # no road left for it
+        lead[L_NEXT] = k + 1.0
+        return
+    lead[L_PRESENT] = 1.0
+    lead[L_S] = s_l
+    lead[L_V] = v
+    lead[L_SI] = _first_after(road.stop_pos, si, s_l)
+    lead[L_LI] = _first_after(road.light_pos, li, s_l)
+    lead[L_DWELL] = 0.0
+    lead[L_LEAVE] = s_l + plan[k, P_STAY]
 
+
+@njit(**INLINE)
+def leader_sample(road: Road, lead: np.ndarray, plan: np.ndarray, t_sig: float) -> None:
+    """The car's leader over one sample, in ``lead`` (:mod:`koopenv.envs.traffic`): a
+    leader present turns off where planned, or drives by IDM towards its wanted speed with
+    highway-env's obstacles at the lines, integrated as highway-env does.
+
+    :param plan: the episode's leaders (:data:`koopenv.envs.traffic.PLAN_FIELDS`)
     :param t_sig: signal time at the sample's start [s]
     """
+    if lead[L_PRESENT] == 0.0:
+        return
     c = road.c
     dt = c[DT]
     k = int(lead[L_NEXT])
-    if lead[L_PRESENT] == 0.0:
-        if k >= plan.shape[0] or s < plan[k, P_ENTER]:
-            return
-        s_l = s + plan[k, P_GAP] + lead[L_HEADWAY] * v + c[LEAD_LEN]
-        if s_l >= c[LENGTH]:  # no road left for it
-            lead[L_NEXT] = k + 1.0
-            return
-        lead[L_PRESENT] = 1.0
-        lead[L_S] = s_l
-        lead[L_V] = v
-        lead[L_SI] = _first_after(road.stop_pos, si, s_l)
-        lead[L_LI] = _first_after(road.light_pos, li, s_l)
-        lead[L_DWELL] = 0.0
-        lead[L_LEAVE] = s_l + plan[k, P_STAY]
     s_l, v_l = lead[L_S], lead[L_V]
     if s_l >= lead[L_LEAVE] or s_l >= c[LENGTH]:  # it turns off (or the route ends)
         lead[L_PRESENT] = 0.0
@@ -535,27 +552,64 @@ def leader_sample(road: Road, lead: np.ndarray, plan: np.ndarray, s: float, v: f
 
 
 @njit(**INLINE)
-def gap_after_sample(c: np.ndarray, lead: np.ndarray, s: float, dt: float) -> None:
-    """The bumper-to-bumper gap after a sample into ``lead``, with its statistics: a gap
-    turning negative is a collision, the smallest one, time following and the gap's
-    integral over it."""
-    if lead[L_PRESENT] == 0.0:
-        lead[L_GAP] = math.inf
-        return
-    gap = lead[L_S] - c[LEAD_LEN] - s
-    if gap < 0.0 and not lead[L_GAP] < 0.0:
-        lead[L_COLLISIONS] += 1.0
-    lead[L_GAP] = gap
-    lead[L_MIN_GAP] = np_minimum(lead[L_MIN_GAP], gap)
-    if gap < c[FOLLOW]:
-        lead[L_FOLLOW_S] += dt
-        lead[L_GAP_INT] += gap * dt
+def leader_period(road: Road, lead: np.ndarray, plan: np.ndarray, s: float, v: float,
+                  si: int, li: int, t_sig: float, track: np.ndarray) -> None:
+    """A car's leader over a decision period, before the car drives it: entry at the
+    period's start (:func:`leader_enter`, the car at ``s``, ``v``, next lines ``si``,
+    ``li``), then the K samples (:func:`leader_sample`), its front and speed at every
+    sample instant into ``track`` (:data:`TRACK_FIELDS`, (3, K + 1)).
+
+    A leader does not depend on the car once it is in, so it can run ahead of the car's
+    loop; only entry looks at the car, hence at a period's start (a leader that turned off
+    is followed by the next one a period later at the soonest). Keeping the leader out of
+    the car's loop keeps that loop small: with the leader's sample in it the Koopman seats'
+    vector env ran 2.1-2.9x slower with traffic than without.
+
+    :param t_sig: signal time at the period's start [s]
+    """
+    leader_enter(road, lead, plan, s, v, si, li)
+    dt = road.c[DT]
+    k = track.shape[1] - 1
+    for j in range(k + 1):
+        present = lead[L_PRESENT] != 0.0
+        track[TR_LEAD_S, j] = lead[L_S] if present else math.inf
+        track[TR_LEAD_V, j] = lead[L_V] if present else 0.0
+        if j < k:
+            leader_sample(road, lead, plan, t_sig)
+            t_sig += dt
+
+
+@njit(**INLINE)
+def gap_period(c: np.ndarray, lead: np.ndarray, track: np.ndarray, dts: np.ndarray) -> float:
+    """The bumper-to-bumper gaps after the period's samples driven (``dts > 0``) from the
+    car's ``track``, with their statistics into ``lead``: a gap turning negative is a
+    collision, the smallest gap, time following and the gap's integral over it; the last
+    gap stays in ``lead`` (``inf`` without a leader). Returns the period's collisions."""
+    hits = 0.0
+    for j in range(dts.shape[0]):
+        dt = dts[j]
+        if not dt > 0.0:
+            continue
+        s_l = track[TR_LEAD_S, j + 1]
+        if s_l == math.inf:
+            lead[L_GAP] = math.inf
+            continue
+        gap = s_l - c[LEAD_LEN] - track[TR_CAR_S, j + 1]
+        if gap < 0.0 and not lead[L_GAP] < 0.0:
+            hits += 1.0
+        lead[L_GAP] = gap
+        lead[L_MIN_GAP] = np_minimum(lead[L_MIN_GAP], gap)
+        if gap < c[FOLLOW]:
+            lead[L_FOLLOW_S] += dt
+            lead[L_GAP_INT] += gap * dt
+    lead[L_COLLISIONS] += hits
+    return hits
 
 
 @njit(**INLINE)
 def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: float, si: int,
                li: int, dwell: float, dec: int, guarded: bool, dwell_req: float,
-               f_cap: float = math.inf):
+               a_cap: float = math.inf):
     """One car, one sample: limits, stop guard, gap guard, vehicle, lines crossed, speeding,
     arrival.
 
@@ -570,7 +624,9 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
     :param dec: light decision (0 none, 1 stop, 2 go)
     :param guarded: whether the stop guard clips the command
     :param dwell_req: time at rest that serves a stop sign [s]
-    :param f_cap: the gap guard's force cap [N] (:func:`gap_guard_cap`; ``inf``: no leader)
+    :param a_cap: the gap guard's acceleration cap [m/s^2] (:func:`gap_guard_accel`;
+        ``inf``: no leader), applied as the force ``m_eff a_cap`` plus road load and grade
+        (at rest, no less than 0: the brakes hold the car)
     :return: ``(s, v, f, si, li, dwell, dec, ran_stop, ran_red, speeding_m, arrived)`` after
         the sample (``f`` the force applied [N], ``speeding_m`` the sample's excess speed
         integral [m])
@@ -621,8 +677,12 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
             cap = c[M_EFF] * acc + f_rl + fg
             if cap < f_cmd:
                 f_cmd = cap
-    if f_cap < f_cmd:  # the gap guard, every seat
-        f_cmd = f_cap
+    if a_cap < math.inf:  # the gap guard, every seat
+        cap = c[M_EFF] * a_cap + f_rl + fg
+        if not v > 0.0 and cap < 0.0:
+            cap = 0.0
+        if cap < f_cmd:
+            f_cmd = cap
     v_new = rk4_speed(c, v, f_cmd - fg)
     s_new = s + (0.5 * dt) * (v + v_new)
     ran_stop = False
@@ -791,13 +851,13 @@ def _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv) -> None:
 
 @njit(**INLINE)
 def _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req,
-                  VS, FS, DTS, tf, tv, f_cap):
+                  VS, FS, DTS, tf, tv, a_cap):
     """Sample ``j`` of car ``i`` under the command ``f_cmd`` (:func:`car_sample`, the gap
-    guard's cap ``f_cap``), recorded in the period's arrays; returns ``(s, v, f, t, si, li,
+    guard's cap ``a_cap``), recorded in the period's arrays; returns ``(s, v, f, t, si, li,
     dwell, dec, ran_stop, ran_red, speeding_m, arrived)`` after it."""
     dt = road.c[DT]
     s_new, v_new, f, si, li, dwell, dec, ran_stop, ran_red, exc, done = car_sample(
-        road, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req, f_cap)
+        road, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req, a_cap)
     tf[j] = f
     tv[j] = 0.5 * (v + v_new)
     DTS[i, j] = dt
@@ -807,22 +867,35 @@ def _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, 
 
 
 @njit(**INLINE)
-def _led_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req,
-                VS, FS, DTS, tf, tv, lead, leaders):
-    """:func:`_drive_sample` with traffic: the gap guard's cap from the car's leader
-    ``lead``, then the leader's sample (:func:`leader_sample`, the plan ``leaders``) and the
-    gap (:func:`gap_after_sample`).
-
-    The sample loops run this only for a fleet with traffic and :func:`_drive_sample`
-    otherwise, in two loops: a leader's code in the loop of a fleet without traffic, even
-    never run, made the Koopman seats' period 2.4x slower (LLVM then keeps less of the
-    loop's state in registers)."""
-    cap = gap_guard_cap(road, lead, s, v) if lead[L_PRESENT] > 0.0 else math.inf
+def _traffic_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req,
+                    VS, FS, DTS, tf, tv, traffic_on, track, headway):
+    """:func:`_drive_sample` behind the leader on the car's ``track`` (the gap guard's cap,
+    :func:`gap_guard_accel`, with the seat's ``headway``), the car's position written onto
+    the track; without traffic (``traffic_on`` false) no cap and the track untouched."""
+    if not traffic_on:
+        return _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded,
+                             dwell_req, VS, FS, DTS, tf, tv, math.inf)
+    cap = gap_guard_accel(road.c, track[TR_LEAD_S, j], track[TR_LEAD_V, j], headway, s, v)
     out = _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded,
                         dwell_req, VS, FS, DTS, tf, tv, cap)
-    leader_sample(road, lead, leaders, out[0], out[1], out[4], out[5], t + clk)
-    gap_after_sample(road.c, lead, out[0], road.c[DT])
+    track[TR_CAR_S, j + 1] = out[0]
     return out
+
+
+@njit(**INLINE)
+def _start_track(road, traffic_on, lead, plan, s, v, si, li, t_sig, track) -> float:
+    """With traffic, the car's leader over the period into ``track``
+    (:func:`leader_period`); returns the seat's headway [s] (0 without traffic)."""
+    if not traffic_on:
+        return 0.0
+    leader_period(road, lead, plan, s, v, si, li, t_sig, track)
+    return lead[L_HEADWAY]
+
+
+@njit(**INLINE)
+def _track_hits(road, traffic_on, lead, track, dts) -> float:
+    """With traffic, the period's gaps and collisions (:func:`gap_period`); 0 without."""
+    return gap_period(road.c, lead, track, dts) if traffic_on else 0.0
 
 
 @njit(**JIT)
@@ -840,6 +913,7 @@ def car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arr
     tf = work[6, :k]
     tv = work[7, :k]
     gap = work[8, :k]
+    track = work[9:12, :k + 1]
     s, v, f, t = S[i], V[i], F[i], T[i]
     if not mask[i] or arrived[i]:
         _idle_period(i, v, f, VS, FS, DTS, SUMS)
@@ -859,29 +933,20 @@ def car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arr
     stops = 0.0
     speeding = 0.0
     active = True
-    if PLAN.shape[1]:  # traffic: its own loop (see _led_sample)
-        lead, leaders = LEAD[i], PLAN[i]
-        for j in range(k):
-            if not active:
-                _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
-                continue
-            s, v, f, t, si, li, dwell, dec, ran_stop, ran_red, exc, done = _led_sample(
-                road, i, j, plan[j], s, v, t, clock[i], si, li, dwell, dec, guarded[i],
-                dwell_req[i], VS, FS, DTS, tf, tv, lead, leaders)
-            red, stops, speeding, active = _tally(red, stops, speeding, ran_stop, ran_red,
-                                                  exc, done, arrived, i)
-    else:
-        for j in range(k):
-            if not active:
-                _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
-                continue
-            s, v, f, t, si, li, dwell, dec, ran_stop, ran_red, exc, done = _drive_sample(
-                road, i, j, plan[j], s, v, t, clock[i], si, li, dwell, dec, guarded[i],
-                dwell_req[i], VS, FS, DTS, tf, tv, math.inf)
-            red, stops, speeding, active = _tally(red, stops, speeding, ran_stop, ran_red,
-                                                  exc, done, arrived, i)
-    _settle_car(road, i, tf, tv, soc[i], v_adv[i], red, stops, speeding, VS, DTS, SUMS, gap,
-                work)
+    traffic_on = PLAN.shape[1] > 0
+    headway = _start_track(road, traffic_on, LEAD[i], PLAN[i], s, v, si, li, t + clock[i],
+                           track)
+    for j in range(k):
+        if not active:
+            _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
+            continue
+        s, v, f, t, si, li, dwell, dec, ran_stop, ran_red, exc, done = _traffic_sample(
+            road, i, j, plan[j], s, v, t, clock[i], si, li, dwell, dec, guarded[i],
+            dwell_req[i], VS, FS, DTS, tf, tv, traffic_on, track, headway)
+        red, stops, speeding, active = _tally(red, stops, speeding, ran_stop, ran_red,
+                                              exc, done, arrived, i)
+    _settle_car(road, i, tf, tv, soc[i], v_adv[i], red, stops, speeding,
+                _track_hits(road, traffic_on, LEAD[i], track, DTS[i]), VS, DTS, SUMS, gap, work)
     S[i], V[i], F[i], T[i] = s, v, f, t
     SI[i], LI[i], DW[i], DEC[i] = si, li, dwell, dec
     return li != li0
@@ -898,9 +963,9 @@ def _tally(red, stops, speeding, ran_stop, ran_red, exc, done, arrived, i):
 
 
 @njit(**INLINE)
-def _settle_car(road, i, tf, tv, soc, v_adv, red, stops, speeding, VS, DTS, SUMS, gap,
+def _settle_car(road, i, tf, tv, soc, v_adv, red, stops, speeding, hits, VS, DTS, SUMS, gap,
                 work) -> None:
-    """Car ``i``'s sums of the period (:data:`SUM_FIELDS`)."""
+    """Car ``i``'s sums of the period (:data:`SUM_FIELDS`; ``hits`` its collisions)."""
     k = DTS.shape[1]
     car_energy(road, tf, tv, DTS[i], soc, work, SUMS[i])
     for j in range(k):  # compliance: |v - v_adv| over the samples
@@ -910,17 +975,36 @@ def _settle_car(road, i, tf, tv, soc, v_adv, red, stops, speeding, VS, DTS, SUMS
     SUMS[i, SUM_RED] = red
     SUMS[i, SUM_STOP] = stops
     SUMS[i, SUM_SPEEDING] = speeding
+    SUMS[i, SUM_COLLIDE] = hits
 
 
 @njit(**JIT)
 def period_work(k: int, n_obs: int) -> np.ndarray:
     """Scratch rows for a car's period of ``k`` samples (:func:`car_period`)."""
-    return np.zeros((9, max(k, n_obs)))
+    return np.zeros((12, max(k + 1, n_obs)))
+
+
+@njit(**JIT)
+def leader_periods(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK) -> None:
+    """The leaders of a period of sample-by-sample seats, before their samples
+    (:func:`leader_period` of every car in ``started``).
+
+    :param tables: ``tuple(road)`` of a :class:`Road`
+    :param started: (N,) bool, cars active at the period's start
+    :param LEAD: (N, len(LEAD_FIELDS)) the leaders' state, updated; ``PLAN`` the episodes'
+        leaders (:mod:`koopenv.envs.traffic`)
+    :param TRACK: out, (N, 3, K + 1) the cars' tracks (:data:`TRACK_FIELDS`)
+    """
+    road = Road(*tables)
+    for i in range(started.shape[0]):
+        if started[i]:
+            leader_period(road, LEAD[i], PLAN[i], S[i], V[i], SI[i], LI[i], T[i] + clock[i],
+                          TRACK[i])
 
 
 @njit(**JIT)
 def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DEC, guarded,
-                     dwell_req, arrived, LEAD, PLAN, VS, FS, DTS, TF, TV, counts) -> int:
+                     dwell_req, arrived, LEAD, TRACK, VS, FS, DTS, TF, TV, counts) -> int:
     """Sample ``j`` of a period of sample-by-sample seats, given every car's command.
 
     Cars not ``active`` keep their state (their sample lasts 0 s); a car that arrives is
@@ -929,32 +1013,24 @@ def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DE
     :param tables: ``tuple(road)`` of a :class:`Road`
     :param f_cmd: (N,) force commands [N]
     :param active: (N,) bool, updated
-    :param LEAD: (N, len(LEAD_FIELDS)) the leaders' state, updated; ``PLAN`` the episodes'
-        leaders (:mod:`koopenv.envs.traffic`)
+    :param LEAD: (N, len(LEAD_FIELDS)) the leaders' state (the headways)
+    :param TRACK: (N, 3, K + 1) the cars' tracks (:func:`leader_periods`), the car's
+        position written; (N, 0, K + 1) without traffic
     :param TF: out, applied forces (N, K); ``TV`` mean speeds (N, K)
     :param counts: (N, 3) running :data:`COUNT_FIELDS` of the period
     :return: number of cars that passed a light
     """
     road = Road(*tables)
+    traffic_on = TRACK.shape[1] > 0
     crossed = 0
-    if PLAN.shape[1]:  # traffic: its own loop (see _led_sample)
-        for i in range(active.shape[0]):
-            if not active[i]:
-                _hold_sample(i, j, V[i], F[i], VS, FS, DTS, TF[i], TV[i])
-                continue
-            out = _led_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i], LI[i],
+    for i in range(active.shape[0]):
+        if not active[i]:
+            _hold_sample(i, j, V[i], F[i], VS, FS, DTS, TF[i], TV[i])
+            continue
+        out = _traffic_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i], LI[i],
                               DW[i], DEC[i], guarded[i], dwell_req[i], VS, FS, DTS, TF[i],
-                              TV[i], LEAD[i], PLAN[i])
-            crossed += _store_car(out, i, S, V, F, T, SI, LI, DW, DEC, counts, active, arrived)
-    else:
-        for i in range(active.shape[0]):
-            if not active[i]:
-                _hold_sample(i, j, V[i], F[i], VS, FS, DTS, TF[i], TV[i])
-                continue
-            out = _drive_sample(road, i, j, f_cmd[i], S[i], V[i], T[i], clock[i], SI[i],
-                                LI[i], DW[i], DEC[i], guarded[i], dwell_req[i], VS, FS, DTS,
-                                TF[i], TV[i], math.inf)
-            crossed += _store_car(out, i, S, V, F, T, SI, LI, DW, DEC, counts, active, arrived)
+                              TV[i], traffic_on, TRACK[i], LEAD[i, L_HEADWAY])
+        crossed += _store_car(out, i, S, V, F, T, SI, LI, DW, DEC, counts, active, arrived)
     return crossed
 
 
@@ -971,11 +1047,14 @@ def _store_car(out, i, S, V, F, T, SI, LI, DW, DEC, counts, active, arrived) -> 
 
 
 @njit(**JIT)
-def settle_period(tables, started, TF, TV, DTS, soc, v_adv, counts, VS, SUMS) -> None:
-    """The sums (:data:`SUM_FIELDS`) of a period of sample-by-sample seats.
+def settle_period(tables, started, TF, TV, DTS, soc, v_adv, counts, LEAD, TRACK, VS,
+                  SUMS) -> None:
+    """The sums (:data:`SUM_FIELDS`) of a period of sample-by-sample seats, with traffic
+    the gaps and collisions (:func:`gap_period`).
 
     :param tables: ``tuple(road)`` of a :class:`Road`
     :param started: (N,) bool, cars that were active at the period's start (others: zeros)
+    :param LEAD: the leaders' state, updated; ``TRACK`` as for :func:`commanded_sample`
     """
     road = Road(*tables)
     k = DTS.shape[1]
@@ -985,8 +1064,9 @@ def settle_period(tables, started, TF, TV, DTS, soc, v_adv, counts, VS, SUMS) ->
         if not started[i]:
             SUMS[i, :] = 0.0
             continue
+        hits = _track_hits(road, TRACK.shape[1] > 0, LEAD[i], TRACK[i], DTS[i])
         _settle_car(road, i, TF[i], TV[i], soc[i], v_adv[i], counts[i, 0], counts[i, 1],
-                    counts[i, 2], VS, DTS, SUMS, gap, work)
+                    counts[i, 2], hits, VS, DTS, SUMS, gap, work)
 
 
 # ------------------------------------------------------------------- people, compiled too
@@ -1012,7 +1092,7 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
     """Person ``i``'s period (each sample: the road, the person's command, the car); returns
     whether the car passed a light."""
     k = DTS.shape[1]
-    tf, tv, gap = work[6, :k], work[7, :k], work[8, :k]
+    tf, tv, gap, track = work[6, :k], work[7, :k], work[8, :k], work[9:12, :k + 1]
     s, v, f, t = S[i], V[i], F[i], T[i]
     if not mask[i] or arrived[i]:
         _idle_period(i, v, f, VS, FS, DTS, SUMS)
@@ -1024,35 +1104,23 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
     stops = 0.0
     speeding = 0.0
     active = True
-    if PLAN.shape[1]:  # traffic: its own loop (see _led_sample)
-        lead, leaders = LEAD[i], PLAN[i]
-        for j in range(k):
-            if not active:
-                _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
-                continue
-            f_cmd = _person_command(sensor, i, t + clock[i], s, v, u[i], params, pf, buffer,
-                                    noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p,
-                                    light_seen, decision, kk, ep_start, ep_end)
-            s, v, f, t, si, li, dw, dec, ran_stop, ran_red, exc, done = _led_sample(
-                road, i, j, f_cmd, s, v, t, clock[i], si, li, dw, dec, guarded[i],
-                dwell_req[i], VS, FS, DTS, tf, tv, lead, leaders)
-            red, stops, speeding, active = _tally(red, stops, speeding, ran_stop, ran_red,
-                                                  exc, done, arrived, i)
-    else:
-        for j in range(k):
-            if not active:
-                _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
-                continue
-            f_cmd = _person_command(sensor, i, t + clock[i], s, v, u[i], params, pf, buffer,
-                                    noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p,
-                                    light_seen, decision, kk, ep_start, ep_end)
-            s, v, f, t, si, li, dw, dec, ran_stop, ran_red, exc, done = _drive_sample(
-                road, i, j, f_cmd, s, v, t, clock[i], si, li, dw, dec, guarded[i],
-                dwell_req[i], VS, FS, DTS, tf, tv, math.inf)
-            red, stops, speeding, active = _tally(red, stops, speeding, ran_stop, ran_red,
-                                                  exc, done, arrived, i)
-    _settle_car(road, i, tf, tv, soc[i], v_adv[i], red, stops, speeding, VS, DTS, SUMS, gap,
-                work)
+    traffic_on = PLAN.shape[1] > 0
+    headway = _start_track(road, traffic_on, LEAD[i], PLAN[i], s, v, si, li, t + clock[i],
+                           track)
+    for j in range(k):
+        if not active:
+            _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
+            continue
+        f_cmd = _person_command(sensor, i, t + clock[i], s, v, u[i], params, pf, buffer,
+                                noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p,
+                                light_seen, decision, kk, ep_start, ep_end)
+        s, v, f, t, si, li, dw, dec, ran_stop, ran_red, exc, done = _traffic_sample(
+            road, i, j, f_cmd, s, v, t, clock[i], si, li, dw, dec, guarded[i],
+            dwell_req[i], VS, FS, DTS, tf, tv, traffic_on, track, headway)
+        red, stops, speeding, active = _tally(red, stops, speeding, ran_stop, ran_red,
+                                              exc, done, arrived, i)
+    _settle_car(road, i, tf, tv, soc[i], v_adv[i], red, stops, speeding,
+                _track_hits(road, traffic_on, LEAD[i], track, DTS[i]), VS, DTS, SUMS, gap, work)
     S[i], V[i], F[i], T[i] = s, v, f, t
     SI[i], LI[i], DW[i], DEC[i] = si, li, dw, dec
     return li != li0

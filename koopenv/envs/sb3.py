@@ -244,7 +244,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
             rewards[live] += res.reward[live]
             if self.render_mode is not None:
                 for i in np.flatnonzero(live):
-                    record_history(self._histories[i], self.fleet, i)
+                    record_history(self._histories[i], self.fleet, i, res.reward[i])
             ended = live & (res.terminated | res.truncated)
             for i in np.flatnonzero(ended):
                 infos[i] = self.fleet.info(i, res.terms)

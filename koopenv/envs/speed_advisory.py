@@ -81,14 +81,17 @@ class SpeedAdvisoryEnv(gym.Env):
 
     ## Rewards
 
-    ``r = -c - p_red n_red - p_stop n_stop - p_speed * int max(v - v_lim - tol, 0) dt`` where
+    ``r = -c - p_red n_red - p_stop n_stop - p_speed * int max(v - v_lim - tol, 0) dt
+    - p_coll n_coll`` where
     ``c = gamma * m_eqf / mdot_norm + (1 - gamma) * T`` is the DP's stage cost over the step
     (:mod:`koopenv.advisory.cost`; ``m_eqf`` the equivalent fuel [g] of the period, ``T`` its
     driven time [s], same ``gamma`` and ``mdot_norm`` as the DP), so the undiscounted return
     of a completed trip is ``-(J + penalties)`` and compares with the profile's ``J``. The
     terms are in ``info["rewards"]`` (``stage_cost``, ``red_light``, ``stop_sign``,
-    ``speeding``). The engine mode each sample is the one with the smaller equivalent fuel
-    rate (ECMS with the DP's equivalence factor, koopenv.advisory.DP_EQUIVALENCE_FACTOR).
+    ``speeding``, ``collision``: ``n_coll`` collisions with the leader, ``traffic=True``
+    only, ``collision_penalty`` 100 each). The engine mode each sample is the one with the
+    smaller equivalent fuel rate (ECMS with the DP's equivalence factor,
+    koopenv.advisory.DP_EQUIVALENCE_FACTOR).
 
     ## Starting State
 
@@ -155,7 +158,9 @@ class SpeedAdvisoryEnv(gym.Env):
       instead of being replaced by 0 N for good; guarded seats keep under the cap + 15 mph
       at turns and lower limits; in a drift spell a seat's own speed is blended in after its
       advice map, not passed through it; lead vehicles (``traffic``, default off, so every
-      earlier episode is unchanged).
+      earlier episode is unchanged); with traffic a leader pulls in at a decision period's
+      start (it used to at any sample) and a collision costs ``collision_penalty``
+      (``info["rewards"]["collision"]``, ``info["violations"]["collisions"]``).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -198,7 +203,7 @@ class SpeedAdvisoryEnv(gym.Env):
         a = check_actions(action, 1)
         res = self.fleet.step(a, self._mask, observe=True)
         if self.render_mode is not None:
-            record_history(self._history, self.fleet)
+            record_history(self._history, self.fleet, 0, res.reward[0])
         obs = res.obs[0]
         info = self.fleet.info(0, res.terms)
         if self.render_mode == "human":

@@ -26,18 +26,21 @@ sample lives there, for every seat):
   :func:`person_headway_s`), and at most the stop guard's emergency deceleration. Behind a
   steady leader a car that wants to go faster settles at the bumper gap ``s0 + T_h v``; the
   synthetic people, who do not model a leader themselves, follow by it with their own
-  headway. :data:`LEAD_FIELDS` counts collisions (a gap turning negative,
-  ``info["traffic"]``); ``scripts/traffic.py`` and the tests show there are none.
-* **entry and leaving**: a leader pulls in ahead of the car when the car passes the plan's
-  entry point (a gap of :data:`ENTRY_GAP_M` plus the car's own headway distance, at the
-  car's speed), drives until it has covered :data:`STAY_M` and turns off (or reaches the
-  route's end); the next one pulls in after :data:`FREE_M` of free road. The plan is drawn
-  at reset from the episode's seed (:func:`draw_plan`).
+  headway. A bumper gap turning negative is a collision: counted in :data:`LEAD_FIELDS`
+  (``info["traffic"]``, ``info["violations"]``) and priced in the reward
+  (``EnvConfig.collision_penalty``); ``scripts/traffic.py`` and the tests count them.
+* **entry and leaving**: a leader pulls in ahead of the car at the start of the first
+  decision period after the car passed the plan's entry point (a gap of
+  :data:`ENTRY_GAP_M` plus the car's own headway distance, at the car's speed), drives
+  until it has covered :data:`STAY_M` and turns off (or reaches the route's end); the next
+  one pulls in after :data:`FREE_M` of free road. The plan is drawn at reset from the
+  episode's seed (:func:`draw_plan`).
 
 Why the leader is not highway-env's own ``IDMVehicle`` object: stepping a Python vehicle
 object costs tens of microseconds a sample, so a vector env of 1,024 cars would run at a
-few hundred env-steps per second against 300k+ without traffic; the leader runs in the same
-compiled loop as the car, with highway-env's formula and constants
+few hundred env-steps per second against 300k+ without traffic; the leader runs compiled, a
+period ahead of the car's samples (:func:`koopenv.envs.sample.leader_period`), with
+highway-env's formula and constants
 (``tests/envs/test_traffic.py`` checks the compiled acceleration against
 ``IDMVehicle.acceleration`` on a highway-env road, and a leader's trip against highway-env's
 integration).
@@ -91,9 +94,15 @@ DEFAULT_HEADWAY_S = 1.5
 """Time headway of a seat that is not a study person's [s] (highway-env's
 ``IDMVehicle.TIME_WANTED``)."""
 HEADWAY_RANGE_S = (1.0, 2.0)
-"""Range of the people's time headways [s], drawn uniformly per person: around the IDM's
-calibrated ``T = 1.6 s`` (Treiber, Hennecke & Helbing 2000) and highway-env's 1.5 s. Design
-choice; a lab with headway data for its subjects replaces it."""
+"""Range of the people's time headways [s], drawn uniformly per person. People keep a
+roughly constant *time* headway across speeds (Taieb-Maimon & Shinar 2001, "Minimum and
+comfortable driving headways: reality versus perception", Human Factors 43(1)); observed
+car-following headways lie between 1 and 2 s with a lower limit near 1 s (Ayres, Li,
+Schleuning & Young 2001, "Preferred time-headway of highway drivers", IEEE ITSC); the range
+brackets the IDM's calibrated ``T = 1.6 s`` (Treiber, Hennecke & Helbing 2000) and
+highway-env's 1.5 s. Urban, slower driving tends to longer headways (Zhu et al., naturalistic
+car-following in China), so the upper end is the less certain one. A lab with headway data
+for its subjects replaces it."""
 WANTED_RATIO = (0.85, 1.05)
 """Range of a leader's wanted speed as a fraction of the speed cap [-], drawn per leader:
 from a leader well below the limit to one slightly above it."""
@@ -180,19 +189,3 @@ def clear_lead(lead: np.ndarray, rows: np.ndarray, headway_s: float = DEFAULT_HE
     lead[rows] = 0.0
     lead[rows, L_GAP] = lead[rows, L_MIN_GAP] = np.inf
     lead[rows, L_HEADWAY] = headway_s
-
-
-def leader_gap_m(lead: np.ndarray) -> np.ndarray:
-    """Bumper-to-bumper gap to each car's leader after the last sample [m] (``inf`` without
-    one)."""
-    return np.where(lead[:, L_PRESENT] > 0, lead[:, L_GAP], np.inf)
-
-
-def traffic_observation(lead: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """The :data:`TRAFFIC_OBS_NAMES` columns, (N, 2): the gap over :data:`GAP_SCALE_M`
-    clipped to [0, 1] (1: no leader or one farther) and the leader's speed less the car's
-    over :data:`REL_SPEED_SCALE_MPS` clipped to [-1, 1] (0: no leader)."""
-    present = lead[:, L_PRESENT] > 0
-    gap = np.clip(leader_gap_m(lead) / GAP_SCALE_M, 0.0, 1.0)
-    rel = np.where(present, np.clip((lead[:, L_V] - v) / REL_SPEED_SCALE_MPS, -1.0, 1.0), 0.0)
-    return np.stack([gap, rel], axis=1)

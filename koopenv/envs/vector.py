@@ -28,6 +28,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from koopenv.envs import bookkeeping, traffic
 from koopenv.envs.actions import check_actions
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import Fleet
@@ -125,7 +126,7 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
         self._autoreset = res.terminated | res.truncated
         obs = res.obs
         if self.render_mode is not None:  # the HUD's trace; nothing else reads it
-            record_history(self._history, self.fleet)
+            record_history(self._history, self.fleet, 0, res.reward[0])
         return (obs, res.reward.copy(), res.terminated.copy(), res.truncated.copy(),
                 self._infos(res.terms, np.ones(self.num_envs, dtype=bool)))
 
@@ -141,10 +142,11 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
             "runaway": f.runaway.copy(), "driver_fault": f.driver_fault.copy(),
         }
         rewards = {k: (zero.copy() if terms is None else np.where(mask, terms[k], 0.0))
-                   for k in ("stage_cost", "red_light", "stop_sign", "speeding")}
+                   for k in bookkeeping.TERM_NAMES}
         info["rewards"] = {**rewards, **{f"_{k}": full for k in rewards}}
         viol = {"red_light": f.n_red.copy(), "stop_sign": f.n_stop.copy(),
-                "speeding_excess_m": f.speeding_s.copy()}
+                "speeding_excess_m": f.speeding_s.copy(),
+                "collisions": f.lead[:, traffic.L_COLLISIONS].astype(int)}
         info["violations"] = {**viol, **{f"_{k}": full for k in viol}}
         for key in list(info):
             info[f"_{key}"] = mask.copy()

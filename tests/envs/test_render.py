@@ -103,15 +103,14 @@ def test_history_reward_is_the_step_reward():
 
 
 def test_history_starts_anew_when_time_goes_back():
-    cfg = SimpleNamespace(red_light_penalty=20.0, stop_sign_penalty=20.0, speeding_penalty=0.5)
     fleet = SimpleNamespace(t=[0.0], s=[0.0], v=[0.0], v_adv=[5.0], cost=[0.0], n_red=[0],
-                            n_stop=[0], speeding_s=[0.0], cfg=cfg, length=100.0,
+                            n_stop=[0], speeding_s=[0.0], length=100.0,
                             limit_at=lambda s: 11.0)
     history: list = []
     record_history(history, fleet)
     fleet.t, fleet.cost, fleet.n_red = [1.0], [0.5], [1]
-    record_history(history, fleet)
-    assert history[-1].reward == pytest.approx(-20.5)
+    record_history(history, fleet, 0, -20.5)
+    assert history[-1].reward == -20.5 and len(history) == 2
     fleet.t, fleet.cost, fleet.n_red = [0.0], [0.0], [0]  # e.g. a vector env's autoreset
     record_history(history, fleet)
     assert history == [HistoryRow(0.0, 0.0, 5.0, 11.0, 0.0, 0.0, 0.0, 0, 0, 0.0)]

@@ -42,9 +42,10 @@ def _one_leader(enter_at=0.0, gap=20.0, stay=1e6, ratio=1.0) -> np.ndarray:
 def _drive_leader(road, plan, seconds, s_car=0.0, t0=0.0):
     """The leader alone (the car stands at ``s_car``): its positions and speeds."""
     lead = traffic.empty_lead(1)[0]
+    sample.leader_enter(road, lead, plan, s_car, 0.0, 0, 0)
     out = []
     for j in range(int(round(seconds / DT))):
-        sample.leader_sample(road, lead, plan, s_car, 0.0, 0, 0, t0 + j * DT)
+        sample.leader_sample(road, lead, plan, t0 + j * DT)
         out.append((lead[traffic.L_S], lead[traffic.L_V], lead[traffic.L_PRESENT]))
     return np.array(out), lead
 
@@ -69,7 +70,7 @@ def test_a_free_leader_drives_as_highway_env_integrates_its_idm_vehicle():
         vehicle.step(DT)
         ref.append((vehicle.position[0], vehicle.speed))
     ref = np.array(ref)
-    # the first sample pulls the leader in (at rest, the car's speed) and drives it
+    # the leader pulls in at rest (the car's speed), then drives
     np.testing.assert_allclose(ours[:, 0], ref[:, 0], atol=1e-6)
     np.testing.assert_allclose(ours[:, 1], ref[:, 1], atol=1e-9)
     assert ours[-1, 1] == pytest.approx(12.0, abs=0.2)
@@ -104,43 +105,47 @@ def test_a_leader_turns_off_where_planned_and_the_next_one_pulls_in():
     plan = np.vstack([_one_leader(0.0, 20.0, 150.0), _one_leader(100.0, 30.0, 1e6)])
     road = _straight_road()
     lead = traffic.empty_lead(1)[0]
-    for j in range(int(30.0 / DT)):
-        sample.leader_sample(road, lead, plan, 0.0, 0.0, 0, 0, j * DT)
+    track = np.empty((len(sample.TRACK_FIELDS), 41))
+    for p in range(30):  # 30 periods of 1 s, the car standing at 0 m
+        sample.leader_period(road, lead, plan, 0.0, 0.0, 0, 0, p * 1.0, track)
     assert lead[traffic.L_PRESENT] == 0 and lead[traffic.L_NEXT] == 1  # gone, car at 0 m
-    sample.leader_sample(road, lead, plan, 100.0, 5.0, 0, 0, 30.0)
+    assert np.all(track[sample.TR_LEAD_S] == np.inf)  # no leader on the track: no gap cap
+    sample.leader_enter(road, lead, plan, 99.0, 5.0, 0, 0)
+    assert lead[traffic.L_PRESENT] == 0  # the car is short of the entry point
+    sample.leader_period(road, lead, plan, 100.0, 5.0, 0, 0, 30.0, track)
     assert lead[traffic.L_PRESENT] == 1 and lead[traffic.L_NEXT] == 1
     entry = 100.0 + 30.0 + lead[traffic.L_HEADWAY] * 5.0 + traffic.LEADER_LENGTH_M
-    assert lead[traffic.L_S] == pytest.approx(entry + 5.0 * DT)  # pulled in, one sample on
+    assert track[sample.TR_LEAD_S, 0] == entry  # pulled in at the period's start
+    assert track[sample.TR_LEAD_V, 0] == 5.0
+    assert track[sample.TR_LEAD_S, 1] == pytest.approx(entry + 5.0 * DT)  # one sample on
 
 
 # ------------------------------------------------------------------------- the gap guard
 @pytest.mark.parametrize("guarded", [True, False])
 def test_the_gap_guard_stops_a_full_throttle_car_behind_a_stopped_leader(guarded):
     road = _straight_road(length_m=5000.0, limit_mps=30.0)
-    lead = traffic.empty_lead(1)[0]
-    lead[[traffic.L_PRESENT, traffic.L_S, traffic.L_V]] = 1.0, 400.0, 0.0
+    s_l = 400.0  # a stopped leader's front
     s, v, t = 0.0, 20.0, 0.0
     gaps = []
     for _ in range(int(60.0 / DT)):
-        cap = sample.gap_guard_cap(road, lead, s, v)
+        cap = sample.gap_guard_accel(road.c, s_l, 0.0, traffic.DEFAULT_HEADWAY_S, s, v)
         s, v, f, *_ = sample.car_sample(road, 1e5, s, v, t, 0.0, 0, 0, 0.0, 0, guarded, 0.0,
                                         cap)
         t += DT
-        gaps.append(lead[traffic.L_S] - traffic.LEADER_LENGTH_M - s)
+        gaps.append(s_l - traffic.LEADER_LENGTH_M - s)
     assert min(gaps) > 0.0
     assert v < 0.5 and gaps[-1] < traffic.JAM_GAP_M + 1.0  # it closes up to the jam gap
 
 
 def test_the_gap_guard_keeps_the_headway_behind_a_steady_leader():
     road = _straight_road(length_m=20000.0, limit_mps=30.0)
-    lead = traffic.empty_lead(1)[0]
-    lead[[traffic.L_PRESENT, traffic.L_S, traffic.L_V, traffic.L_HEADWAY]] = 1.0, 60.0, 15.0, 1.5
+    s_l = 60.0
     s, v = 0.0, 15.0
     for _ in range(int(120.0 / DT)):
-        cap = sample.gap_guard_cap(road, lead, s, v)
+        cap = sample.gap_guard_accel(road.c, s_l, 15.0, 1.5, s, v)
         s, v, *_ = sample.car_sample(road, 1e5, s, v, 0.0, 0.0, 0, 0, 0.0, 0, True, 0.0, cap)
-        lead[traffic.L_S] += 15.0 * DT
-    gap = lead[traffic.L_S] - traffic.LEADER_LENGTH_M - s
+        s_l += 15.0 * DT
+    gap = s_l - traffic.LEADER_LENGTH_M - s
     # IDM's equilibrium behind a steady leader: the bumper gap s0 + T v
     assert v == pytest.approx(15.0, abs=0.05)
     assert gap == pytest.approx(traffic.JAM_GAP_M + 1.5 * 15.0, rel=0.02)
@@ -261,3 +266,65 @@ def test_the_frame_gains_highway_envs_top_down_view_of_car_leader_and_line():
     free.reset(seed=0)
     assert free.render().shape == (HEIGHT, WIDTH, 3)
 
+
+
+# ---------------------------------------------------------------------- collisions, reward
+def _cut_in(env, gap_m):
+    """A stopped leader put ``gap_m`` ahead of the car's front (bumper to bumper)."""
+    fleet = env.fleet
+    lead = fleet.lead[0]
+    lead[[traffic.L_PRESENT, traffic.L_V, traffic.L_DWELL]] = 1.0, 0.0, 0.0
+    lead[traffic.L_S] = fleet.s[0] + traffic.LEADER_LENGTH_M + gap_m
+    lead[traffic.L_LEAVE] = np.inf
+    lead[traffic.L_SI] = np.searchsorted(fleet.road.stop_pos, lead[traffic.L_S], "right")
+    lead[traffic.L_LI] = np.searchsorted(fleet.road.light_pos, lead[traffic.L_S], "right")
+
+
+@pytest.mark.parametrize("driver", ["idm", "koopman:17"])
+def test_a_collision_is_counted_and_costs_the_collision_penalty(driver):
+    env = SpeedAdvisoryEnv(driver=driver, traffic=True, collision_penalty=70.0)
+    env.reset(seed=3)
+    while env.fleet.v[0] < 8.0:
+        env.step(np.ones(1, dtype=np.float32))
+    _cut_in(env, 1.0)  # too close to stop at the emergency deceleration
+    _, reward, *_, info = env.step(np.ones(1, dtype=np.float32))
+    assert info["violations"]["collisions"] == 1 == info["traffic"]["collisions"]
+    assert info["rewards"]["collision"] == -70.0
+    assert reward == pytest.approx(sum(info["rewards"].values()), rel=1e-12)
+    _, _, *_, info = env.step(np.ones(1, dtype=np.float32))
+    assert info["rewards"]["collision"] == 0.0  # one collision, counted once
+
+
+def test_no_collision_and_no_collision_term_without_traffic():
+    env = SpeedAdvisoryEnv(driver="idm")
+    env.reset(seed=3)
+    _, _, *_, info = env.step(np.ones(1, dtype=np.float32))
+    assert info["rewards"]["collision"] == 0.0 and info["violations"]["collisions"] == 0
+
+
+def test_the_compiled_step_observes_the_leader_as_the_fleet_does():
+    vec = SpeedAdvisoryVectorEnv(num_envs=4, driver="koopman:population", traffic=True)
+    obs, _ = vec.reset(seed=8)
+    for _ in range(120):
+        obs, *_ = vec.step(np.full((4, 1), 0.3, dtype=np.float32))
+    assert vec.fleet.lead[:, traffic.L_PRESENT].any()
+    np.testing.assert_array_equal(obs, vec.fleet.observe())
+
+
+def test_collision_penalty_must_be_a_finite_non_negative_number():
+    with pytest.raises(ValueError, match="collision_penalty"):
+        EnvConfig.from_kwargs(collision_penalty=-1.0)
+
+
+def test_the_compiled_people_meet_leaders_as_the_driver_object_does():
+    """``human:<id>`` runs its periods compiled (``sample.person_period``); forced onto the
+    sample-by-sample path of driver objects (``commanded_sample``) it gives the same trip
+    with leaders."""
+    actions = np.random.default_rng(5).uniform(-1, 1, 300)
+    compiled = SpeedAdvisoryEnv(driver="human:17", traffic=True)
+    by_sample = SpeedAdvisoryEnv(driver="human:17", traffic=True)
+    by_sample.fleet._people = None
+    a, info_a = _rollout(compiled, 21, actions)
+    b, info_b = _rollout(by_sample, 21, actions)
+    np.testing.assert_array_equal(a, b)
+    assert info_a["traffic"] == info_b["traffic"] and info_a["traffic"]["following_s"] > 0
