@@ -7,9 +7,11 @@ trained against ``koopman:<id>``) and the population policy, J of the DP advice 
 policy on the surrogate (``koopman:<id>``) and on the person (``human:<id>``), on episode
 seeds that no fit, choice or training used; every (seat, advisor) is one vector env over
 the seeds (:func:`agents.common.fidelity.rollout_rows`). The population policy is tried on
-all 18 people. Writes ``OUT/transfer.md``, ``OUT/transfer.csv`` (every episode) and
-``OUT/transfer.png``. The committed ``results/transfer/`` is this command with its defaults
-(about 2 minutes on 2 cores).
+all 18 people and on their surrogates, and its change of J is split into trip time and
+equivalent fuel on each: where a person's J rises, whether the surrogate got the time or the
+fuel wrong. Writes ``OUT/transfer.md``, ``OUT/transfer.csv`` (every episode),
+``OUT/transfer.png`` and ``OUT/population.png`` (the split, per driver). The committed
+``results/transfer/`` is this command with its defaults (about 3 minutes on 2 cores).
 
 Acceptance (issue "surrogates that answer changed advice"): for drivers 17 and 18 the
 personalised policy lowers the person's J below the DP advice's by at least half of what it
@@ -103,16 +105,20 @@ def main(argv=None) -> pd.DataFrame:
     pop_seeds = list(range(st.seed, st.seed + st.population_episodes))
     people = [(i, s) for i in models.study_driver_ids() for s in pop_seeds]
     crowd = HumanDriver([models.human_params(i) for i, _ in people])
-    for name, adv in (("dp", DPAdvisor()),
-                      ("population", policy("population"))):
+    for name, adv in progress_bar((("dp", DPAdvisor()), ("population", policy("population"))),
+                                  desc="population (advisor)"):
         tab = _rows(crowd, [s for _, s in people], adv, seat="person", advisor=name)
         tab["driver"] = [i for i, _ in people]
         parts.append(tab.assign(study="population"))
+        for i in models.study_driver_ids():
+            parts.append(_rows(f"koopman:{i}", pop_seeds, adv, driver=i, seat="surrogate",
+                               advisor=name).assign(study="population"))
     table = pd.concat(parts, ignore_index=True)
     table["study"] = table["study"].fillna("personalised")
     table.to_csv(out / "transfer.csv", index=False)
     write_markdown(table, out / "transfer.md", st, holds)
     plot(table, out / "transfer.png")
+    plot_population(table, out / "population.png")
     print((out / "transfer.md").read_text())
     return table
 
@@ -163,7 +169,7 @@ def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings,
             lines.append(f"| {i} | {adv} | {g_s:+.1f} | {g_p:+.1f} | "
                          f"{'' if np.isnan(share) else f'{100 * share:.0f} %'} | "
                          f"{viol[0]:.2f} vs {viol[1]:.2f} | {'yes' if ok else '**no**'} |")
-    crowd = table[table.study == "population"]
+    crowd = table[(table.study == "population") & (table.seat == "person")]
     pop = crowd.groupby(["driver", "advisor"]).J.mean().unstack()
     change = pop["population"] - pop["dp"]
     # the two advisors ran the same seeds, so the change is judged pair by pair
@@ -181,7 +187,50 @@ def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings,
               "|---|" + "---|" * len(change),
               "| change of J | " + " | ".join(f"{x:+.1f}" for x in change) + " |",
               "| paired SE | " + " | ".join(f"{x:.1f}" for x in se) + " |"]
+    lines += _population_split(table, clear)
     path.write_text("\n".join(lines) + "\n")
+
+
+SPLIT_COLUMNS = ("J", "trip_time_s", "eq_fuel_g")
+"""What the population policy's change is split into (:func:`population_changes`)."""
+
+
+def population_changes(table: pd.DataFrame) -> pd.DataFrame:
+    """Per driver and seat (person, surrogate): the population policy's mean change against
+    the DP advice of :data:`SPLIT_COLUMNS`, on the same seeds."""
+    crowd = table[table.study == "population"]
+    means = crowd.groupby(["driver", "seat", "advisor"])[list(SPLIT_COLUMNS)].mean()
+    change = means.xs("population", level="advisor") - means.xs("dp", level="advisor")
+    return change.unstack("seat")
+
+
+def _population_split(table: pd.DataFrame, clear: pd.Series) -> list[str]:
+    """The population policy's change of J, trip time and fuel on each person and on their
+    surrogate; a summary over the people it raises clearly."""
+    ch = population_changes(table)
+    lines = ["", "### The change on the person and on the surrogate", "",
+             "The same seeds on `human:<id>` and `koopman:<id>`: the change of J against the DP "
+             "advice and what makes it up, trip time [s] and equivalent fuel [g] (J prices "
+             "both, `gamma` = 0.5).", "",
+             "| driver | dJ person | dJ surrogate | d time person | d time surrogate "
+             "| d fuel person | d fuel surrogate |", "|---|---|---|---|---|---|---|"]
+    for i, r in ch.iterrows():
+        lines.append(f"| {i} | {r[('J', 'person')]:+.1f} | {r[('J', 'surrogate')]:+.1f} | "
+                     f"{r[('trip_time_s', 'person')]:+.0f} | "
+                     f"{r[('trip_time_s', 'surrogate')]:+.0f} | "
+                     f"{r[('eq_fuel_g', 'person')]:+.1f} | {r[('eq_fuel_g', 'surrogate')]:+.1f} |")
+    raised = [i for i in ch.index if bool(clear.get(i, False))]
+    if raised:
+        sub = ch.loc[raised]
+        lines += ["", f"Over the {len(raised)} people it raises by more than two paired "
+                  f"standard errors (drivers {', '.join(str(i) for i in raised)}): J "
+                  f"{sub[('J', 'person')].mean():+.1f} on the person against "
+                  f"{sub[('J', 'surrogate')].mean():+.1f} on the surrogate; trip time "
+                  f"{sub[('trip_time_s', 'person')].mean():+.0f} s against "
+                  f"{sub[('trip_time_s', 'surrogate')].mean():+.0f} s; equivalent fuel "
+                  f"{sub[('eq_fuel_g', 'person')].mean():+.1f} g against "
+                  f"{sub[('eq_fuel_g', 'surrogate')].mean():+.1f} g."]
+    return lines
 
 
 def plot(table: pd.DataFrame, path: Path) -> None:
@@ -203,6 +252,28 @@ def plot(table: pd.DataFrame, path: Path) -> None:
     ax.set_ylabel("J(DP advice) - J(advisor)  [higher is better]")
     ax.set_title("What an advisor gains on its surrogate and on the person", fontsize=10)
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_population(table: pd.DataFrame, path: Path) -> None:
+    """Per driver, person beside surrogate: the population policy's change of J, trip time
+    and equivalent fuel against the DP advice."""
+    ch = population_changes(table)
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 6.5), sharex=True)
+    x = np.arange(len(ch.index))
+    titles = {"J": "change of J", "trip_time_s": "change of trip time [s]",
+              "eq_fuel_g": "change of equivalent fuel [g]"}
+    for ax, col in zip(axes, SPLIT_COLUMNS, strict=True):
+        ax.bar(x - 0.2, ch[(col, "person")], 0.4, label="person (human:<id>)")
+        ax.bar(x + 0.2, ch[(col, "surrogate")], 0.4, label="surrogate (koopman:<id>)")
+        ax.axhline(0.0, color="0.5", lw=0.8)
+        ax.set_ylabel(titles[col], fontsize=8)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title("Population policy against the DP advice, per study driver", fontsize=10)
+    axes[-1].set_xticks(x, [str(i) for i in ch.index], fontsize=8)
+    axes[-1].set_xlabel("study driver")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
