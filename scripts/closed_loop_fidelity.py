@@ -160,6 +160,7 @@ def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: 
                      f"{100 * sc['dp_ratio']:+.1f} % | {sc['mean_abs_effect_error']:.1f} | "
                      f"{run.max_over_limit_mps.loc[i] / MPS_PER_MPH:.1f} | "
                      f"{run.max_over_cap_mps.loc[i] / MPS_PER_MPH:.1f} |")
+    lines += effect_split_lines(effect_split(table))
     if fast is not None:
         lines += fast_advice_lines(fast, acc["fast_advice"])
     cols = ["driver", "offset", "J_person", "J_surrogate", "dJ_person", "dJ_surrogate",
@@ -171,6 +172,47 @@ def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: 
         cells = [f"{int(r.driver)}", f"{r.offset:+.2f}"] + [_fmt(x) for x in r.iloc[2:]]
         lines.append("| " + " | ".join(cells) + " |")
     path.write_text("\n".join(lines) + "\n")
+
+
+def effect_split(table: pd.DataFrame) -> pd.DataFrame:
+    """Per offset, what the advice's effect is made of on each seat: the change of trip time
+    [s] and of equivalent fuel [g] against the DP advice (same driver and seed), means over
+    drivers and seeds; ``fuel_ratio`` the surrogates' mean fuel change over the people's,
+    ``fuel_corr`` the correlation over drivers of their per-driver means."""
+    cols = {"trip_time_s": "time", "eq_fuel_g": "fuel"}
+    base = table[table.offset == 0.0].set_index(["driver", "seed"])
+    rows = []
+    for off in sorted(x for x in table.offset.unique() if x != 0.0):
+        cur = table[table.offset == off].set_index(["driver", "seed"])
+        row = {"offset": off}
+        per_driver = {}
+        for col, short in cols.items():
+            for seat in ("person", "surrogate"):
+                d = (cur[f"{col}_{seat}"] - base[f"{col}_{seat}"]).groupby(level="driver").mean()
+                per_driver[(short, seat)] = d
+                row[f"d_{short}_{seat}"] = float(d.mean())
+        row["fuel_ratio"] = (row["d_fuel_surrogate"] / row["d_fuel_person"]
+                             if row["d_fuel_person"] != 0 else float("nan"))
+        fp, fs = per_driver[("fuel", "person")], per_driver[("fuel", "surrogate")]
+        row["fuel_corr"] = float(np.corrcoef(fp, fs)[0, 1]) if len(fp) > 2 else float("nan")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def effect_split_lines(split: pd.DataFrame) -> list[str]:
+    """The section of ``fidelity.md`` on the time and fuel that make up ``dJ``."""
+    lines = ["", "## Time and fuel behind the effect (not in the acceptance)", "",
+             "J prices trip time and equivalent fuel; an advisor trained on a surrogate trades "
+             "one for the other at the surrogate's rate. Changes against the DP advice, means "
+             "over drivers and seeds; `fuel ratio` the surrogates' fuel change over the "
+             "people's (1: right), `fuel corr.` across drivers.", "",
+             "| offset | d time person [s] | d time surrogate [s] | d fuel person [g] "
+             "| d fuel surrogate [g] | fuel ratio | fuel corr. |", "|---|---|---|---|---|---|---|"]
+    for _, r in split.iterrows():
+        lines.append(f"| {r.offset:+.2f} | {r.d_time_person:+.1f} | {r.d_time_surrogate:+.1f} "
+                     f"| {r.d_fuel_person:+.2f} | {r.d_fuel_surrogate:+.2f} | "
+                     f"{r.fuel_ratio:.2f} | {r.fuel_corr:.2f} |")
+    return lines
 
 
 def fast_advice_lines(fast: pd.DataFrame, summary: dict) -> list[str]:
@@ -274,6 +316,7 @@ def main(argv=None) -> dict:
     acc["runaway_ok"] = bool(runaway.ok.all())
     acc["passed"] = acc["passed"] and acc["runaway_ok"]
     acc["seeds"] = seeds
+    acc["effect_split"] = effect_split(table).to_dict(orient="records")
     (out / "fidelity.json").write_text(json.dumps(acc, indent=2) + "\n")
     write_markdown(table, runaway, acc, out / "fidelity.md", st, fast)
     plot_effects(table, out / "effect_surrogate_vs_person.png")

@@ -176,3 +176,23 @@ def test_the_fidelity_script_reports_fast_advice_beside_the_acceptance(tmp_path,
     assert len(fast) == 2 and set(fast.advisor) == {"+-0.4/1", "+-0.4/3"}
     assert "## Fast-changing advice (not in the acceptance)" in (
         tmp_path / "fidelity.md").read_text()
+
+
+def test_the_effect_split_gives_time_and_fuel_changes_and_the_fuel_ratio(load_script):
+    mod = load_script("closed_loop_fidelity")
+    rows = []
+    for driver, k in ((1, 1.0), (2, 2.0), (3, 3.0)):
+        for off, d_time, d_fuel in ((0.0, 0.0, 0.0), (-0.3, 50.0, -4.0)):
+            for seed in (0, 1):
+                rows.append({"driver": driver, "offset": off, "seed": seed,
+                             "trip_time_s_person": 600 + d_time + seed,
+                             "trip_time_s_surrogate": 610 + d_time + seed,
+                             "eq_fuel_g_person": 100 + k * d_fuel,
+                             "eq_fuel_g_surrogate": 90 + 1.5 * k * d_fuel})
+    split = mod.effect_split(pd.DataFrame(rows))
+    r = split.iloc[0]
+    assert r.offset == -0.3 and r.d_time_person == 50.0 == r.d_time_surrogate
+    assert r.d_fuel_person == pytest.approx(-8.0) and r.d_fuel_surrogate == pytest.approx(-12.0)
+    assert r.fuel_ratio == pytest.approx(1.5) and r.fuel_corr == pytest.approx(1.0)
+    assert "| -0.30 | +50.0 | +50.0 | -8.00 | -12.00 | 1.50 | 1.00 |" in "\n".join(
+        mod.effect_split_lines(split))
