@@ -10,7 +10,9 @@ What the model is fitted on
     on whole logs instead, the operator learns that a 35 mph advisory sometimes means
     standing still: on the default study its open-loop speed error on drivers 17 and 18
     outside the signal stops was about twice as large, and its step response overshot the
-    advisory by about 80 %. The cut is on by default and is a keyword.
+    advisory by about 80 %. The cut is on by default and is a keyword. Likewise, a log that
+    records the gap to a vehicle ahead (``lead_gap_m``) has the samples spent following it
+    cut out (:func:`koopenv.data.following_mask`, always): there the leader set the speed.
 
 The paper's split
     Drivers 1..16 are cascaded in order and the cascade is split 80 / 10 / 10 % in time into
@@ -27,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from koopenv.data.study import signal_stop_mask
+from koopenv.data.study import following_mask, signal_stop_mask
 from koopenv.drivers.advice_map import PARAM_BOUNDS, AdviceMap, perceived_cap, take_advice
 from koopenv.drivers.koopman import (
     KoopmanDriverModel,
@@ -89,11 +91,14 @@ def segment_caps(df: pd.DataFrame, route: Route, *, exclude_signal_stops: bool =
 def _advisory_pieces(df: pd.DataFrame, route: Route | None, exclude_signal_stops: bool,
                      keep_departures: bool, min_segment_s: float, dt_s: float
                      ) -> list[tuple[int, int]]:
-    if not exclude_signal_stops:
+    following = following_mask(df)
+    if not exclude_signal_stops and not following.any():
         return [(0, len(df))]
-    if route is None:
-        raise ValueError("excluding signal stops needs the route the log was driven on")
-    keep = ~signal_stop_mask(df, route, keep_departures=keep_departures)
+    keep = ~following
+    if exclude_signal_stops:
+        if route is None:
+            raise ValueError("excluding signal stops needs the route the log was driven on")
+        keep &= ~signal_stop_mask(df, route, keep_departures=keep_departures)
     edges = np.flatnonzero(np.diff(np.r_[False, keep, False]))
     min_len = max(2, int(round(min_segment_s / dt_s)))
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)

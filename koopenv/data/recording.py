@@ -4,7 +4,9 @@
 ``"human:<id>"``, a driver object of one's own, a fitted model, any ``driver=`` the env takes),
 drives one trip per advisor and seed, and returns the trips as a :class:`~koopenv.data.Study`
 in the log schema (``docs/log_schema.md``), ready for
-:func:`koopenv.data.fitting.fit_study_model`. The identification protocol
+:func:`koopenv.data.fitting.fit_study_model`; with ``traffic=True`` the logs have the gap to
+the leader (``lead_gap_m``, NaN without one), and the fit leaves out the samples spent
+following it. The identification protocol
 (:mod:`koopenv.data.protocol`) is recorded this way, so the logged ``v_ref_mps`` is exactly
 the display a seated driver sees.
 
@@ -126,32 +128,38 @@ def _drive(driver: Any, rows: list[tuple[Any, int]], route: Any, mode: str, prog
                                         ).reshape(-1)[0]
         obs, _, term, trunc, _ = env.step(actions[:, None].astype(np.float32))
         vs, fs, dts = fleet.last_period
+        gaps = fleet.leader_gaps()
         for j in np.flatnonzero(~done):
             parts[j].append((vs[j].copy(), fs[j].copy(), np.asarray(dts[j]).copy(),
-                             float(fleet.v_adv[j])))
+                             float(fleet.v_adv[j]), gaps[j].copy()))
         ended = ~done & (term | trunc)
         bar.update(int(ended.sum()))
         done |= term | trunc
     bar.close()
     env.close()
-    return [_trace(p) for p in parts]
+    return [_trace(p, with_gap=fleet.traffic) for p in parts]
 
 
-def _trace(parts: list[tuple[np.ndarray, ...]]) -> dict[str, np.ndarray]:
+def _trace(parts: list[tuple[np.ndarray, ...]], with_gap: bool) -> dict[str, np.ndarray]:
     """Samples of one trip: speed at each sample start, the force applied over it, the
-    display; the arrival state as the last row (its force and display repeated, as the
-    study's logs)."""
-    v, f, u, v_end = [], [], [], parts[0][0][:1]
-    for vs, fs, dts, shown in parts:
+    display, with traffic the gap to the leader; the arrival state as the last row (its
+    force and display repeated, as the study's logs)."""
+    v, f, u, gap = [], [], [], []
+    v_end, gap_end = parts[0][0][:1], parts[0][4][:1]
+    for vs, fs, dts, shown, gaps in parts:
         used = dts > 0.0
         if used.any():
             v.append(vs[:-1][used])
             f.append(fs[1:][used])
             u.append(np.full(int(used.sum()), shown))
-            v_end = vs[1:][used][-1:]
+            gap.append(gaps[:-1][used])
+            v_end, gap_end = vs[1:][used][-1:], gaps[1:][used][-1:]
     f_all, u_all = np.concatenate(f), np.concatenate(u)
-    return {"v": np.concatenate(v + [v_end]), "f": np.append(f_all, f_all[-1]),
-            "u": np.append(u_all, u_all[-1])}
+    out = {"v": np.concatenate(v + [v_end]), "f": np.append(f_all, f_all[-1]),
+           "u": np.append(u_all, u_all[-1])}
+    if with_gap:
+        out["lead_gap_m"] = np.concatenate(gap + [gap_end])
+    return out
 
 
 def _log(tr: dict[str, np.ndarray], driver_id: int, soc0: float, route: Any) -> pd.DataFrame:
@@ -167,4 +175,6 @@ def _log(tr: dict[str, np.ndarray], driver_id: int, soc0: float, route: Any) -> 
             "soc": energy["soc"], "fuel_g": energy["fuel_g"],
             "ice_on": np.asarray(energy["ice_on"], dtype=bool),
             "driver_id": np.full(m, driver_id, dtype=np.int64)}
-    return pd.DataFrame({name: cols[name] for name in COLUMN_NAMES})
+    names = list(COLUMN_NAMES) + (["lead_gap_m"] if "lead_gap_m" in tr else [])
+    cols["lead_gap_m"] = tr.get("lead_gap_m")
+    return pd.DataFrame({name: cols[name] for name in names})

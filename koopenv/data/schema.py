@@ -19,7 +19,10 @@ column          unit     dtype    meaning
 ``driver_id``   -        int64    driver number (>= 1), constant within a log
 ==============  =======  =======  ========================================================
 
-Further columns are allowed and kept. :func:`validate_log` checks a table against the schema
+Optional columns (:data:`OPTIONAL_COLUMNS`), checked when present: ``lead_gap_m`` [m],
+the bumper-to-bumper gap to the vehicle ahead in the lane, NaN (or +inf) where there is none
+(:func:`koopenv.data.study.following_mask` cuts the samples spent following out of the
+fit). Further columns are allowed and kept. :func:`validate_log` checks a table against the schema
 and raises :class:`LogValidationError` (a ``ValueError``) naming the file, the column and the
 row; :func:`conform_log` additionally resamples a log of another *constant* rate to 40 Hz
 (with a :class:`ResampleWarning`). Rules:
@@ -156,7 +159,13 @@ COLUMNS: tuple[Column, ...] = (
 COLUMN_NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 """Names of the required columns, in order."""
 
-_DTYPES = {c.name: c.dtype for c in COLUMNS}
+OPTIONAL_COLUMNS: tuple[Column, ...] = (
+    Column("lead_gap_m", "m", "float64", "bumper-to-bumper gap to the vehicle ahead in the "
+           "lane; NaN (or +inf) where there is none"),
+)
+"""Columns a log may have, checked when present (kept after the required ones)."""
+
+_DTYPES = {c.name: c.dtype for c in COLUMNS + OPTIONAL_COLUMNS}
 
 
 class LogValidationError(ValueError):
@@ -243,6 +252,27 @@ def _check_values(df: pd.DataFrame, source: str) -> None:
               f"{ids[_first(bad)]!r}; one log holds one driver")
 
 
+def _check_optional(df: pd.DataFrame, source: str) -> None:
+    """The optional columns present: numbers; ``lead_gap_m`` >= 0 where there is a vehicle
+    ahead (NaN or +inf where there is none)."""
+    if "lead_gap_m" not in df.columns:
+        return
+    col = df["lead_gap_m"]
+    if (pd.api.types.is_bool_dtype(col) or pd.api.types.is_datetime64_any_dtype(col)
+            or pd.api.types.is_timedelta64_dtype(col)):
+        _fail(source, "lead_gap_m", None, f"holds {col.dtype} values; give the gap in m "
+              "(NaN where no vehicle is ahead)")
+    values = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
+    text = col.notna().to_numpy() & np.isnan(values)
+    if text.any():
+        _fail(source, "lead_gap_m", _first(text), f"not a number: {col.iloc[_first(text)]!r}")
+    bad = (values < 0.0) | (values == -np.inf)
+    if bad.any():
+        _fail(source, "lead_gap_m", _first(bad), f"{values[_first(bad)]:.6g} m: a gap is "
+              ">= 0 (bumper to bumper; a negative one is a collision or a gap measured front "
+              "to front)")
+
+
 ACCEL_WINDOW_S = 0.1
 """Shortest span over which the acceleration a log's speeds and times imply is checked
 against :data:`ACCEL_MAX_MPS2` [s]: long enough that a quantised speed sampled at a kHz
@@ -311,6 +341,9 @@ def _coerce(df: pd.DataFrame) -> pd.DataFrame:
     out = df.copy()
     for name in COLUMN_NAMES:
         out[name] = out[name].astype(_DTYPES[name])
+    for col in OPTIONAL_COLUMNS:
+        if col.name in out.columns:
+            out[col.name] = pd.to_numeric(out[col.name]).astype(col.dtype)
     extras = [c for c in out.columns if c not in COLUMN_NAMES]
     return out[list(COLUMN_NAMES) + extras].reset_index(drop=True)
 
@@ -325,6 +358,7 @@ def validate_log(df: pd.DataFrame, source: str = "<log>") -> pd.DataFrame:
     """
     _check_columns(df, source)
     _check_values(df, source)
+    _check_optional(df, source)
     dt = sample_interval_s(df, source)
     if abs(dt - DT_S) > RATE_RTOL * DT_S:
         _fail(source, "t_s", None, f"sample interval {dt:.6g} s is not {DT_S} s "
@@ -378,6 +412,7 @@ def conform_log(df: pd.DataFrame, source: str = "<log>") -> pd.DataFrame:
     """
     _check_columns(df, source)
     _check_values(df, source)
+    _check_optional(df, source)
     dt = sample_interval_s(df, source)
     _check_implied_acceleration(df, source)
     df = _coerce(df)

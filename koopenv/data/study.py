@@ -301,6 +301,33 @@ def signal_stop_mask(df: pd.DataFrame, route: Route, *, window_m: float = SIGNAL
     return mask
 
 
+FOLLOWING_TIME_GAP_S = 3.0
+"""A driver whose gap to the vehicle ahead is under ``FOLLOWING_STANDSTILL_M`` plus this much
+time at their speed is following it [s]: 1.5x the widest headway of the study's people
+(2 s, :data:`koopenv.envs.traffic.HEADWAY_RANGE_S`). Design choice."""
+FOLLOWING_STANDSTILL_M = 10.0
+"""The gap within which a driver at rest is following the vehicle ahead [m]: five times the
+gap guard's jam gap (2 m), a queue at a light or a stop sign."""
+
+
+def following_mask(df: pd.DataFrame, *, time_gap_s: float = FOLLOWING_TIME_GAP_S,
+                   standstill_m: float = FOLLOWING_STANDSTILL_M) -> NDArray[np.bool_]:
+    """Samples where a vehicle ahead, not the advisory, may have set the speed: the log's
+    ``lead_gap_m`` (optional, :data:`koopenv.data.schema.OPTIONAL_COLUMNS`) under
+    ``standstill_m + time_gap_s * v``. None without the column.
+
+    :param df: a log
+    :param time_gap_s: time gap of following [s]
+    :param standstill_m: gap of following at rest [m]
+    """
+    if "lead_gap_m" not in df.columns:
+        return np.zeros(len(df), dtype=bool)
+    gap = df["lead_gap_m"].to_numpy(dtype=float)
+    v = df["v_mps"].to_numpy(dtype=float)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(gap) & (gap < standstill_m + time_gap_s * v)
+
+
 def count_stops(v_mps: ArrayLike, stopped_mps: float = STOPPED_MPS) -> int:
     """Number of times a speed trace comes to rest (falls to ``stopped_mps`` from above).
 

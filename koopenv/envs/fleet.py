@@ -184,6 +184,11 @@ class Fleet:
                               len(traffic.PLAN_FIELDS)))
         """Each episode's leaders (:data:`koopenv.envs.traffic.PLAN_FIELDS`; no rows without
         traffic)."""
+        self.track = np.full((n, len(sample.TRACK_FIELDS) if self.traffic else 0, self.k + 1),
+                             np.inf)
+        """Each car's last period at its K + 1 sample instants (:data:`koopenv.envs.sample.
+        TRACK_FIELDS`: the leader's front and speed, the car's position; no rows without
+        traffic), updated in place; :meth:`leader_gaps` reads the gaps off it."""
         self.obs_high = np.ones(self.obs_dim, dtype=np.float32)
         self._preview_m = np.array(PREVIEW_DISTANCES_M)
         self._prof_s = np.ascontiguousarray(self.profile.s, dtype=float)
@@ -477,6 +482,7 @@ class Fleet:
             clock=self.clock, soc=self.soc, arrived=self.arrived, stop_idx=g.stop_idx,
             light_idx=g.light_idx, dwell=g.dwell, dwell_req=g.dwell_required,
             decision=g.decision, guarded=self.guarded, lead=self.lead, plan=self.plan,
+            track=self.track,
             v_adv=self.v_adv, fuel_g=self.fuel_g,
             batt_j=self.batt_j, eqf_g=self.eqf_g, ice_s=self.ice_s, n_red=self.n_red,
             n_stop=self.n_stop, speeding_s=self.speeding_s, cost=self.cost,
@@ -556,7 +562,7 @@ class Fleet:
         fs[:, 0] = self.f
         started = mask & ~self.arrived
         active = started.copy()
-        track = np.empty((n, len(sample.TRACK_FIELDS) if self.traffic else 0, k + 1))
+        track = self.track
         if self.traffic:
             sample.leader_periods(self.tables, started, self.lead, self.plan, self.s, self.v,
                                   self.t, self.clock, g.stop_idx, g.light_idx, track)
@@ -587,7 +593,8 @@ class Fleet:
         sample.person_period(self.road, self._people, self._sensor_tables, mask, u_seen, v_adv,
                              self.s, self.v, self.f, self.t, self.clock, self.soc, self.arrived,
                              g.stop_idx, g.light_idx, g.dwell, g.dwell_required, g.decision,
-                             self.guarded, self.lead, self.plan, vs, fs, dts, sums)
+                             self.guarded, self.lead, self.plan, self.track, vs, fs, dts,
+                             sums)
         return vs, fs, dts, sums
 
     # ------------------------------------------------------------------------------ online
@@ -711,6 +718,15 @@ class Fleet:
             "driver": self.driver_name(i),
             **({"traffic": self.traffic_info(i)} if self.traffic else {}),
         }
+
+    def leader_gaps(self) -> FloatArray:
+        """Bumper-to-bumper gap to each car's leader at the last period's K + 1 sample
+        instants [m], (N, K + 1); ``nan`` without a leader there (and without traffic)."""
+        if not self.traffic:
+            return np.full((self.n, self.k + 1), np.nan)
+        lead_s = self.track[:, sample.TR_LEAD_S]
+        gap = lead_s - traffic.LEADER_LENGTH_M - self.track[:, sample.TR_CAR_S]
+        return np.where(np.isfinite(lead_s), gap, np.nan)
 
     def traffic_info(self, i: int) -> dict:
         """Env ``i``'s leader now and its episode's gap statistics (``info["traffic"]``)."""

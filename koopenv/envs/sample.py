@@ -557,7 +557,8 @@ def leader_period(road: Road, lead: np.ndarray, plan: np.ndarray, s: float, v: f
     """A car's leader over a decision period, before the car drives it: entry at the
     period's start (:func:`leader_enter`, the car at ``s``, ``v``, next lines ``si``,
     ``li``), then the K samples (:func:`leader_sample`), its front and speed at every
-    sample instant into ``track`` (:data:`TRACK_FIELDS`, (3, K + 1)).
+    sample instant into ``track`` (:data:`TRACK_FIELDS`, (3, K + 1)), and the car's position
+    at the start (the sample loop writes the later ones).
 
     A leader does not depend on the car once it is in, so it can run ahead of the car's
     loop; only entry looks at the car, hence at a period's start (a leader that turned off
@@ -568,6 +569,7 @@ def leader_period(road: Road, lead: np.ndarray, plan: np.ndarray, s: float, v: f
     :param t_sig: signal time at the period's start [s]
     """
     leader_enter(road, lead, plan, s, v, si, li)
+    track[TR_CAR_S, 0] = s
     dt = road.c[DT]
     k = track.shape[1] - 1
     for j in range(k + 1):
@@ -900,12 +902,13 @@ def _track_hits(road, traffic_on, lead, track, dts) -> float:
 
 @njit(**JIT)
 def car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
-               DW, dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS, work):
+               DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS, FS, DTS, SUMS, work):
     """Car ``i``'s period of a closed-form seat (commands from its lifted state, K samples,
     energy); returns whether it passed a light. The arrays are those of
     :func:`koopenv.envs.closed_form.closed_form_step` (``LEAD`` (N, len(LEAD_FIELDS)) the
     leaders' state, ``PLAN`` (N, M, len(PLAN_FIELDS)) the episodes' leaders,
-    :mod:`koopenv.envs.traffic`); ``work`` is :func:`period_work`."""
+    :mod:`koopenv.envs.traffic`, ``TRACK`` (N, 3, K + 1) the cars' tracks, written,
+    :data:`TRACK_FIELDS`; no rows without traffic); ``work`` is :func:`period_work`."""
     k = DTS.shape[1]
     n_obs = road.expo.shape[0]
     psi = work[4, :n_obs]
@@ -913,7 +916,7 @@ def car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arr
     tf = work[6, :k]
     tv = work[7, :k]
     gap = work[8, :k]
-    track = work[9:12, :k + 1]
+    track = TRACK[i]
     s, v, f, t = S[i], V[i], F[i], T[i]
     if not mask[i] or arrived[i]:
         _idle_period(i, v, f, VS, FS, DTS, SUMS)
@@ -981,7 +984,7 @@ def _settle_car(road, i, tf, tv, soc, v_adv, red, stops, speeding, hits, VS, DTS
 @njit(**JIT)
 def period_work(k: int, n_obs: int) -> np.ndarray:
     """Scratch rows for a car's period of ``k`` samples (:func:`car_period`)."""
-    return np.zeros((12, max(k + 1, n_obs)))
+    return np.zeros((9, max(k, n_obs)))
 
 
 @njit(**JIT)
@@ -1086,13 +1089,13 @@ def _person_command(sensor, i, t_sig, s, v, u, params, pf, buffer, noise, noise_
 
 @njit(**JIT)
 def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW,
-                dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS, params, pf, buffer, noise,
-                noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen, decision, kk,
+                dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS, FS, DTS, SUMS, params, pf, buffer,
+                noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen, decision, kk,
                 ep_start, ep_end, work) -> bool:
     """Person ``i``'s period (each sample: the road, the person's command, the car); returns
     whether the car passed a light."""
     k = DTS.shape[1]
-    tf, tv, gap, track = work[6, :k], work[7, :k], work[8, :k], work[9:12, :k + 1]
+    tf, tv, gap, track = work[6, :k], work[7, :k], work[8, :k], TRACK[i]
     s, v, f, t = S[i], V[i], F[i], T[i]
     if not mask[i] or arrived[i]:
         _idle_period(i, v, f, VS, FS, DTS, SUMS)
@@ -1127,8 +1130,8 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
 
 
 @njit(**JIT)
-def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI,
-                   LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS, params, pf,
+def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI,
+                   DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS, FS, DTS, SUMS, params, pf,
                    buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
                    decision, kk, ep_start, ep_end) -> int:
     road = Road(*tables)
@@ -1136,18 +1139,19 @@ def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc
     work = period_work(DTS.shape[1], 1)
     crossed = 0
     for i in range(mask.shape[0]):
-        crossed += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived,
-                               SI, LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS,
-                               params, pf, buffer, noise, noise_ring, noise_drawn, w, cleared_stop,
-                               dwell_p, light_seen, decision, kk, ep_start, ep_end, work)
+        crossed += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI,
+                               LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS, FS, DTS,
+                               SUMS, params, pf, buffer, noise, noise_ring, noise_drawn, w,
+                               cleared_stop, dwell_p, light_seen, decision, kk, ep_start, ep_end,
+                               work)
     return crossed
 
 
 @njit(parallel=True, **JIT)
-def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived,
-                     SI, LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, VS, FS, DTS, SUMS, params, pf,
-                     buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p,
-                     light_seen, decision, kk, ep_start, ep_end) -> int:
+def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI,
+                     DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS, FS, DTS, SUMS, params, pf,
+                     buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
+                     decision, kk, ep_start, ep_end) -> int:
     road = Road(*tables)
     sensor = RoadTables(*sensor_tables)
     n = mask.shape[0]
@@ -1158,7 +1162,7 @@ def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, s
         part = 0
         for i in range(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS)):
             part += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc,
-                                arrived, SI, LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, VS,
+                                arrived, SI, LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS,
                                 FS, DTS, SUMS, params, pf, buffer, noise, noise_ring, noise_drawn,
                                 w, cleared_stop, dwell_p, light_seen, decision, kk, ep_start,
                                 ep_end, work)
@@ -1168,7 +1172,7 @@ def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, s
 
 def person_period(road: Road, people: object, sensor_tables: tuple, mask, u, v_adv, s, v, f,
                   t, clock, soc, arrived, stop_idx, light_idx, dwell, dwell_req, decision,
-                  guarded, lead, plan, vs, fs, dts, sums) -> int:
+                  guarded, lead, plan, track, vs, fs, dts, sums) -> int:
     """One decision period of N synthetic people (:class:`koopenv.drivers.human.HumanDriver`
     rows shown the advisory itself, no profile), compiled: each sample the car's road
     (:func:`koopenv.drivers.road.sense_row`), the person's command
@@ -1186,4 +1190,4 @@ def person_period(road: Road, people: object, sensor_tables: tuple, mask, u, v_a
     run = _person_parallel if mask.shape[0] >= PARALLEL_MIN_CARS else _person_serial
     return int(run(tuple(road), sensor_tables, mask, u, v_adv, s, v, f, t, clock,
                               soc, arrived, stop_idx, light_idx, dwell, dwell_req, decision,
-                              guarded, lead, plan, vs, fs, dts, sums, *people.kernel_args()))
+                              guarded, lead, plan, track, vs, fs, dts, sums, *people.kernel_args()))

@@ -206,6 +206,14 @@ def _bad(log, case):
     if case == "driver_id text":
         df["driver_id"] = "abc"
         return df, "driver_id", 0, "'abc' is not an integer >= 1"
+    if case == "negative gap":
+        df["lead_gap_m"] = np.nan
+        df.loc[300:, "lead_gap_m"] = 25.0
+        df.loc[420, "lead_gap_m"] = -3.0
+        return df, "lead_gap_m", 420, "-3 m: a gap is >= 0"
+    if case == "gap text":
+        df["lead_gap_m"] = "near"
+        return df, "lead_gap_m", 0, "not a number: 'near'"
     if case == "milliseconds":
         df["t_s"] = df["t_s"] * 1000.0
         return df, "t_s", None, (r"median sample interval 25 s .*times must be seconds.*"
@@ -216,7 +224,8 @@ def _bad(log, case):
 @pytest.mark.parametrize("case", ["nan", "missing", "non-monotonic", "gap", "irregular",
                                   "negative speed", "soc percent", "speed 2000 m/s",
                                   "advisory in km/h", "grade 5", "fuel decreasing",
-                                  "driver_id text", "milliseconds"])
+                                  "driver_id text", "milliseconds", "negative gap",
+                                  "gap text"])
 @pytest.mark.parametrize("suffix", [".csv", ".parquet"])
 def test_bad_logs_name_file_column_and_row(log, tmp_path, case, suffix):
     df, column, row, words = _bad(log, case)
@@ -305,3 +314,17 @@ def test_a_folder_caught_mid_swap_is_looked_at_again_before_it_counts_as_foreign
     save_study(_small(study, 2), target)
     assert len(looks) == 1
     assert load_study(target).equals(_small(study, 2))
+
+
+def test_the_gap_to_the_vehicle_ahead_is_an_optional_column(log, tmp_path):
+    df = log.copy()
+    df["lead_gap_m"] = np.nan  # nobody ahead ...
+    df.loc[100:400, "lead_gap_m"] = np.linspace(40.0, 8.0, 301)  # ... then a leader
+    df.loc[401:450, "lead_gap_m"] = np.inf  # gone again, written as +inf
+    for suffix in (".csv", ".parquet"):
+        path = tmp_path / f"gap{suffix}"
+        df.to_csv(path, index=False) if suffix == ".csv" else df.to_parquet(path, index=False)
+        study = load_logs([path])
+        got = study[int(df.driver_id.iloc[0])]
+        assert got["lead_gap_m"].dtype == np.float64
+        np.testing.assert_array_equal(got["lead_gap_m"].to_numpy(), df["lead_gap_m"].to_numpy())

@@ -97,6 +97,25 @@ def test_trips_recorded_with_traffic_follow_their_leaders_and_stay_in_the_schema
     busy = record_trips("human:17", adv, [5], route=short_route, driver_id=17, traffic=True)
     log_free, log_busy = (s[s.trip_keys(17)[0]] for s in (free, busy))
     validate_log(log_busy)
-    assert list(log_busy.columns) == list(log_free.columns)
+    assert list(log_busy.columns) == list(log_free.columns) + ["lead_gap_m"]
     n = min(len(log_free), len(log_busy))
     assert not np.array_equal(log_busy["v_mps"].to_numpy()[:n], log_free["v_mps"].to_numpy()[:n])
+    gap = log_busy["lead_gap_m"].to_numpy()
+    assert np.isfinite(gap).any() and np.isnan(gap).any()  # leaders come and go
+    assert np.nanmin(gap) > 0.0
+
+
+def test_the_fit_leaves_out_the_samples_spent_following(short_route):
+    from koopenv.data import following_mask
+    from koopenv.data.fitting import advisory_segments
+
+    busy = record_trips("human:17", [ScaledProfileAdvisor(1.0)], [5], route=short_route,
+                        driver_id=17, traffic=True)
+    log = busy[busy.trip_keys(17)[0]]
+    following = following_mask(log)
+    assert following.any() and not following.all()
+    x_all, _ = advisory_segments(log.drop(columns="lead_gap_m"), short_route)
+    x_cut, _ = advisory_segments(log, short_route)
+    kept = sum(len(x) for x in x_cut)
+    assert kept <= sum(len(x) for x in x_all) - following.sum() + 2 * len(x_cut)
+    assert kept > 0

@@ -328,3 +328,26 @@ def test_the_compiled_people_meet_leaders_as_the_driver_object_does():
     b, info_b = _rollout(by_sample, 21, actions)
     np.testing.assert_array_equal(a, b)
     assert info_a["traffic"] == info_b["traffic"] and info_a["traffic"]["following_s"] > 0
+
+
+@pytest.mark.parametrize("driver", ["koopman:17", "human:17", "idm"])
+def test_the_track_gives_the_gap_at_every_sample_instant(driver):
+    env = SpeedAdvisoryEnv(driver=driver, traffic=True)
+    env.reset(seed=4)
+    fleet = env.fleet
+    seen = 0
+    for _ in range(300):
+        _, _, term, trunc, _ = env.step(np.zeros(1, dtype=np.float32))
+        gaps = fleet.leader_gaps()[0]
+        assert gaps.shape == (fleet.k + 1,)
+        if fleet.lead[0, traffic.L_PRESENT] and np.isfinite(gaps).all():
+            assert gaps[-1] == fleet.lead[0, traffic.L_GAP]  # the period's last gap
+            assert np.all(gaps > 0.0)
+            seen += 1
+        if term or trunc:
+            break
+    assert seen > 10
+    free = SpeedAdvisoryEnv(driver=driver)
+    free.reset(seed=4)
+    free.step(np.zeros(1, dtype=np.float32))
+    assert np.isnan(free.fleet.leader_gaps()).all()
