@@ -873,14 +873,16 @@ def _traffic_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded
                     VS, FS, DTS, tf, tv, traffic_on, track, headway):
     """:func:`_drive_sample` behind the leader on the car's ``track`` (the gap guard's cap,
     :func:`gap_guard_accel`, with the seat's ``headway``), the car's position written onto
-    the track; without traffic (``traffic_on`` false) no cap and the track untouched."""
-    if not traffic_on:
-        return _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded,
-                             dwell_req, VS, FS, DTS, tf, tv, math.inf)
-    cap = gap_guard_accel(road.c, track[TR_LEAD_S, j], track[TR_LEAD_V, j], headway, s, v)
+    the track; without traffic (``traffic_on`` false) no cap and the track untouched.
+
+    One call of :func:`_drive_sample` for both cases: with one per branch the loop body was
+    inlined twice and the Koopman seats' period ran 1.4x slower without traffic."""
+    cap = (gap_guard_accel(road.c, track[TR_LEAD_S, j], track[TR_LEAD_V, j], headway, s, v)
+           if traffic_on else math.inf)
     out = _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded,
                         dwell_req, VS, FS, DTS, tf, tv, cap)
-    track[TR_CAR_S, j + 1] = out[0]
+    if traffic_on:
+        track[TR_CAR_S, j + 1] = out[0]
     return out
 
 
