@@ -404,6 +404,11 @@ class Fleet:
         :param observe: also return the observations after the step (``StepResult.obs``),
             as :meth:`observe` would make them
         """
+        if self.traffic:  # the leaders' periods first, for every seat kind
+            g = self.guard
+            sample.leader_periods(self.tables, mask & ~self.arrived, self.lead, self.plan,
+                                  self.s, self.v, self.t, self.clock, g.stop_idx, g.light_idx,
+                                  self.track)
         if self.closed_form:
             return self._step_closed_form(action, mask, observe)
         n = self.n
@@ -562,10 +567,7 @@ class Fleet:
         fs[:, 0] = self.f
         started = mask & ~self.arrived
         active = started.copy()
-        track = self.track
-        if self.traffic:
-            sample.leader_periods(self.tables, started, self.lead, self.plan, self.s, self.v,
-                                  self.t, self.clock, g.stop_idx, g.light_idx, track)
+        track = self.track  # the leaders' periods are in it (step)
         for j in range(k):
             road = self.sensor.sense(self.t + self.clock, self.s, self.v)
             f_cmd = np.where(active, self.batch.step(u_seen, road, active), self.f)

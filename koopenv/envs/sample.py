@@ -18,11 +18,11 @@ motion, violations and energy, car by car, with one implementation of each rule:
   speeding as the integral of the speed above limit + tolerance; arrival at the route's end;
 * **traffic** (a plan of leaders, :mod:`koopenv.envs.traffic`): at a period's start the
   car's leader pulls in or not (:func:`leader_enter`) and drives the period's K samples
-  (:func:`leader_period`: :func:`leader_sample`, IDM with highway-env's obstacles at the
-  lines, turning off where planned) into the period's *track*; then, every sample, the gap
-  guard caps the seat's command, guarded or not, at IDM's interaction with the leader on
-  the track (:func:`gap_guard_accel`); after the period the gaps, their statistics and the
-  collisions (:func:`gap_period`);
+  (:func:`leader_period`: IDM with highway-env's obstacles at the lines, turning off where
+  planned) into the period's *track* (:func:`leader_periods`, before the cars' loops);
+  then, every sample, the gap guard caps the seat's command, guarded or not, at IDM's
+  interaction with the leader on the track (:func:`gap_guard_accel`); after the period
+  the gaps, their statistics and the collisions (:func:`gap_period`);
 * **energy (ECMS)**: the engine mode, off or on, with the smaller equivalent fuel rate
   ``mdot_f + s P_batt / Q_lhv`` among the feasible ones (:func:`koopenv.vehicle.power_flow`'s
   equations), battery current from the OCV-R model; the open-circuit voltage and SoC window
@@ -499,86 +499,84 @@ def leader_enter(road: Road, lead: np.ndarray, plan: np.ndarray, s: float, v: fl
 
 
 @njit(**INLINE)
-def leader_sample(road: Road, lead: np.ndarray, plan: np.ndarray, t_sig: float) -> None:
-    """The car's leader over one sample, in ``lead`` (:mod:`koopenv.envs.traffic`): a
-    leader present turns off where planned, or drives by IDM towards its wanted speed with
-    highway-env's obstacles at the lines, integrated as highway-env does.
-
-    :param plan: the episode's leaders (:data:`koopenv.envs.traffic.PLAN_FIELDS`)
-    :param t_sig: signal time at the sample's start [s]
-    """
-    if lead[L_PRESENT] == 0.0:
-        return
-    c = road.c
-    dt = c[DT]
-    k = int(lead[L_NEXT])
-    s_l, v_l = lead[L_S], lead[L_V]
-    if s_l >= lead[L_LEAVE] or s_l >= c[LENGTH]:  # it turns off (or the route ends)
-        lead[L_PRESENT] = 0.0
-        lead[L_NEXT] = k + 1.0
-        return
-    # stops as highway-env obstacles: a stop sign until served, a red light, a yellow one
-    # it can still stop for comfortably
-    lsi, lli = int(lead[L_SI]), int(lead[L_LI])
-    d_stop = road.stop_pos[lsi] - s_l
-    dwell = lead[L_DWELL]
-    if v_l < c[LEAD_REST] and d_stop < c[LEAD_SERVED]:
-        dwell += dt
-        if dwell >= c[LEAD_DWELL]:
-            lsi += 1
-            dwell = 0.0
-            d_stop = road.stop_pos[lsi] - s_l
-    else:
-        dwell = 0.0
-    phase = light_phase(road, lli, t_sig)[0]
-    d_light = road.light_pos[lli] - s_l
-    halt = phase == 2 or (phase == 1 and d_light > v_l * v_l / (-2.0 * c[LEAD_AMIN]))
-    d_line = np_minimum(d_stop, d_light if halt else math.inf)
-    gap = d_line + c[LEAD_D0] - c[LEAD_MARGIN] if d_line < math.inf else math.inf
-    n = road.lead_target.shape[0]
-    idx = int(s_l)
-    idx = 0 if idx < 0 else (idx if idx < n else n - 1)
-    acc = idm_accel_row(v_l, plan[k, P_RATIO] * road.lead_target[idx], gap, 0.0, c[LEAD_AC],
-                        c[LEAD_AMIN], c[LEAD_D0], c[LEAD_T], c[LEAD_DELTA])
-    acc = np_minimum(np_maximum(acc, -c[LEAD_AMAX]), c[LEAD_AMAX])
-    s_l = s_l + v_l * dt
-    v_l = np_maximum(v_l + acc * dt, 0.0)
-    if s_l > road.stop_pos[lsi]:
-        lsi += 1
-        dwell = 0.0
-    if s_l > road.light_pos[lli]:
-        lli += 1
-    lead[L_S], lead[L_V], lead[L_SI], lead[L_LI], lead[L_DWELL] = s_l, v_l, lsi, lli, dwell
-
-
-@njit(**INLINE)
 def leader_period(road: Road, lead: np.ndarray, plan: np.ndarray, s: float, v: float,
                   si: int, li: int, t_sig: float, track: np.ndarray) -> None:
     """A car's leader over a decision period, before the car drives it: entry at the
     period's start (:func:`leader_enter`, the car at ``s``, ``v``, next lines ``si``,
-    ``li``), then the K samples (:func:`leader_sample`), its front and speed at every
-    sample instant into ``track`` (:data:`TRACK_FIELDS`, (3, K + 1)), and the car's position
-    at the start (the sample loop writes the later ones).
+    ``li``), then its K samples, its front and speed at every sample instant into ``track``
+    (:data:`TRACK_FIELDS`, (3, K + 1)), and the car's position at the start (the sample loop
+    writes the later ones).
 
-    A leader does not depend on the car once it is in, so it can run ahead of the car's
-    loop; only entry looks at the car, hence at a period's start (a leader that turned off
-    is followed by the next one a period later at the soonest). Keeping the leader out of
-    the car's loop keeps that loop small: with the leader's sample in it the Koopman seats'
-    vector env ran 2.1-2.9x slower with traffic than without.
+    Each sample a leader present turns off where planned (:data:`koopenv.envs.traffic.
+    PLAN_FIELDS`), or drives by IDM towards its wanted speed with highway-env's obstacles
+    at the lines (a stop sign until served, a red light, a yellow one it can still stop for
+    comfortably), integrated as highway-env does.
+
+    A leader does not depend on the car once it is in, so it runs ahead of the car's loop;
+    only entry looks at the car, hence at a period's start (a leader that turned off is
+    followed by the next one a period later at the soonest). The sample's rules are written
+    in the loop with the tables read once before it: as a function called per sample, even
+    inlined, passing the route's tables cost about 150 ns a sample (reference counting of the
+    arrays), 4x the rest of the leader's work.
 
     :param t_sig: signal time at the period's start [s]
     """
     leader_enter(road, lead, plan, s, v, si, li)
     track[TR_CAR_S, 0] = s
-    dt = road.c[DT]
+    c = road.c
+    stop_pos, light_pos, target = road.stop_pos, road.light_pos, road.lead_target
+    cycle, green, yellow, offset = road.cycle, road.green, road.yellow, road.offset
+    dt = c[DT]
+    n_lights = light_pos.shape[0]
+    n_target = target.shape[0]
     k = track.shape[1] - 1
     for j in range(k + 1):
         present = lead[L_PRESENT] != 0.0
         track[TR_LEAD_S, j] = lead[L_S] if present else math.inf
         track[TR_LEAD_V, j] = lead[L_V] if present else 0.0
-        if j < k:
-            leader_sample(road, lead, plan, t_sig)
+        if j == k or not present:
             t_sig += dt
+            continue
+        nxt = int(lead[L_NEXT])
+        s_l, v_l = lead[L_S], lead[L_V]
+        if s_l >= lead[L_LEAVE] or s_l >= c[LENGTH]:  # it turns off (or the route ends)
+            lead[L_PRESENT] = 0.0
+            lead[L_NEXT] = nxt + 1.0
+            t_sig += dt
+            continue
+        lsi, lli = int(lead[L_SI]), int(lead[L_LI])
+        d_stop = stop_pos[lsi] - s_l
+        dwell = lead[L_DWELL]
+        if v_l < c[LEAD_REST] and d_stop < c[LEAD_SERVED]:
+            dwell += dt
+            if dwell >= c[LEAD_DWELL]:
+                lsi += 1
+                dwell = 0.0
+                d_stop = stop_pos[lsi] - s_l
+        else:
+            dwell = 0.0
+        phase = 0  # light_phase's rule: green for ever past the last light
+        if lli < n_lights - 1:
+            phase = signal_phase_row(t_sig, cycle[lli], green[lli], yellow[lli],
+                                     offset[lli])[0]
+        d_light = light_pos[lli] - s_l
+        halt = phase == 2 or (phase == 1 and d_light > v_l * v_l / (-2.0 * c[LEAD_AMIN]))
+        d_line = np_minimum(d_stop, d_light if halt else math.inf)
+        gap = d_line + c[LEAD_D0] - c[LEAD_MARGIN] if d_line < math.inf else math.inf
+        idx = int(s_l)
+        idx = 0 if idx < 0 else (idx if idx < n_target else n_target - 1)
+        acc = idm_accel_row(v_l, plan[nxt, P_RATIO] * target[idx], gap, 0.0, c[LEAD_AC],
+                            c[LEAD_AMIN], c[LEAD_D0], c[LEAD_T], c[LEAD_DELTA])
+        acc = np_minimum(np_maximum(acc, -c[LEAD_AMAX]), c[LEAD_AMAX])
+        s_l = s_l + v_l * dt
+        v_l = np_maximum(v_l + acc * dt, 0.0)
+        if s_l > stop_pos[lsi]:
+            lsi += 1
+            dwell = 0.0
+        if s_l > light_pos[lli]:
+            lli += 1
+        lead[L_S], lead[L_V], lead[L_SI], lead[L_LI], lead[L_DWELL] = s_l, v_l, lsi, lli, dwell
+        t_sig += dt
 
 
 @njit(**INLINE)
@@ -887,16 +885,6 @@ def _traffic_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded
 
 
 @njit(**INLINE)
-def _start_track(road, traffic_on, lead, plan, s, v, si, li, t_sig, track) -> float:
-    """With traffic, the car's leader over the period into ``track``
-    (:func:`leader_period`); returns the seat's headway [s] (0 without traffic)."""
-    if not traffic_on:
-        return 0.0
-    leader_period(road, lead, plan, s, v, si, li, t_sig, track)
-    return lead[L_HEADWAY]
-
-
-@njit(**INLINE)
 def _track_hits(road, traffic_on, lead, track, dts) -> float:
     """With traffic, the period's gaps and collisions (:func:`gap_period`); 0 without."""
     return gap_period(road.c, lead, track, dts) if traffic_on else 0.0
@@ -939,8 +927,7 @@ def car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arr
     speeding = 0.0
     active = True
     traffic_on = PLAN.shape[1] > 0
-    headway = _start_track(road, traffic_on, LEAD[i], PLAN[i], s, v, si, li, t + clock[i],
-                           track)
+    headway = LEAD[i, L_HEADWAY]
     for j in range(k):
         if not active:
             _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)
@@ -991,8 +978,13 @@ def period_work(k: int, n_obs: int) -> np.ndarray:
 
 @njit(**JIT)
 def leader_periods(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK) -> None:
-    """The leaders of a period of sample-by-sample seats, before their samples
-    (:func:`leader_period` of every car in ``started``).
+    """The leaders of a period, before the cars' samples (:func:`leader_period` of every car
+    in ``started``), for every seat kind: the cars' loops (:func:`car_period`,
+    :func:`person_period`, :func:`commanded_sample`) then read the tracks.
+
+    Its own compiled call rather than a step of each car's period: inlined into
+    :func:`car_period`, even a leader that never pulled in made the Koopman seats' period 1.9x
+    slower (the car's loop after it got worse machine code).
 
     :param tables: ``tuple(road)`` of a :class:`Road`
     :param started: (N,) bool, cars active at the period's start
@@ -1110,8 +1102,7 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
     speeding = 0.0
     active = True
     traffic_on = PLAN.shape[1] > 0
-    headway = _start_track(road, traffic_on, LEAD[i], PLAN[i], s, v, si, li, t + clock[i],
-                           track)
+    headway = LEAD[i, L_HEADWAY]
     for j in range(k):
         if not active:
             _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv)

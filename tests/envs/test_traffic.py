@@ -40,13 +40,15 @@ def _one_leader(enter_at=0.0, gap=20.0, stay=1e6, ratio=1.0) -> np.ndarray:
 
 
 def _drive_leader(road, plan, seconds, s_car=0.0, t0=0.0):
-    """The leader alone (the car stands at ``s_car``): its positions and speeds."""
+    """The leader alone, in periods of 1 s (the car stands at ``s_car``): its positions and
+    speeds after each sample."""
     lead = traffic.empty_lead(1)[0]
-    sample.leader_enter(road, lead, plan, s_car, 0.0, 0, 0)
+    track = np.empty((len(sample.TRACK_FIELDS), 41))
     out = []
-    for j in range(int(round(seconds / DT))):
-        sample.leader_sample(road, lead, plan, t0 + j * DT)
-        out.append((lead[traffic.L_S], lead[traffic.L_V], lead[traffic.L_PRESENT]))
+    for p in range(int(round(seconds))):
+        sample.leader_period(road, lead, plan, s_car, 0.0, 0, 0, t0 + p * 1.0, track)
+        s_l, v_l = track[sample.TR_LEAD_S, 1:], track[sample.TR_LEAD_V, 1:]
+        out += list(zip(s_l, v_l, np.isfinite(s_l), strict=True))
     return np.array(out), lead
 
 
@@ -70,7 +72,7 @@ def test_a_free_leader_drives_as_highway_env_integrates_its_idm_vehicle():
         vehicle.step(DT)
         ref.append((vehicle.position[0], vehicle.speed))
     ref = np.array(ref)
-    # the leader pulls in at rest (the car's speed), then drives
+    # the leader pulls in at the first period's start at rest (the car's speed), then drives
     np.testing.assert_allclose(ours[:, 0], ref[:, 0], atol=1e-6)
     np.testing.assert_allclose(ours[:, 1], ref[:, 1], atol=1e-9)
     assert ours[-1, 1] == pytest.approx(12.0, abs=0.2)
