@@ -977,14 +977,30 @@ def period_work(k: int, n_obs: int) -> np.ndarray:
 
 
 @njit(**JIT)
+def _leaders_serial(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK) -> None:
+    road = Road(*tables)
+    for i in range(started.shape[0]):
+        if started[i]:
+            leader_period(road, LEAD[i], PLAN[i], S[i], V[i], SI[i], LI[i], T[i] + clock[i],
+                          TRACK[i])
+
+
+@njit(parallel=True, **JIT)
+def _leaders_parallel(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK) -> None:
+    road = Road(*tables)
+    n = started.shape[0]
+    for b in prange((n + CHUNK_CARS - 1) // CHUNK_CARS):  # chunks of leaders as threads come free
+        for i in range(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS)):
+            if started[i]:
+                leader_period(road, LEAD[i], PLAN[i], S[i], V[i], SI[i], LI[i],
+                              T[i] + clock[i], TRACK[i])
+
+
 def leader_periods(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK) -> None:
     """The leaders of a period, before the cars' samples (:func:`leader_period` of every car
     in ``started``), for every seat kind: the cars' loops (:func:`car_period`,
-    :func:`person_period`, :func:`commanded_sample`) then read the tracks.
-
-    Its own compiled call rather than a step of each car's period: inlined into
-    :func:`car_period`, even a leader that never pulled in made the Koopman seats' period 1.9x
-    slower (the car's loop after it got worse machine code).
+    :func:`person_period`, :func:`commanded_sample`) then read the tracks. Batches of
+    :data:`PARALLEL_MIN_CARS` or more are split over numba's threads, as the cars are.
 
     :param tables: ``tuple(road)`` of a :class:`Road`
     :param started: (N,) bool, cars active at the period's start
@@ -992,11 +1008,8 @@ def leader_periods(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK) -
         leaders (:mod:`koopenv.envs.traffic`)
     :param TRACK: out, (N, 3, K + 1) the cars' tracks (:data:`TRACK_FIELDS`)
     """
-    road = Road(*tables)
-    for i in range(started.shape[0]):
-        if started[i]:
-            leader_period(road, LEAD[i], PLAN[i], S[i], V[i], SI[i], LI[i], T[i] + clock[i],
-                          TRACK[i])
+    run = _leaders_parallel if started.shape[0] >= PARALLEL_MIN_CARS else _leaders_serial
+    run(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK)
 
 
 @njit(**JIT)

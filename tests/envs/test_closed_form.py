@@ -67,12 +67,14 @@ def test_cars_outside_the_mask_keep_their_state_and_earn_nothing():
 # koopman:4 runs away under drift and random advice (flagged, truncated): part of the compared
 # state, not a failure
 @pytest.mark.filterwarnings("ignore::koopenv.envs.fleet.RunawayWarning")
-def test_parallel_step_equals_serial_step_under_masks_drift_and_maps(monkeypatch):
+@pytest.mark.parametrize("traffic", [False, True])
+def test_parallel_step_equals_serial_step_under_masks_drift_and_maps(monkeypatch, traffic):
     n = 37  # two full chunks of 16 and a short one
     runs = []
     for threshold in (1, 10 ** 9):
         monkeypatch.setattr(sample, "PARALLEL_MIN_CARS", threshold)
-        fleet = _fleet(n, 11, driver="koopman:population", drift=True, max_time_s=200.0)
+        fleet = _fleet(n, 11, driver="koopman:population", drift=True, max_time_s=200.0,
+                       traffic=traffic)
         rng = np.random.default_rng(5)
         rows = []
         for _ in range(150):
