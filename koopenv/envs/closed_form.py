@@ -55,7 +55,7 @@ from koopenv.jit import JIT
 STATE_NAMES = ("tables", "sensor_tables", "prof_s", "prof_v", "preview_m", "absolute",
                "offset_range", "preview_s", "mapped", "advice", "rows", "gains", "s", "v", "f",
                "t", "clock", "soc", "arrived", "stop_idx", "light_idx", "dwell", "dwell_req",
-               "decision", "guarded", "lead", "plan", "track", "v_adv", "fuel_g", "batt_j",
+               "decision", "guarded", "lead", "track", "v_adv", "fuel_g", "batt_j",
                "eqf_g", "ice_s", "n_red", "n_stop", "speeding_s", "cost", "compliance", "runaway",
                "recent_limit", "weights", "extra", "length", "low", "high")
 """The arguments :func:`bind_state` binds, in the kernels' order (see :func:`closed_form_step`
@@ -65,7 +65,7 @@ for each)."""
 @njit(**JIT)
 def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset_range, preview_s,
                mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req,
-               DEC, guarded, LEAD, PLAN, TRACK, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
+               DEC, guarded, LEAD, TRACK, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
                speeding_s, cost, compliance, runaway, recent_limit, weights, extra, length, low,
                high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward, terms,
                terminated, truncated, obs) -> int:
@@ -82,12 +82,12 @@ def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset
         taken = taken_row(sensor, v_adv[i], S[i], mapped[i], advice[i])
         u[i] = w[i] * taken + (1.0 - w[i]) * own[i] if blend else taken
         car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI,
-                   LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS, FS, DTS, SUMS, work)
+                   LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, work)
         ran += settle_row(i, SUMS, mask, VS, S, T, soc, fuel_g, batt_j, eqf_g, ice_s, n_red,
                           n_stop, speeding_s, cost, compliance, arrived, runaway, recent_limit,
                           weights, reward, terms, terminated, truncated)
         if observe:
-            if PLAN.shape[1]:
+            if TRACK.shape[1]:
                 traffic_columns_row(LEAD[i], V[i], extra[i])
             observe_row(obs, i, road, sensor, prof_s, prof_v, preview_m, S, V, F, soc, T,
                         v_adv, SI, LI, clock, extra, length, weights[5], low, high, cols)
@@ -97,13 +97,13 @@ def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset
 @njit(**JIT)
 def _step_serial(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, offset_range,
                  preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
-                 DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, v_adv, fuel_g, batt_j, eqf_g,
+                 DW, dwell_req, DEC, guarded, LEAD, TRACK, v_adv, fuel_g, batt_j, eqf_g,
                  ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights,
                  extra, length, low, high, action, mask, blend, w, own, observe, u, VS, FS, DTS,
                  SUMS, reward, terms, terminated, truncated, obs) -> int:
     return _step_cars(0, mask.shape[0], Road(*tables), RoadTables(*sensor_tables), prof_s, prof_v,
                       preview_m, absolute, offset_range, preview_s, mapped, advice, rows, gains, S,
-                      V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC, guarded, LEAD, PLAN,
+                      V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC, guarded, LEAD,
                       TRACK, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s, cost,
                       compliance, runaway, recent_limit, weights, extra, length, low, high, action,
                       mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward, terms, terminated,
@@ -113,7 +113,7 @@ def _step_serial(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, off
 @njit(parallel=True, **JIT)
 def _step_parallel(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, offset_range,
                    preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
-                   DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, v_adv, fuel_g, batt_j, eqf_g,
+                   DW, dwell_req, DEC, guarded, LEAD, TRACK, v_adv, fuel_g, batt_j, eqf_g,
                    ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway, recent_limit,
                    weights, extra, length, low, high, action, mask, blend, w, own, observe, u, VS,
                    FS, DTS, SUMS, reward, terms, terminated, truncated, obs) -> int:
@@ -126,7 +126,7 @@ def _step_parallel(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, o
         ran += _step_cars(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS), road, sensor, prof_s,
                           prof_v, preview_m, absolute, offset_range, preview_s, mapped, advice,
                           rows, gains, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC,
-                          guarded, LEAD, PLAN, TRACK, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red,
+                          guarded, LEAD, TRACK, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red,
                           n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights,
                           extra, length, low, high, action, mask, blend, w, own, observe, u, VS, FS,
                           DTS, SUMS, reward, terms, terminated, truncated, obs)
@@ -173,10 +173,10 @@ def closed_form_step(state: tuple, action, mask, blend: bool, w, own, observe: b
     start [s], ``soc``, ``arrived``, ``stop_idx`` / ``light_idx`` the next stop sign / light,
     ``dwell`` time at rest at the line [s], ``dwell_req`` the dwell that serves a stop sign
     [s], ``decision`` the light decision (int8), ``guarded`` whether the stop guard clips the
-    commands, ``lead`` / ``plan`` the leaders' state and the episodes' leaders
-    (:mod:`koopenv.envs.traffic`; a plan of 0 rows: no traffic), ``track`` the cars' tracks
-    of the period (:data:`koopenv.envs.sample.TRACK_FIELDS`, (N, 3, K + 1); no rows without
-    traffic), ``v_adv`` the advisory shown [m/s]; the episodes' totals ``fuel_g`` ...
+    commands, ``lead`` the leaders' state (:mod:`koopenv.envs.traffic`), ``track`` the cars'
+    tracks of the period, their leaders driven already (:func:`koopenv.envs.sample.
+    leader_periods`; :data:`~koopenv.envs.sample.TRACK_FIELDS`, (N, 3, K + 1); no rows
+    without traffic), ``v_adv`` the advisory shown [m/s]; the episodes' totals ``fuel_g`` ...
     ``compliance``, ``runaway``, ``recent_limit`` and ``weights`` as
     :func:`koopenv.envs.bookkeeping.settle` takes them;
     ``extra`` (N, 0), or with traffic (N, 2) scratch for the observation's traffic columns

@@ -486,8 +486,7 @@ class Fleet:
             rows=self.rows, gains=self.gains, s=self.s, v=self.v, f=self.f, t=self.t,
             clock=self.clock, soc=self.soc, arrived=self.arrived, stop_idx=g.stop_idx,
             light_idx=g.light_idx, dwell=g.dwell, dwell_req=g.dwell_required,
-            decision=g.decision, guarded=self.guarded, lead=self.lead, plan=self.plan,
-            track=self.track,
+            decision=g.decision, guarded=self.guarded, lead=self.lead, track=self.track,
             v_adv=self.v_adv, fuel_g=self.fuel_g,
             batt_j=self.batt_j, eqf_g=self.eqf_g, ice_s=self.ice_s, n_red=self.n_red,
             n_stop=self.n_stop, speeding_s=self.speeding_s, cost=self.cost,
@@ -595,8 +594,7 @@ class Fleet:
         sample.person_period(self.road, self._people, self._sensor_tables, mask, u_seen, v_adv,
                              self.s, self.v, self.f, self.t, self.clock, self.soc, self.arrived,
                              g.stop_idx, g.light_idx, g.dwell, g.dwell_required, g.decision,
-                             self.guarded, self.lead, self.plan, self.track, vs, fs, dts,
-                             sums)
+                             self.guarded, self.lead, self.track, vs, fs, dts, sums)
         return vs, fs, dts, sums
 
     # ------------------------------------------------------------------------------ online

@@ -892,12 +892,12 @@ def _track_hits(road, traffic_on, lead, track, dts) -> float:
 
 @njit(**JIT)
 def car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
-               DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS, FS, DTS, SUMS, work):
+               DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, work):
     """Car ``i``'s period of a closed-form seat (commands from its lifted state, K samples,
     energy); returns whether it passed a light. The arrays are those of
     :func:`koopenv.envs.closed_form.closed_form_step` (``LEAD`` (N, len(LEAD_FIELDS)) the
-    leaders' state, ``PLAN`` (N, M, len(PLAN_FIELDS)) the episodes' leaders,
-    :mod:`koopenv.envs.traffic`, ``TRACK`` (N, 3, K + 1) the cars' tracks, written,
+    leaders' state, :mod:`koopenv.envs.traffic`; ``TRACK`` (N, 3, K + 1) the cars' tracks
+    with their leaders driven (:func:`leader_periods`), the car's positions written,
     :data:`TRACK_FIELDS`; no rows without traffic); ``work`` is :func:`period_work`."""
     k = DTS.shape[1]
     n_obs = road.expo.shape[0]
@@ -926,7 +926,7 @@ def car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arr
     stops = 0.0
     speeding = 0.0
     active = True
-    traffic_on = PLAN.shape[1] > 0
+    traffic_on = TRACK.shape[1] > 0
     headway = LEAD[i, L_HEADWAY]
     for j in range(k):
         if not active:
@@ -1096,7 +1096,7 @@ def _person_command(sensor, i, t_sig, s, v, u, params, pf, buffer, noise, noise_
 
 @njit(**JIT)
 def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW,
-                dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS, FS, DTS, SUMS, params, pf, buffer,
+                dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, params, pf, buffer,
                 noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen, decision, kk,
                 ep_start, ep_end, work) -> bool:
     """Person ``i``'s period (each sample: the road, the person's command, the car); returns
@@ -1114,7 +1114,7 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
     stops = 0.0
     speeding = 0.0
     active = True
-    traffic_on = PLAN.shape[1] > 0
+    traffic_on = TRACK.shape[1] > 0
     headway = LEAD[i, L_HEADWAY]
     for j in range(k):
         if not active:
@@ -1137,7 +1137,7 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
 
 @njit(**JIT)
 def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI,
-                   DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS, FS, DTS, SUMS, params, pf,
+                   DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, params, pf,
                    buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
                    decision, kk, ep_start, ep_end) -> int:
     road = Road(*tables)
@@ -1146,7 +1146,7 @@ def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc
     crossed = 0
     for i in range(mask.shape[0]):
         crossed += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI,
-                               LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS, FS, DTS,
+                               LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS,
                                SUMS, params, pf, buffer, noise, noise_ring, noise_drawn, w,
                                cleared_stop, dwell_p, light_seen, decision, kk, ep_start, ep_end,
                                work)
@@ -1155,7 +1155,7 @@ def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc
 
 @njit(parallel=True, **JIT)
 def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI,
-                     DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS, FS, DTS, SUMS, params, pf,
+                     DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, params, pf,
                      buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
                      decision, kk, ep_start, ep_end) -> int:
     road = Road(*tables)
@@ -1168,7 +1168,7 @@ def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, s
         part = 0
         for i in range(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS)):
             part += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc,
-                                arrived, SI, LI, DW, dwell_req, DEC, guarded, LEAD, PLAN, TRACK, VS,
+                                arrived, SI, LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, VS,
                                 FS, DTS, SUMS, params, pf, buffer, noise, noise_ring, noise_drawn,
                                 w, cleared_stop, dwell_p, light_seen, decision, kk, ep_start,
                                 ep_end, work)
@@ -1178,7 +1178,7 @@ def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, s
 
 def person_period(road: Road, people: object, sensor_tables: tuple, mask, u, v_adv, s, v, f,
                   t, clock, soc, arrived, stop_idx, light_idx, dwell, dwell_req, decision,
-                  guarded, lead, plan, track, vs, fs, dts, sums) -> int:
+                  guarded, lead, track, vs, fs, dts, sums) -> int:
     """One decision period of N synthetic people (:class:`koopenv.drivers.human.HumanDriver`
     rows shown the advisory itself, no profile), compiled: each sample the car's road
     (:func:`koopenv.drivers.road.sense_row`), the person's command
@@ -1196,4 +1196,4 @@ def person_period(road: Road, people: object, sensor_tables: tuple, mask, u, v_a
     run = _person_parallel if mask.shape[0] >= PARALLEL_MIN_CARS else _person_serial
     return int(run(tuple(road), sensor_tables, mask, u, v_adv, s, v, f, t, clock,
                               soc, arrived, stop_idx, light_idx, dwell, dwell_req, decision,
-                              guarded, lead, plan, track, vs, fs, dts, sums, *people.kernel_args()))
+                              guarded, lead, track, vs, fs, dts, sums, *people.kernel_args()))

@@ -89,7 +89,7 @@ class SpeedAdvisoryEnv(gym.Env):
     of a completed trip is ``-(J + penalties)`` and compares with the profile's ``J``. The
     terms are in ``info["rewards"]`` (``stage_cost``, ``red_light``, ``stop_sign``,
     ``speeding``, ``collision``: ``n_coll`` collisions with the leader, ``traffic=True``
-    only, ``collision_penalty`` 100 each). The engine mode each sample is the one with the
+    only, ``collision_penalty`` each). The engine mode each sample is the one with the
     smaller equivalent fuel rate (ECMS with the DP's equivalence factor,
     koopenv.advisory.DP_EQUIVALENCE_FACTOR).
 
