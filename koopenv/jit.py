@@ -25,11 +25,12 @@ per division. No fast-math: nothing is reassociated or fused, so results are num
 INLINE = dict(JIT, inline="always")
 """:data:`JIT` for the small functions called per sample from other compiled code: inlined
 into their callers (numba's IR inlining), which halved the cost of a car's sample (no call,
-no reference counting of the tables passed along)."""
+no reference counting of the tables passed along as arguments; the arrays' own counts are
+spared by :mod:`koopenv.borrowed`)."""
 
-JIT_SOURCES = ("npscalar.py", "route/signals.py", "drivers/road.py", "drivers/person.py",
-               "drivers/human.py", "drivers/advice_map.py", "drivers/idm.py", "envs/traffic.py",
-               "envs/sample.py",
+JIT_SOURCES = ("borrowed.py", "npscalar.py", "route/signals.py", "drivers/road.py",
+               "drivers/person.py", "drivers/human.py", "drivers/advice_map.py", "drivers/idm.py",
+               "envs/traffic.py", "envs/sample.py",
                "envs/bookkeeping.py", "envs/closed_form.py")
 """koopenv's modules with compiled functions (and the constants they read), relative to the
 package."""

@@ -40,6 +40,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from koopenv.borrowed import borrow_all
 from koopenv.drivers.road import RoadTables
 from koopenv.envs import sample
 from koopenv.envs.bookkeeping import (
@@ -72,6 +73,19 @@ def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset
     """Cars ``lo .. hi - 1``'s step; returns how many ran away in it. One loop for the serial
     step (all cars) and each task of the parallel one (a chunk): a call per car passing ~60
     arrays cost about a fifth of the step's time."""
+    # every array below is a borrowed view (koopenv.borrowed): passed on per car and per
+    # sample without reference counting, as in the parallel kernel's tasks
+    road, sensor = borrow_all(road), borrow_all(sensor)
+    (prof_s, prof_v, preview_m, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI,
+     LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, v_adv) = borrow_all(
+        (prof_s, prof_v, preview_m, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived,
+         SI, LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, v_adv))
+    (fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway,
+     recent_limit, weights, extra, low, high, action, mask, w, own, u, VS, FS, DTS, SUMS, reward,
+     terms, terminated, truncated, obs) = borrow_all(
+        (fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway,
+         recent_limit, weights, extra, low, high, action, mask, w, own, u, VS, FS, DTS, SUMS,
+         reward, terms, terminated, truncated, obs))
     work = period_work(DTS.shape[1], road.expo.shape[0])
     cols = np.empty(obs.shape[1])
     ran = 0

@@ -49,6 +49,12 @@ as plain Python (the reference, slow), and the tests compare the compiled functi
 their ``py_func``. First use compiles the functions (cached in ``__pycache__`` next to this
 file, or ``NUMBA_CACHE_DIR``; see the README for the cost); later processes load the cache.
 
+The serial kernels work on *borrowed* views of their arrays (:mod:`koopenv.borrowed`): numba
+counts references to every array it passes on or binds, an atomic operation each, and for the
+route's tables and the fleet's arrays, passed down per car and per sample, that was about half
+of a serial Koopman period (7.0 against 3.6 us a car on one thread, 1,023 cars). The parallel
+kernels' tasks see their arrays without counts already.
+
 Arithmetic follows numpy's rules where the old numpy reference defined the results: sums
 over the samples of a period use numpy's pairwise summation (:func:`pairwise_sum`), the OCV
 look-up is ``numpy.interp`` (:func:`interp`), the signal clock's remainder is numpy's; no
@@ -64,6 +70,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from koopenv.borrowed import borrow_all
 from koopenv.drivers.idm import idm_accel_row, idm_interaction_row
 from koopenv.drivers.person import person_row
 from koopenv.drivers.road import RoadTables, sense_row
@@ -978,7 +985,9 @@ def period_work(k: int, n_obs: int) -> np.ndarray:
 
 @njit(**JIT)
 def _leaders_serial(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK) -> None:
-    road = Road(*tables)
+    road = borrow_all(Road(*tables))  # borrowed views (koopenv.borrowed), as in the parallel one
+    started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK = borrow_all(
+        (started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK))
     for i in range(started.shape[0]):
         if started[i]:
             leader_period(road, LEAD[i], PLAN[i], S[i], V[i], SI[i], LI[i], T[i] + clock[i],
@@ -1030,7 +1039,11 @@ def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DE
     :param counts: (N, 3) running :data:`COUNT_FIELDS` of the period
     :return: number of cars that passed a light
     """
-    road = Road(*tables)
+    road = borrow_all(Road(*tables))  # borrowed views (koopenv.borrowed)
+    (f_cmd, active, S, V, F, T, clock, SI, LI, DW, DEC, guarded, dwell_req, arrived, LEAD, TRACK,
+     VS, FS, DTS, TF, TV, counts) = borrow_all(
+        (f_cmd, active, S, V, F, T, clock, SI, LI, DW, DEC, guarded, dwell_req, arrived, LEAD,
+         TRACK, VS, FS, DTS, TF, TV, counts))
     traffic_on = TRACK.shape[1] > 0
     crossed = 0
     for i in range(active.shape[0]):
@@ -1066,7 +1079,9 @@ def settle_period(tables, started, TF, TV, DTS, soc, v_adv, counts, LEAD, TRACK,
     :param started: (N,) bool, cars that were active at the period's start (others: zeros)
     :param LEAD: the leaders' state, updated; ``TRACK`` as for :func:`commanded_sample`
     """
-    road = Road(*tables)
+    road = borrow_all(Road(*tables))  # borrowed views (koopenv.borrowed)
+    started, TF, TV, DTS, soc, v_adv, counts, LEAD, TRACK, VS, SUMS = borrow_all(
+        (started, TF, TV, DTS, soc, v_adv, counts, LEAD, TRACK, VS, SUMS))
     k = DTS.shape[1]
     work = period_work(k, 1)
     gap = np.empty(k)
@@ -1140,8 +1155,17 @@ def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc
                    DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, params, pf,
                    buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
                    decision, kk, ep_start, ep_end) -> int:
-    road = Road(*tables)
-    sensor = RoadTables(*sensor_tables)
+    # borrowed views (koopenv.borrowed): no reference counting per car and sample, as in the
+    # parallel kernel's tasks
+    road, sensor = borrow_all(Road(*tables)), borrow_all(RoadTables(*sensor_tables))
+    (mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC, guarded, LEAD,
+     TRACK, VS, FS, DTS, SUMS) = borrow_all(
+        (mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC, guarded,
+         LEAD, TRACK, VS, FS, DTS, SUMS))
+    (params, pf, buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
+     decision, kk, ep_start, ep_end) = borrow_all(
+        (params, pf, buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p,
+         light_seen, decision, kk, ep_start, ep_end))
     work = period_work(DTS.shape[1], 1)
     crossed = 0
     for i in range(mask.shape[0]):
