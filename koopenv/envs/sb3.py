@@ -197,6 +197,8 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
             [None] * num_envs if self.config.seed is None
             else [self.config.seed + i for i in range(num_envs)])
         self._started = False
+        self._names = [self.fleet.driver_name(i) for i in range(num_envs)]
+        """Each env's seat specification, as the short infos report it (set at resets)."""
         self._t_start = time.time()
         self._ep_returns = np.zeros(num_envs)
         self._ep_lengths = np.zeros(num_envs, dtype=np.int64)
@@ -216,6 +218,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
                 self.fleet.reset(i, seeding.np_random(seed)[0])
             self._start_history(i)
         self._seeds = [None] * self.num_envs
+        self._names = [self.fleet.driver_name(i) for i in range(self.num_envs)]
         self._started = True
         self._ep_returns[:] = 0.0
         self._ep_lengths[:] = 0
@@ -258,21 +261,22 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         rewards = rewards.astype(np.float32)
         self._ep_returns += rewards
         self._ep_lengths += 1
-        for i in range(n):
-            if done[i]:
-                infos[i]["terminal_observation"] = obs[i].copy()
-                infos[i]["TimeLimit.truncated"] = bool(truncated[i])
-                infos[i]["episode"] = {"r": float(self._ep_returns[i]),
-                                       "l": int(self._ep_lengths[i]),
-                                       "t": round(time.time() - self._t_start, 6)}
-                self._ep_returns[i] = 0.0
-                self._ep_lengths[i] = 0
-                self.fleet.reset(i, self.fleet.rngs[i])
-                self._start_history(i)
-            else:
-                infos[i] = (self.fleet.info(i, res.terms) if self.full_infos
-                            else {"driver": self.fleet.driver_name(i)})
-        if done.any():
+        ended = np.flatnonzero(done)
+        for i in ended:
+            infos[i]["terminal_observation"] = obs[i].copy()
+            infos[i]["TimeLimit.truncated"] = bool(truncated[i])
+            infos[i]["episode"] = {"r": float(self._ep_returns[i]),
+                                   "l": int(self._ep_lengths[i]),
+                                   "t": round(time.time() - self._t_start, 6)}
+            self._ep_returns[i] = 0.0
+            self._ep_lengths[i] = 0
+            self.fleet.reset(i, self.fleet.rngs[i])
+            self._names[i] = self.fleet.driver_name(i)  # a population draws a new driver
+            self._start_history(i)
+        for i in np.flatnonzero(~done):
+            infos[i] = (self.fleet.info(i, res.terms) if self.full_infos
+                        else {"driver": self._names[i]})
+        if ended.size:
             obs = self.fleet.observe_rows(obs, done)
         return obs, rewards, done, infos
 
