@@ -3,19 +3,20 @@
 Both seats of every study driver under the same constant-offset advisors and episode seeds
 (:mod:`agents.common.fidelity`), on seeds that no fit or model choice used; then the
 surrogates alone over the whole action range (the runaway check); then both seats under
-advice that alternates every few seconds (:func:`agents.common.fidelity.compare_fast_advice`,
-reported beside the acceptance, not in it). Writes
+advice that alternates every few seconds (:func:`agents.common.fidelity.compare_fast_advice`)
+and their answer to a held step of the advice (:mod:`agents.common.step_response`), both
+reported beside the acceptance, not in it. Writes
 ``OUT/fidelity.csv`` (every pair of rollouts), ``OUT/runaway.csv``, ``OUT/fast_advice.csv``,
-``OUT/fidelity.md``
+``OUT/step_response.csv``, ``OUT/fidelity.md``
 (acceptance, per driver, per driver and offset), ``OUT/fidelity.json`` (the acceptance
-figures and each driver's fidelity score), ``OUT/effect_surrogate_vs_person.png`` and
-``OUT/speed_driver18.png``. The committed ``results/fidelity/`` is::
+figures and each driver's fidelity score), ``OUT/effect_surrogate_vs_person.png``,
+``OUT/step_response.png`` and ``OUT/speed_driver18.png``. The committed ``results/fidelity/`` is::
 
     python scripts/closed_loop_fidelity.py
 
 (all 18 drivers, offsets -0.6, -0.3, +0.3, +0.6 and 0, seeds 2000-2003; runaway check at
-offsets -1, -0.5, 0, +0.5, +1 on seed 2000; the alternating advice on seeds 2000-2003; about
-2 minutes on 2 cores, plus the fits of the surrogates on the first use).
+offsets -1, -0.5, 0, +0.5, +1 on seed 2000; the alternating advice and the step on seeds
+2000-2003; under a minute on 2 cores, plus the fits of the surrogates on the first use).
 """
 
 from __future__ import annotations
@@ -46,6 +47,13 @@ from agents.common.fidelity import (  # noqa: E402
     per_driver_offset,
     runaway_check,
 )
+from agents.common.step_response import (  # noqa: E402
+    READ_AT_S,
+    STEP_AMPLITUDE,
+    STEP_HOLD,
+    compare_step_response,
+    step_summary,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +76,11 @@ class FidelitySettings:
     """Also drive both seats under advice alternating every 1 and 3 decision periods
     (:data:`agents.common.fidelity.FAST_ADVICE`), on the same seeds: ``OUT/fast_advice.csv``
     and a section of ``OUT/fidelity.md`` (not part of the acceptance)."""
+    step_response: bool = True
+    """Also measure both seats' answer to a held step of the advice
+    (:mod:`agents.common.step_response`), on the same seeds: ``OUT/step_response.csv``, a
+    section of ``OUT/fidelity.md`` and ``OUT/step_response.png`` (not part of the
+    acceptance)."""
     out: str = "results/fidelity"
     """Output folder."""
 
@@ -105,7 +118,8 @@ def _fmt(x) -> str:
 
 
 def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: Path,
-                   st: FidelitySettings, fast: pd.DataFrame | None = None) -> None:
+                   st: FidelitySettings, fast: pd.DataFrame | None = None,
+                   step: pd.DataFrame | None = None) -> None:
     per = per_driver_offset(table)
     dp = per[per.offset == 0.0]
     mark = {True: "met", False: "**not met**"}
@@ -163,6 +177,8 @@ def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: 
     lines += effect_split_lines(effect_split(table))
     if fast is not None:
         lines += fast_advice_lines(fast, acc["fast_advice"])
+    if step is not None:
+        lines += step_response_lines(step)
     cols = ["driver", "offset", "J_person", "J_surrogate", "dJ_person", "dJ_surrogate",
             "same_sign", "speed_rmse_mph", "trip_time_s_person", "trip_time_s_surrogate",
             "red_light_person", "red_light_surrogate"]
@@ -234,6 +250,54 @@ def fast_advice_lines(fast: pd.DataFrame, summary: dict) -> list[str]:
                      f"{r.dJ_surrogate:+.1f} | {r.eq_fuel_g_person:.1f} | "
                      f"{r.eq_fuel_g_surrogate:.1f} |")
     return lines
+
+
+def step_response_lines(step: pd.DataFrame) -> list[str]:
+    """The section of ``fidelity.md`` on the answer to a held step of the advice."""
+    summary = step_summary(step)
+    names = ["2 s", "8 s", "the hold's end", "5 s after it"]
+    med = {seat: [summary[f"{seat}_{at:g}"].median() for at in READ_AT_S]
+           for seat in ("person", "surrogate")}
+    lines = ["", "## Answer to a held step of the advice (not in the acceptance)", "",
+             f"Offset {STEP_AMPLITUDE:+g} (x `offset_range_mps`) shown for {STEP_HOLD} "
+             "decision periods from three places on the route, each seed driven with and "
+             "without it (`agents.common.step_response`); the change of speed [m/s] it makes, "
+             "means over seeds and places. Medians over drivers, person / surrogate: "
+             + "; ".join(f"{n} {p:+.2f} / {q:+.2f}"
+                         for n, p, q in zip(names, med["person"], med["surrogate"],
+                                            strict=True))
+             + ". A surrogate that answers late or keeps the speed after the advice returned "
+             "lets an advisor buy fuel with time at a rate its person does not give.", "",
+             "| driver | " + " | ".join(f"person {n} | surrogate {n}" for n in names) + " |",
+             "|---|" + "---|" * (2 * len(names))]
+    for _, r in summary.iterrows():
+        cells = [f"{r[f'person_{at:g}']:+.2f} | {r[f'surrogate_{at:g}']:+.2f}"
+                 for at in READ_AT_S]
+        lines.append(f"| {int(r.driver)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def plot_step_response(step: pd.DataFrame, path: Path) -> None:
+    """Speed change after a held step of the advice: every driver thin, the mean thick."""
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for j, seat in enumerate(("person", "surrogate")):
+        sub = step[step.seat == seat]
+        for _, part in sub.groupby("driver"):
+            ax.plot(part.t_s, part.dv_mps, color=f"C{j}", lw=0.5, alpha=0.35)
+        mean = sub.groupby("t_s", as_index=False).dv_mps.mean()
+        label = "synthetic person (human:<id>)" if seat == "person" else \
+            "Koopman surrogate (koopman:<id>)"
+        ax.plot(mean.t_s, mean.dv_mps, color=f"C{j}", lw=2.0, label=f"{label}, mean")
+    ax.axvspan(0.0, STEP_HOLD, color="0.9", zorder=0, label="step shown")
+    ax.axhline(0.0, color="0.5", lw=0.8)
+    ax.set_xlabel("time after the step [s]")
+    ax.set_ylabel("speed change [m/s]")
+    ax.set_title(f"Answer to a {STEP_AMPLITUDE:+g} offset held {STEP_HOLD} periods, "
+                 "paired with the DP advice", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
 
 
 def plot_effects(table: pd.DataFrame, path: Path) -> None:
@@ -311,6 +375,11 @@ def main(argv=None) -> dict:
         fast = compare_fast_advice(ids, seeds, table)
         fast.to_csv(out / "fast_advice.csv", index=False)
         acc["fast_advice"] = fast_advice_summary(fast)
+    step = None
+    if st.step_response:
+        step = compare_step_response(ids, seeds)
+        step.to_csv(out / "step_response.csv", index=False)
+        plot_step_response(step, out / "step_response.png")
     table.to_csv(out / "fidelity.csv", index=False)
     runaway.to_csv(out / "runaway.csv", index=False)
     acc["runaway_ok"] = bool(runaway.ok.all())
@@ -318,7 +387,7 @@ def main(argv=None) -> dict:
     acc["seeds"] = seeds
     acc["effect_split"] = effect_split(table).to_dict(orient="records")
     (out / "fidelity.json").write_text(json.dumps(acc, indent=2) + "\n")
-    write_markdown(table, runaway, acc, out / "fidelity.md", st, fast)
+    write_markdown(table, runaway, acc, out / "fidelity.md", st, fast, step)
     plot_effects(table, out / "effect_surrogate_vs_person.png")
     record = 18 if 18 in ids else ids[0]
     plot_speed(traces, record, seeds[0], out / f"speed_driver{record}.png")

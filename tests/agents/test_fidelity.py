@@ -174,8 +174,12 @@ def test_the_fidelity_script_reports_fast_advice_beside_the_acceptance(tmp_path,
     assert saved["fast_advice"] == pytest.approx(acc["fast_advice"], nan_ok=True)
     fast = pd.read_csv(tmp_path / "fast_advice.csv")
     assert len(fast) == 2 and set(fast.advisor) == {"+-0.4/1", "+-0.4/3"}
-    assert "## Fast-changing advice (not in the acceptance)" in (
-        tmp_path / "fidelity.md").read_text()
+    text = (tmp_path / "fidelity.md").read_text()
+    assert "## Fast-changing advice (not in the acceptance)" in text
+    assert "## Answer to a held step of the advice (not in the acceptance)" in text
+    step = pd.read_csv(tmp_path / "step_response.csv")
+    assert set(step.seat) == {"person", "surrogate"} and set(step.driver) == {17}
+    assert (tmp_path / "step_response.png").stat().st_size > 0
 
 
 def test_the_effect_split_gives_time_and_fuel_changes_and_the_fuel_ratio(load_script):
