@@ -48,6 +48,7 @@ from agents.common.fidelity import (  # noqa: E402
     runaway_check,
 )
 from agents.common.step_response import (  # noqa: E402
+    READ_AT_NAMES,
     READ_AT_S,
     STEP_AMPLITUDE,
     STEP_HOLD,
@@ -255,7 +256,7 @@ def fast_advice_lines(fast: pd.DataFrame, summary: dict) -> list[str]:
 def step_response_lines(step: pd.DataFrame) -> list[str]:
     """The section of ``fidelity.md`` on the answer to a held step of the advice."""
     summary = step_summary(step)
-    names = ["2 s", "8 s", "the hold's end", "5 s after it"]
+    names = READ_AT_NAMES
     med = {seat: [summary[f"{seat}_{at:g}"].median() for at in READ_AT_S]
            for seat in ("person", "surrogate")}
     lines = ["", "## Answer to a held step of the advice (not in the acceptance)", "",

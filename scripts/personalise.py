@@ -22,7 +22,9 @@
    fit's figures: ``OUT/report.md`` and ``OUT/evaluation.csv``. With ``--person`` (a seat
    specification of the real person where one exists: ``human:<id>``, ``module:Class`` of a
    driver object) the same advisors are tried on the person too, with the surrogate's
-   closed-loop fidelity against them (``OUT/fidelity.csv``).
+   closed-loop fidelity against them (``OUT/fidelity.csv``). Each seat's answer to a held
+   step of the advice is in the report and ``OUT/step_response.csv``
+   (:mod:`agents.common.step_response`).
 
 The defaults take about 2-2.5 minutes on 2 cores (most of it training, with the advice held
 8 s as the shipped policies are trained, ``agents/policies/README.md``; ``--warm-start
@@ -414,13 +416,59 @@ def personalise_settings(st: PersonaliseSettings) -> dict:
         write_atomic(out / "fidelity.csv", table.to_csv(index=False))
         fid = acceptance(table)
         model.fidelity_["against_person"] = {k: v for k, v in fid.items() if k != "per_driver"}
-        model.save(model_path)
+    steps = seat_steps(seats, seeds[:4], config)
+    if steps is not None:
+        write_atomic(out / "step_response.csv", steps.to_csv(index=False))
+        model.fidelity_["step_response_mps"] = step_figures(steps)
+    model.save(model_path)
     summary = {"driver_id": check.driver_id, "fit_s": fit_s, "train_s": train_s,
                "total_s": time.perf_counter() - t_start, "fidelity": model.fidelity_,
                "seeds": seeds}
     write_report(out, st, check, model, ev, fid, summary, res)
     print((out / "report.md").read_text())
     return summary
+
+
+def seat_steps(seats: dict, seeds: list[int], config: dict) -> pd.DataFrame | None:
+    """Each seat's answer to a held step of the advice (:mod:`agents.common.step_response`),
+    stacked with a ``seat`` column; None where the route is too short for the steps."""
+    from agents.common.step_response import step_response
+
+    try:
+        return pd.concat([step_response(drv, seeds, **config).assign(seat=seat)
+                          for seat, drv in seats.items()], ignore_index=True)
+    except RuntimeError as err:
+        print(f"step response skipped: {err}")
+        return None
+
+
+def step_figures(steps: pd.DataFrame) -> dict[str, dict[str, float]]:
+    """``{seat: {instant: speed change [m/s]}}`` read by
+    :func:`agents.common.step_response.step_summary` (at its ``READ_AT_S``, named by
+    ``READ_AT_NAMES``)."""
+    from agents.common.step_response import READ_AT_NAMES, READ_AT_S, step_summary
+
+    row = step_summary(steps.assign(driver=0)).iloc[0]
+    return {str(seat): {name: float(row[f"{seat}_{at:g}"])
+                        for name, at in zip(READ_AT_NAMES, READ_AT_S, strict=True)}
+            for seat in steps.seat.unique()}
+
+
+def step_lines(figures: dict[str, dict[str, float]]) -> list[str]:
+    """The report's section on the answer to a held step of the advice."""
+    from agents.common.step_response import STEP_AMPLITUDE, STEP_HOLD
+
+    instants = list(next(iter(figures.values())))
+    lines = ["", "## Answer to a held step of the advice", "",
+             f"Offset {STEP_AMPLITUDE:+g} (x `offset_range_mps`) shown for {STEP_HOLD} "
+             "decision periods, "
+             "each seed driven with and without it: the change of speed [m/s] after the step "
+             "(`step_response.csv`). An advisor learns from the surrogate how much speed, and "
+             "so time and fuel, a few seconds of other advice buy.", "",
+             "| seat | " + " | ".join(instants) + " |", "|---|" + "---|" * len(instants)]
+    for seat, row in figures.items():
+        lines.append(f"| {seat} | " + " | ".join(f"{row[k]:+.2f}" for k in instants) + " |")
+    return lines
 
 
 def _means(ev: pd.DataFrame) -> pd.DataFrame:
@@ -470,6 +518,8 @@ def write_report(out: Path, st: PersonaliseSettings, check, model, ev: pd.DataFr
                   f"Same sign of J(a) - J(0): {100 * fid['same_sign']:.0f} % of "
                   f"{fid['n_cases']} cases; correlation {fid['correlation']:.2f}; DP-advice "
                   f"cost ratio {100 * fid['dp_ratio_median']:+.1f} %."]
+    if "step_response_mps" in model.fidelity_:
+        lines += step_lines(model.fidelity_["step_response_mps"])
     lines += ["", "## Training", "",
               f"* {res.timesteps} PPO steps after {warm_start_label(st.warm_start)}"
               + (f" ({res.warm_start.samples} cloned samples)" if res.warm_start else "")

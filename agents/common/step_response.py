@@ -37,7 +37,9 @@ STEP_WINDOW = 40
 """Decision periods recorded from the step on: the hold and as long again after it."""
 READ_AT_S = (2.0, 8.0, STEP_HOLD - 0.025, STEP_HOLD + 5.0)
 """Instants after the step [s] :func:`step_summary` reads the speed change at: early, settled,
-the hold's last sample, 5 s after the advice returned."""
+the hold's last sample, 5 s after the advice returned (with the default 1 s decision period)."""
+READ_AT_NAMES = ("2 s", "8 s", "the hold's end", "5 s after it")
+"""How reports name the instants of :data:`READ_AT_S`."""
 
 
 def step_response(driver: Any, seeds: Sequence[int], *, amplitude: float = STEP_AMPLITUDE,

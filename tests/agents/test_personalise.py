@@ -100,6 +100,10 @@ def test_personalise_end_to_end_on_a_recorded_person(tmp_path, warm_start, named
     for name in ("model.npz", "advisor.zip", "advisor.json", "report.md", "evaluation.csv"):
         assert (out / name).is_file(), name
     assert summary["driver_id"] == 5 and summary["fidelity"]["runaway_ok"]
+    steps = summary["fidelity"]["step_response_mps"]["surrogate"]
+    assert steps["8 s"] < 0.0  # slower advice held: the surrogate has slowed down
+    assert "## Answer to a held step of the advice" in (out / "report.md").read_text()
+    assert (out / "step_response.csv").is_file()
     adv = load_advisor(out)
     assert adv.action_mode == "offset"
     env = make_env(adv, str(out / "model.npz"), max_time_s=20.0)
