@@ -82,8 +82,31 @@ class FidelitySettings:
     (:mod:`agents.common.step_response`), on the same seeds: ``OUT/step_response.csv``, a
     section of ``OUT/fidelity.md`` and ``OUT/step_response.png`` (not part of the
     acceptance)."""
+    models: str = ""
+    """Optional: a folder of candidate surrogates, ``driver<id>.npz`` for every driver
+    (:meth:`koopenv.drivers.koopman.KoopmanDriverModel.save`), measured instead of the
+    seats ``koopman:<id>``: how a new fit or model choice is held against the people before
+    it becomes the seats'."""
     out: str = "results/fidelity"
     """Output folder."""
+
+
+def surrogate_specs(folder: str, ids: list[int]):
+    """Driver id -> the surrogate's ``driver=``: the seats, or the models in ``folder``.
+
+    :raises SystemExit: when the folder lacks a driver's file
+    """
+    if not folder:
+        return lambda i: f"koopman:{i}"
+    from koopenv.drivers.koopman import KoopmanDriverModel
+
+    paths = {i: Path(folder) / f"driver{i}.npz" for i in ids}
+    missing = [str(p) for p in paths.values() if not p.is_file()]
+    if missing:
+        raise SystemExit(f"--models: no model file(s) {', '.join(missing)}; expected "
+                         f"driver<id>.npz for every driver")
+    fitted = {i: KoopmanDriverModel.load(p) for i, p in paths.items()}
+    return lambda i: fitted[i]
 
 
 def parse_ids(text: str) -> list[int]:
@@ -130,10 +153,12 @@ def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: 
         "",
         f"`python scripts/closed_loop_fidelity.py --drivers {st.drivers} --offsets {st.offsets} "
         f"--seeds {st.seeds} --runaway-offsets {st.runaway_offsets} --runaway-seeds "
-        f"{st.runaway_seeds}`",
+        f"{st.runaway_seeds}" + (f" --models {st.models}" if st.models else "") + "`",
         "",
         "Same advice (constant offset `a` around the DP profile, x `offset_range_mps`; `a = 0` "
-        "is the DP advisor) and episode seeds for `koopman:<id>` and `human:<id>`. "
+        "is the DP advisor) and episode seeds for "
+        + (f"the models of `{st.models}`" if st.models else "`koopman:<id>`")
+        + " and `human:<id>`. "
         "`dJ = J(a) - J(0)`: the effect of the advice on each seat, means over the seeds. "
         f"Seeds {st.seeds}: used by no fit and no model choice.",
         "",
@@ -363,22 +388,26 @@ def main(argv=None) -> dict:
     seeds = [int(x) for x in parse_floats(st.seeds, "seeds")]
     if any(not -1.0 <= a <= 1.0 for a in offsets):
         raise SystemExit(f"--offsets must lie in [-1, 1], got {offsets}")
+    surrogate = surrogate_specs(st.models, ids)
     out = Path(st.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"held-out episode seeds: {seeds}; offsets {offsets} and 0; drivers {st.drivers}")
+    print(f"held-out episode seeds: {seeds}; offsets {offsets} and 0; drivers {st.drivers}"
+          + (f"; surrogates from {st.models}" if st.models else ""))
     with progress_bar(total=len(ids) + 1, desc="seats (people, then surrogates)") as bar:
-        table, traces = compare_seats(ids, offsets, seeds, progress=bar.update)
+        table, traces = compare_seats(ids, offsets, seeds, surrogate=surrogate,
+                                      progress=bar.update)
     runaway = runaway_check(ids, parse_floats(st.runaway_offsets, "runaway-offsets"),
-                            [int(x) for x in parse_floats(st.runaway_seeds, "runaway-seeds")])
+                            [int(x) for x in parse_floats(st.runaway_seeds, "runaway-seeds")],
+                            surrogate=surrogate)
     acc = acceptance(table)
     fast = None
     if st.fast_advice:
-        fast = compare_fast_advice(ids, seeds, table)
+        fast = compare_fast_advice(ids, seeds, table, surrogate=surrogate)
         fast.to_csv(out / "fast_advice.csv", index=False)
         acc["fast_advice"] = fast_advice_summary(fast)
     step = None
     if st.step_response:
-        step = compare_step_response(ids, seeds)
+        step = compare_step_response(ids, seeds, surrogate=surrogate)
         step.to_csv(out / "step_response.csv", index=False)
         plot_step_response(step, out / "step_response.png")
     table.to_csv(out / "fidelity.csv", index=False)

@@ -200,3 +200,22 @@ def test_the_effect_split_gives_time_and_fuel_changes_and_the_fuel_ratio(load_sc
     assert r.fuel_ratio == pytest.approx(1.5) and r.fuel_corr == pytest.approx(1.0)
     assert "| -0.30 | +50.0 | +50.0 | -8.00 | -12.00 | 1.50 | 1.00 |" in "\n".join(
         mod.effect_split_lines(split))
+
+
+def test_the_fidelity_script_measures_candidate_models_from_a_folder(tmp_path, load_script):
+    from koopenv.envs import models
+
+    mod = load_script("closed_loop_fidelity")
+    folder = tmp_path / "candidates"
+    folder.mkdir()
+    models.koopman_driver(17).save(folder / "driver17.npz")
+    args = ["--drivers", "17", "--offsets", "0.3", "--seeds", "3", "--runaway-offsets", "1",
+            "--no-fast-advice", "--no-step-response"]
+    seat = mod.main([*args, "--out", str(tmp_path / "seat")])
+    cand = mod.main([*args, "--models", str(folder), "--out", str(tmp_path / "cand")])
+    assert cand["dp_ratio_median"] == seat["dp_ratio_median"]  # the same model, from its file
+    assert pd.read_csv(tmp_path / "cand" / "fidelity.csv").J_surrogate.tolist() == \
+        pd.read_csv(tmp_path / "seat" / "fidelity.csv").J_surrogate.tolist()
+    assert f"--models {folder}" in (tmp_path / "cand" / "fidelity.md").read_text()
+    with pytest.raises(SystemExit, match="driver18.npz"):
+        mod.main(["--drivers", "18", "--models", str(folder), "--out", str(tmp_path / "x")])
