@@ -35,6 +35,7 @@ from koopenv.data.study import (
     kinematic_profile,
     signal_stop_mask,
     simulate_drivers,
+    stop_sign_mask,
     summarize_log,
     trip_time_s,
 )
@@ -65,6 +66,7 @@ __all__ = [
     "resample_log",
     "save_study",
     "signal_stop_mask",
+    "stop_sign_mask",
     "simulate_drivers",
     "summarize_log",
     "trip_time_s",

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from koopenv.data.study import following_mask, signal_stop_mask
+from koopenv.data.study import following_mask, signal_stop_mask, stop_sign_mask
 from koopenv.drivers.advice_map import PARAM_BOUNDS, AdviceMap, perceived_cap, take_advice
 from koopenv.drivers.koopman import (
     KoopmanDriverModel,
@@ -59,7 +59,8 @@ def log_arrays(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
 
 
 def advisory_segments(df: pd.DataFrame, route: Route | None, *, exclude_signal_stops: bool = True,
-                      keep_departures: bool = False, min_segment_s: float = MIN_SEGMENT_S,
+                      keep_departures: bool = False, exclude_stop_signs: bool = False,
+                      min_segment_s: float = MIN_SEGMENT_S,
                       dt_s: float = 0.025) -> Trajectories:
     """The pieces of one log in which the driver responds to the advisory.
 
@@ -68,37 +69,43 @@ def advisory_segments(df: pd.DataFrame, route: Route | None, *, exclude_signal_s
     :param exclude_signal_stops: cut out the stretches where a red light held the driver
     :param keep_departures: keep the pull-away from a red light (braking and waiting are
         still cut; :func:`koopenv.data.signal_stop_mask`)
+    :param exclude_stop_signs: also cut the approaches to stop signs
+        (:func:`koopenv.data.stop_sign_mask`; needs the route)
     :param min_segment_s: drop pieces shorter than this [s]
     :param dt_s: sample time [s]
     """
     x, u = log_arrays(df)
-    pieces = _advisory_pieces(df, route, exclude_signal_stops, keep_departures, min_segment_s,
-                              dt_s)
+    pieces = _advisory_pieces(df, route, exclude_signal_stops, keep_departures,
+                              exclude_stop_signs, min_segment_s, dt_s)
     return [x[a:b] for a, b in pieces], [u[a:b] for a, b in pieces]
 
 
 def segment_caps(df: pd.DataFrame, route: Route, *, exclude_signal_stops: bool = True,
-                 keep_departures: bool = False, min_segment_s: float = MIN_SEGMENT_S,
+                 keep_departures: bool = False, exclude_stop_signs: bool = False,
+                 min_segment_s: float = MIN_SEGMENT_S,
                  dt_s: float = 0.025) -> list[np.ndarray]:
     """The perceived cap [m/s] (:func:`koopenv.drivers.advice_map.perceived_cap`) along the
     pieces of :func:`advisory_segments` (same arguments, same pieces)."""
     cap = perceived_cap(route, df["s_m"].to_numpy(dtype=float))
-    pieces = _advisory_pieces(df, route, exclude_signal_stops, keep_departures, min_segment_s,
-                              dt_s)
+    pieces = _advisory_pieces(df, route, exclude_signal_stops, keep_departures,
+                              exclude_stop_signs, min_segment_s, dt_s)
     return [cap[a:b] for a, b in pieces]
 
 
 def _advisory_pieces(df: pd.DataFrame, route: Route | None, exclude_signal_stops: bool,
-                     keep_departures: bool, min_segment_s: float, dt_s: float
-                     ) -> list[tuple[int, int]]:
+                     keep_departures: bool, exclude_stop_signs: bool, min_segment_s: float,
+                     dt_s: float) -> list[tuple[int, int]]:
     following = following_mask(df)
-    if not exclude_signal_stops and not following.any():
+    if not exclude_signal_stops and not exclude_stop_signs and not following.any():
         return [(0, len(df))]
     keep = ~following
+    if (exclude_signal_stops or exclude_stop_signs) and route is None:
+        raise ValueError("excluding signal stops or stop signs needs the route the log was "
+                         "driven on")
     if exclude_signal_stops:
-        if route is None:
-            raise ValueError("excluding signal stops needs the route the log was driven on")
         keep &= ~signal_stop_mask(df, route, keep_departures=keep_departures)
+    if exclude_stop_signs:
+        keep &= ~stop_sign_mask(df, route)
     edges = np.flatnonzero(np.diff(np.r_[False, keep, False]))
     min_len = max(2, int(round(min_segment_s / dt_s)))
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)
@@ -107,8 +114,8 @@ def _advisory_pieces(df: pd.DataFrame, route: Route | None, exclude_signal_stops
 
 def study_trajectories(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int], *,
                        route: Route | None = None, exclude_signal_stops: bool = True,
-                       keep_departures: bool = False, include_protocol: bool = True
-                       ) -> Trajectories:
+                       keep_departures: bool = False, exclude_stop_signs: bool = False,
+                       include_protocol: bool = True) -> Trajectories:
     """All advisory-response pieces of the given drivers' trips, in driver order.
 
     :param study: a :class:`koopenv.data.Study` (or any mapping id -> log)
@@ -116,6 +123,7 @@ def study_trajectories(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[i
     :param route: the route; default the study's own ``route`` attribute
     :param exclude_signal_stops: see :func:`advisory_segments`
     :param keep_departures: see :func:`advisory_segments`
+    :param exclude_stop_signs: see :func:`advisory_segments`
     :param include_protocol: also take each driver's identification trips
         (:attr:`koopenv.data.Study.protocol`, if the study has them) after their own
     """
@@ -124,7 +132,8 @@ def study_trajectories(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[i
     us: list[np.ndarray] = []
     for df in _study_logs(study, driver_ids, include_protocol):
         x, u = advisory_segments(df, route, exclude_signal_stops=exclude_signal_stops,
-                                 keep_departures=keep_departures)
+                                 keep_departures=keep_departures,
+                                 exclude_stop_signs=exclude_stop_signs)
         xs += x
         us += u
     return xs, us
@@ -132,8 +141,8 @@ def study_trajectories(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[i
 
 def study_caps(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int], *,
                route: Route | None = None, exclude_signal_stops: bool = True,
-               keep_departures: bool = False, include_protocol: bool = True
-               ) -> list[np.ndarray]:
+               keep_departures: bool = False, exclude_stop_signs: bool = False,
+               include_protocol: bool = True) -> list[np.ndarray]:
     """The perceived caps (:func:`segment_caps`) along the pieces of
     :func:`study_trajectories` (same arguments)."""
     route = route if route is not None else getattr(study, "route", None)
@@ -142,7 +151,8 @@ def study_caps(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int], *,
     caps: list[np.ndarray] = []
     for df in _study_logs(study, driver_ids, include_protocol):
         caps += segment_caps(df, route, exclude_signal_stops=exclude_signal_stops,
-                             keep_departures=keep_departures)
+                             keep_departures=keep_departures,
+                             exclude_stop_signs=exclude_stop_signs)
     return caps
 
 
@@ -220,7 +230,8 @@ def fit_study_model(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int]
                     degree: int = 3, preview_s: float | str = "auto",
                     include_constant: bool = False, route: Route | None = None,
                     exclude_signal_stops: bool = True, keep_departures: bool = False,
-                    stabilize: bool = True, advice_map: bool = False) -> KoopmanDriverModel:
+                    exclude_stop_signs: bool = False, stabilize: bool = True,
+                    advice_map: bool = False) -> KoopmanDriverModel:
     """A Koopman model of the given drivers (one driver: personal; several: population).
 
     With ``preview_s="auto"`` the look-ahead is chosen on the last 20 % of every trajectory
@@ -234,6 +245,7 @@ def fit_study_model(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int]
     :param route: see :func:`study_trajectories`
     :param exclude_signal_stops: see :func:`advisory_segments`
     :param keep_departures: see :func:`advisory_segments`
+    :param exclude_stop_signs: see :func:`advisory_segments`
     :param stabilize: if the fitted ``A`` has spectral radius above 1, scale its unstable
         eigenvalues onto :data:`STABLE_RADIUS` (:meth:`KoopmanDriverModel.stabilized`; the
         fitted radius is kept in ``stabilized_from_``)
@@ -242,7 +254,7 @@ def fit_study_model(study: Mapping[int, pd.DataFrame], driver_ids: Sequence[int]
         the displayed advice.
     """
     cut = {"route": route, "exclude_signal_stops": exclude_signal_stops,
-           "keep_departures": keep_departures}
+           "keep_departures": keep_departures, "exclude_stop_signs": exclude_stop_signs}
     xs, us = study_trajectories(study, driver_ids, **cut)
     model = _fit_stable(KoopmanDriverModel(degree=degree, preview_s=preview_s,
                                            include_constant=include_constant),

@@ -71,6 +71,13 @@ it at 2 m/s^2 ~100 m."""
 SIGNAL_HELD_MPS = 2.0
 """A driver slower than this within 40 m before a light was held by it [m/s]."""
 
+STOP_SIGN_APPROACH_M = 80.0
+"""Stretch before a stop sign where the stop, not the advisory, drives the speed [m]: braking
+from 30 mph at 1.5 m/s^2 takes ~60 m, plus the reaction. Chosen by the residual of a person's
+own control law on their logs (study driver 4 without noise, delay or inattention: the
+approaches hold 10 % of the samples and 82 % of the squared residual; cutting 80 or 150 m
+gave the same fit)."""
+
 KINEMATIC_ACCEL_MPS2 = 1.0
 """Acceleration bound of the kinematic stand-in advisory [m/s^2] (gentle eco-style urban
 acceleration; Treiber & Kesting, *Traffic Flow Dynamics*, 2013, Table 11.2: 1-2 m/s^2)."""
@@ -298,6 +305,27 @@ def signal_stop_mask(df: pd.DataFrame, route: Route, *, window_m: float = SIGNAL
         if held.any():
             near = np.abs(s - pos) <= window_m
             mask |= near & (index <= index[held][-1]) if keep_departures else near
+    return mask
+
+
+def stop_sign_mask(df: pd.DataFrame, route: Route, *,
+                   approach_m: float = STOP_SIGN_APPROACH_M) -> NDArray[np.bool_]:
+    """Samples on the approach to a stop sign: within ``approach_m`` before its line.
+
+    A person there follows their stop envelope, a function of the distance to the line, not
+    the advisory; a seated model need not learn it (the seat's stop guard drives it), and
+    the one-step fit of a model without the distance in its state is pulled towards a force
+    that persists. The pull-away after the line is kept, as :func:`signal_stop_mask` keeps
+    it with ``keep_departures``.
+
+    :param df: a log
+    :param route: the route it was driven on
+    :param approach_m: length of the stretch before each line [m]
+    """
+    s = df["s_m"].to_numpy(dtype=float)
+    mask = np.zeros(s.shape, dtype=bool)
+    for pos in route.stop_positions_m:
+        mask |= (s >= pos - approach_m) & (s <= pos)
     return mask
 
 

@@ -157,7 +157,8 @@ def koopman_population(route: Route | None = None, seed: int = 0) -> Any:
     return _cached_fit(route, seed, "population", tuple(study_driver_ids(seed)))
 
 
-def fit_seated_model(study: Any, driver_ids: Any, *, route: Route, personal: bool = True) -> Any:
+def fit_seated_model(study: Any, driver_ids: Any, *, route: Route, personal: bool = True,
+                     exclude_stop_signs: bool = False) -> Any:
     """Fit a model the way the environment's seats are fitted (one owner of the recipe).
 
     :param study: a :class:`koopenv.data.Study` (the synthetic study, or a person's logs from
@@ -166,13 +167,16 @@ def fit_seated_model(study: Any, driver_ids: Any, *, route: Route, personal: boo
     :param route: the route the trips were driven on
     :param personal: a person's model for the seat (:data:`ADVICE_MAP`: advice map and
         pull-aways kept); False: the population's, the paper's fit
+    :param exclude_stop_signs: also cut the approaches to stop signs out of the fit's data
+        (:func:`koopenv.data.stop_sign_mask`): a candidate recipe, not the seats' (measure it
+        with ``scripts/fit_candidates.py`` and ``scripts/closed_loop_fidelity.py --models``)
     """
     from koopenv.data.fitting import fit_study_model
 
     seat = personal and ADVICE_MAP
     return fit_study_model(study, driver_ids, degree=SEAT_DEGREE if seat else KOOPMAN_DEGREE,
                            preview_s=KOOPMAN_PREVIEW, route=route, advice_map=seat,
-                           keep_departures=seat)
+                           keep_departures=seat, exclude_stop_signs=exclude_stop_signs)
 
 
 def seat_pieces(study: Any, driver_ids: Any, *, route: Route) -> tuple[list, list, list]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from koopenv.data import signal_stop_mask
+from koopenv.data import signal_stop_mask, stop_sign_mask
 from koopenv.data.fitting import (
     advisory_segments,
     cascade_split,
@@ -82,3 +82,21 @@ def test_study_models_are_stabilised(study, route):
     seated = fit_study_model(study, [12], preview_s=1.5, route=route)
     assert seated.spectral_radius_ <= STABLE_RADIUS + 1e-12
     assert seated.stabilized_from_ == pytest.approx(raw.spectral_radius_)
+
+
+def test_stop_sign_approaches_are_marked_up_to_the_line_and_can_be_cut(study, route):
+    df = study[17]
+    s = df["s_m"].to_numpy()
+    mask = stop_sign_mask(df, route, approach_m=80.0)
+    stops = np.asarray(route.stop_positions_m)
+    assert stops.size and mask.any()
+    inside = np.zeros(len(s), dtype=bool)
+    for pos in stops:
+        inside |= (s >= pos - 80.0) & (s <= pos)
+    np.testing.assert_array_equal(mask, inside)
+    xs, _ = advisory_segments(df, route, exclude_stop_signs=True, min_segment_s=0.05)
+    x, _ = log_arrays(df)
+    keep = ~signal_stop_mask(df, route) & ~mask
+    np.testing.assert_array_equal(np.concatenate(xs), x[keep])
+    with pytest.raises(ValueError, match="route"):
+        advisory_segments(df, None, exclude_signal_stops=False, exclude_stop_signs=True)
