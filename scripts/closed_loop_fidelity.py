@@ -53,6 +53,7 @@ from agents.common.step_response import (  # noqa: E402
     STEP_AMPLITUDE,
     STEP_HOLD,
     compare_step_response,
+    for_table,
     step_summary,
 )
 
@@ -408,7 +409,7 @@ def main(argv=None) -> dict:
     step = None
     if st.step_response:
         step = compare_step_response(ids, seeds, surrogate=surrogate)
-        step.to_csv(out / "step_response.csv", index=False)
+        for_table(step).to_csv(out / "step_response.csv", index=False)
         plot_step_response(step, out / "step_response.png")
     table.to_csv(out / "fidelity.csv", index=False)
     runaway.to_csv(out / "runaway.csv", index=False)

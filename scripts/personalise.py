@@ -324,6 +324,7 @@ def personalise_settings(st: PersonaliseSettings) -> dict:
     from agents.baselines import DPAdvisor
     from agents.common.advisors import ADVISOR_META, load_advisor
     from agents.common.fidelity import acceptance, compare_seats, rollout_rows, runaway_check
+    from agents.common.step_response import for_table
     from agents.mpc import MPCAdvisor
     from agents.selection import select_run_policy
     from agents.training import train
@@ -418,7 +419,7 @@ def personalise_settings(st: PersonaliseSettings) -> dict:
         model.fidelity_["against_person"] = {k: v for k, v in fid.items() if k != "per_driver"}
     steps = seat_steps(seats, seeds[:4], config)
     if steps is not None:
-        write_atomic(out / "step_response.csv", steps.to_csv(index=False))
+        write_atomic(out / "step_response.csv", for_table(steps).to_csv(index=False))
         model.fidelity_["step_response_mps"] = step_figures(steps)
     model.save(model_path)
     summary = {"driver_id": check.driver_id, "fit_s": fit_s, "train_s": train_s,

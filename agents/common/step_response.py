@@ -40,6 +40,9 @@ READ_AT_S = (2.0, 8.0, STEP_HOLD - 0.025, STEP_HOLD + 5.0)
 the hold's last sample, 5 s after the advice returned (with the default 1 s decision period)."""
 READ_AT_NAMES = ("2 s", "8 s", "the hold's end", "5 s after it")
 """How reports name the instants of :data:`READ_AT_S`."""
+TABLE_STEP_S = 0.25
+"""Time step of the answer as the scripts write it to CSV [s]: every tenth sample, enough to
+draw it (the full 40 Hz table of 18 drivers is 3.4 MB)."""
 
 
 def step_response(driver: Any, seeds: Sequence[int], *, amplitude: float = STEP_AMPLITUDE,
@@ -135,3 +138,16 @@ def step_summary(table: pd.DataFrame, read_at_s: Sequence[float] = READ_AT_S) ->
                 row[f"{seat}_{at:g}"] = float(sub.dv_mps.to_numpy()[np.argmin(np.abs(t - at))])
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def for_table(table: pd.DataFrame, step_s: float = TABLE_STEP_S) -> pd.DataFrame:
+    """The rows of a :func:`step_response` (or :func:`compare_step_response`) table at
+    multiples of ``step_s``, speeds rounded to 0.1 mm/s and forces to 0.1 N: what the scripts
+    write to CSV.
+
+    :param table: the answer, every sample
+    :param step_s: time step of the rows kept [s], a multiple of the sample time
+    """
+    ticks = table.t_s / step_s
+    keep = np.isclose(ticks, np.round(ticks), atol=1e-9)
+    return table[keep].round({"dv_mps": 4, "df_n": 1}).reset_index(drop=True)

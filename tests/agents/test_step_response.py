@@ -6,7 +6,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from agents.common.step_response import compare_step_response, step_response, step_summary
+from agents.common.step_response import (
+    compare_step_response,
+    for_table,
+    step_response,
+    step_summary,
+)
 
 SHORT = dict(hold=4, starts=(100,), window=8)
 """A short step where person 17 drives below their wish and the limit: faster advice is
@@ -56,3 +61,11 @@ def test_the_summary_reads_both_seats_at_the_nearest_samples():
     assert row["person_3.99"] == person.loc[4.0]
     assert set(summary.columns) == {"driver", "person_1", "person_3.99", "surrogate_1",
                                     "surrogate_3.99"}
+
+
+def test_the_written_table_keeps_every_tenth_sample_rounded():
+    full = step_response("koopman:17", [5], **SHORT)
+    out = for_table(full)
+    assert len(out) == len(full) // 10
+    np.testing.assert_allclose(out.t_s, 0.25 * np.arange(1, len(out) + 1))
+    np.testing.assert_allclose(out.dv_mps, full.dv_mps.iloc[9::10].round(4))
