@@ -9,9 +9,9 @@ whose arrays carry no reference count, took 3.7 us a car against 7.0 us (1,023 c
 thread). Starting a parallel kernel for a small batch is no way out: with another process busy
 on the second core, one task of it took a single env from 29 us to 84 us a step.
 
-:func:`borrow` and :func:`borrow_all` give a serial kernel the arrays as the parallel kernel
-sees them: views of the same data, shape and strides without an owner (numba's reference
-counting skips a null owner). A borrowed view is only valid while its caller holds the
+:func:`borrow_all` gives a serial kernel the arrays as the parallel kernel sees them: views
+of the same data, shape and strides without an owner (numba's reference counting skips a null
+owner). A borrowed view is only valid while its caller holds the
 original, so a kernel borrows its own arguments on entry, uses them for the call and returns
 nothing that refers to them.
 """
@@ -22,22 +22,13 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic, overload
 
-__all__ = ["borrow", "borrow_all"]
-
-
-def borrow(arr):
-    """A view of array ``arr`` that is not reference counted (module docstring); ``arr``
-    itself in plain Python (``NUMBA_DISABLE_JIT=1``).
-
-    :param arr: an array
-    :return: the same data, shape and strides, owned by nobody
-    """
-    return arr
+__all__ = ["borrow_all"]
 
 
 def borrow_all(tup):
-    """A tuple whose arrays are borrowed views (:func:`borrow`); other members are kept;
-    ``tup`` itself in plain Python.
+    """A tuple whose arrays are borrowed views (module docstring): the same data, shape and
+    strides, owned by nobody; other members are kept. ``tup`` itself in plain Python
+    (``NUMBA_DISABLE_JIT=1``).
 
     :param tup: a tuple (e.g. the route's tables)
     :return: a tuple of the same type
@@ -57,14 +48,6 @@ def _borrowed_view(context, builder, arr_type, value):
 
 
 @intrinsic
-def _borrow(typingctx, arr):
-    def codegen(context, builder, sig, args):
-        return _borrowed_view(context, builder, arr, args[0])
-
-    return arr(arr), codegen
-
-
-@intrinsic
 def _borrow_all(typingctx, tup):
     def codegen(context, builder, sig, args):
         out = cgutils.get_null_value(context.get_value_type(tup))
@@ -78,13 +61,6 @@ def _borrow_all(typingctx, tup):
         return out
 
     return tup(tup), codegen
-
-
-@overload(borrow)
-def _borrow_compiled(arr):
-    if isinstance(arr, types.Array):
-        return lambda arr: _borrow(arr)
-    return None
 
 
 @overload(borrow_all)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from koopenv.borrowed import borrow, borrow_all
+from koopenv.borrowed import borrow_all
 
 
 @njit
 def _scale_through_views(a, tables, factor):
-    a = borrow(a)
+    (a,) = borrow_all((a,))
     tables = borrow_all(tables)
     for k in range(a.shape[0]):
         a[k] *= factor
@@ -31,14 +31,13 @@ def test_compiled_views_read_and_write_the_callers_arrays():
 def test_plain_python_returns_the_arguments_themselves():
     a = np.ones(3)
     tup = (a, 1.0)
-    assert borrow(a) is a
     assert borrow_all(tup) is tup
 
 
 def test_views_keep_shape_and_strides():
     @njit
     def column_sum(m):
-        m = borrow(m)
+        (m,) = borrow_all((m,))
         return m[:, 1].sum(), m.shape[0], m.shape[1]
 
     m = np.arange(12.0).reshape(4, 3)[::2]  # not contiguous
