@@ -92,6 +92,11 @@ class FidelitySettings:
     """Output folder."""
 
 
+MODEL_FILE = "driver{}.npz"
+"""Name of driver ``<id>``'s file in a ``--models`` folder (``scripts/fit_candidates.py``
+writes them)."""
+
+
 def surrogate_specs(folder: str, ids: list[int]):
     """Driver id -> the surrogate's ``driver=``: the seats, or the models in ``folder``.
 
@@ -101,7 +106,7 @@ def surrogate_specs(folder: str, ids: list[int]):
         return lambda i: f"koopman:{i}"
     from koopenv.drivers.koopman import KoopmanDriverModel
 
-    paths = {i: Path(folder) / f"driver{i}.npz" for i in ids}
+    paths = {i: Path(folder) / MODEL_FILE.format(i) for i in ids}
     missing = [str(p) for p in paths.values() if not p.is_file()]
     if missing:
         raise SystemExit(f"--models: no model file(s) {', '.join(missing)}; expected "

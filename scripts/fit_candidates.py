@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from closed_loop_fidelity import parse_ids  # noqa: E402
+from closed_loop_fidelity import MODEL_FILE, parse_ids  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,7 +68,7 @@ def main(argv=None) -> dict[int, Path]:
     for i in progress_bar(ids, desc="candidate fits", unit="driver"):
         model = models.fit_seated_model(study, [i], route=route,
                                         exclude_stop_signs=st.exclude_stop_signs)
-        files[i] = out / f"driver{i}.npz"
+        files[i] = out / MODEL_FILE.format(i)
         model.save(files[i])
     print(f"{len(ids)} candidates in {out} ({time.perf_counter() - t0:.0f} s); measure them "
           f"with: python scripts/closed_loop_fidelity.py --models {out}")
