@@ -433,12 +433,12 @@ def personalise_settings(st: PersonaliseSettings) -> dict:
 def seat_steps(seats: dict, seeds: list[int], config: dict) -> pd.DataFrame | None:
     """Each seat's answer to a held step of the advice (:mod:`agents.common.step_response`),
     stacked with a ``seat`` column; None where the route is too short for the steps."""
-    from agents.common.step_response import step_response
+    from agents.common.step_response import TripEndedError, step_response
 
     try:
         return pd.concat([step_response(drv, seeds, **config).assign(seat=seat)
                           for seat, drv in seats.items()], ignore_index=True)
-    except RuntimeError as err:
+    except TripEndedError as err:
         print(f"step response skipped: {err}")
         return None
 

@@ -24,6 +24,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+
+class TripEndedError(RuntimeError):
+    """A trip ended before a step's window closed: the route is too short for the starts."""
+
+
 STEP_AMPLITUDE = -0.4
 """Offset of the step [-] (x ``offset_range_mps``: -2 m/s with the defaults): slower advice,
 what an advisor shows to buy fuel with time, within the range of the fidelity acceptance's
@@ -60,7 +65,7 @@ def step_response(driver: Any, seeds: Sequence[int], *, amplitude: float = STEP_
     :return: one row per sample from the step on: ``t_s`` (end of the sample, from the step),
         ``dv_mps`` and ``df_n`` (stepped minus DP-advice speed [m/s] and applied force [N])
     :raises ValueError: on bad arguments
-    :raises RuntimeError: when a trip ends inside a window (the starts are too late)
+    :raises TripEndedError: when a trip ends inside a window (the starts are too late)
     """
     from koopenv.envs import SpeedAdvisoryVectorEnv
 
@@ -83,9 +88,9 @@ def step_response(driver: Any, seeds: Sequence[int], *, amplitude: float = STEP_
             action[n:] = amplitude if start <= k < start + hold else 0.0
             _, _, terminated, truncated, _ = env.step(action)
             if np.any(terminated | truncated):
-                raise RuntimeError(f"step_response: a trip ended at period {k}, before the "
-                                   f"window of the step at period {start} closed; start "
-                                   f"earlier")
+                raise TripEndedError(f"step_response: a trip ended at period {k}, before the "
+                                     f"window of the step at period {start} closed; start "
+                                     f"earlier")
             if k < start:
                 continue
             vs, fs, _ = env.fleet.last_period
@@ -95,7 +100,7 @@ def step_response(driver: Any, seeds: Sequence[int], *, amplitude: float = STEP_
         parts_v.append(np.concatenate(dv, axis=1).mean(axis=0))
         parts_f.append(np.concatenate(df, axis=1).mean(axis=0))
     dv_mean = np.mean(parts_v, axis=0)
-    dt = env.fleet.cfg.decision_period_s / (dv_mean.size / window)
+    dt = env.fleet.cfg.decision_period_s / env.fleet.k  # the sample time
     return pd.DataFrame({"t_s": dt * np.arange(1, dv_mean.size + 1), "dv_mps": dv_mean,
                          "df_n": np.mean(parts_f, axis=0)})
 
