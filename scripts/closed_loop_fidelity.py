@@ -92,27 +92,29 @@ class FidelitySettings:
     """Output folder."""
 
 
-MODEL_FILE = "driver{}.npz"
-"""Name of driver ``<id>``'s file in a ``--models`` folder (``scripts/fit_candidates.py``
-writes them)."""
-
-
 def surrogate_specs(folder: str, ids: list[int]):
-    """Driver id -> the surrogate's ``driver=``: the seats, or the models in ``folder``.
+    """Driver id -> the surrogate's ``driver=``: the seats, or the models in ``folder``
+    (:func:`koopenv.envs.models.load_candidate`).
 
-    :raises SystemExit: when the folder lacks a driver's file
+    :raises SystemExit: when the folder lacks a driver's file or was fitted for another study
     """
     if not folder:
         return lambda i: f"koopman:{i}"
-    from koopenv.drivers.koopman import KoopmanDriverModel
+    from koopenv.envs import models
 
-    paths = {i: Path(folder) / MODEL_FILE.format(i) for i in ids}
-    missing = [str(p) for p in paths.values() if not p.is_file()]
-    if missing:
-        raise SystemExit(f"--models: no model file(s) {', '.join(missing)}; expected "
-                         f"driver<id>.npz for every driver")
-    fitted = {i: KoopmanDriverModel.load(p) for i, p in paths.items()}
+    try:
+        fitted = {i: models.load_candidate(folder, i) for i in ids}
+    except (FileNotFoundError, ValueError) as exc:
+        raise SystemExit(f"--models: {exc}") from None
     return lambda i: fitted[i]
+
+
+def _seat_words() -> str:
+    from koopenv.envs.models import SEATS_DIR_VAR, candidate_seats
+
+    folder = candidate_seats()
+    return (f"`koopman:<id>` (the candidate seats of `{folder}`, `{SEATS_DIR_VAR}`)" if folder
+            else "`koopman:<id>`")
 
 
 def parse_ids(text: str) -> list[int]:
@@ -163,7 +165,7 @@ def write_markdown(table: pd.DataFrame, runaway: pd.DataFrame, acc: dict, path: 
         "",
         "Same advice (constant offset `a` around the DP profile, x `offset_range_mps`; `a = 0` "
         "is the DP advisor) and episode seeds for "
-        + (f"the models of `{st.models}`" if st.models else "`koopman:<id>`")
+        + (f"the models of `{st.models}`" if st.models else _seat_words())
         + " and `human:<id>`. "
         "`dJ = J(a) - J(0)`: the effect of the advice on each seat, means over the seeds. "
         f"Seeds {st.seeds}: used by no fit and no model choice.",

@@ -14,6 +14,11 @@ Choose on seeds of your own (above: 2100-2103) and keep the acceptance's seeds (
 for the last word. Variant available: ``--exclude-stop-signs``, the approaches to stop signs
 cut out of the fit's data as the red-light stops already are
 (:func:`koopenv.data.stop_sign_mask`).
+
+The folder also gets ``seats.json`` (:data:`koopenv.envs.models.CANDIDATE_MANIFEST`: the
+study and the recipe), so that ``KOOPENV_SEATS=OUT`` can seat the candidates in every env of
+a process, and the advisors trained on them can be tried on the people
+(``docs/identification_protocol.md``, *Judging a candidate by its advisors*).
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from closed_loop_fidelity import MODEL_FILE, parse_ids  # noqa: E402
+from closed_loop_fidelity import parse_ids  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,8 +73,11 @@ def main(argv=None) -> dict[int, Path]:
     for i in progress_bar(ids, desc="candidate fits", unit="driver"):
         model = models.fit_seated_model(study, [i], route=route,
                                         exclude_stop_signs=st.exclude_stop_signs)
-        files[i] = out / MODEL_FILE.format(i)
+        files[i] = out / models.CANDIDATE_FILE.format(i)
         model.save(files[i])
+    recipe = ("the seats' recipe with the stop-sign approaches cut" if st.exclude_stop_signs
+              else "the seats' recipe")
+    models.write_candidate_manifest(out, route=route, seed=st.study_seed, recipe=recipe)
     print(f"{len(ids)} candidates in {out} ({time.perf_counter() - t0:.0f} s); measure them "
           f"with: python scripts/closed_loop_fidelity.py --models {out}")
     return files

@@ -51,6 +51,11 @@ class TransferSettings:
     holds its offsets as long as the identification protocol's shortest hold
     (:class:`agents.common.advisors.HeldAdvisor`). A policy trained with a hold
     (``agents.training.TrainSettings.hold_periods``) is always held as it was trained."""
+    policy_dir: str = ""
+    """Optional: a folder laid out as ``agents/policies`` (``ppo_population.zip``,
+    ``ppo_driver<id>.zip``) whose policies are tried instead of the shipped ones: with
+    ``$KOOPENV_SEATS`` (:data:`koopenv.envs.models.SEATS_DIR_VAR`), how advisors trained on
+    candidate seats are held against the people."""
     out: str = "results/transfer"
     """Output folder."""
 
@@ -81,9 +86,14 @@ def main(argv=None) -> pd.DataFrame:
         raise SystemExit(f"--hold-periods must be >= 1, got {st.hold_periods}")
 
     holds: dict[str, int] = {}
+    paths = {kind: Path(st.policy_dir) / path.name if st.policy_dir else path
+             for kind, path in SHIPPED_POLICIES.items()}
+    missing = [str(p) for p in paths.values() if not p.is_file()]
+    if missing:
+        raise SystemExit(f"--policy-dir {st.policy_dir}: no {', '.join(missing)}")
 
     def policy(kind: str):
-        adv = PolicyAdvisor(SHIPPED_POLICIES[kind])
+        adv = PolicyAdvisor(paths[kind])
         # a policy trained held keeps its own hold; one trained unheld gets --hold-periods
         holds[kind] = adv.hold_periods if adv.hold_periods > 1 else st.hold_periods
         return adv if holds[kind] == adv.hold_periods else HeldAdvisor(adv, holds[kind])
@@ -130,14 +140,24 @@ def _gains(table: pd.DataFrame) -> pd.DataFrame:
     return means.reset_index()
 
 
+def _seats_line() -> list[str]:
+    """A line naming candidate seats where ``$KOOPENV_SEATS`` put them in place."""
+    from koopenv.envs.models import SEATS_DIR_VAR, candidate_seats
+
+    folder = candidate_seats()
+    return [f"Surrogates: the candidate seats of `{folder}` (`{SEATS_DIR_VAR}`), not the "
+            "environment's own fits.", ""] if folder else []
+
+
 def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings,
                    holds: dict[str, int]) -> None:
     m = _gains(table)
     lines = ["# Transfer: advisors trained on surrogates, tried on the people", "",
              f"`python scripts/transfer.py --drivers {st.drivers} --seed {st.seed} --episodes "
              f"{st.episodes} --population-episodes {st.population_episodes}"
-             + (f" --hold-periods {st.hold_periods}" if st.hold_periods != 1 else "") + "`",
-             "",
+             + (f" --hold-periods {st.hold_periods}" if st.hold_periods != 1 else "")
+             + (f" --policy-dir {st.policy_dir}" if st.policy_dir else "") + "`",
+             "", *_seats_line(),
              f"Seeds {st.seed}-{st.seed + st.episodes - 1}: used by no fit, model choice or "
              "training. J in the env's cost units (lower is better); means over the seeds."
              + " Decision periods each policy's action is held: "

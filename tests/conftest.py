@@ -7,6 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+
+@pytest.fixture(autouse=True)
+def _own_seats(monkeypatch):
+    """Every test seats the environment's own fits, whatever ``$KOOPENV_SEATS`` the shell
+    has (:data:`koopenv.envs.models.SEATS_DIR_VAR`); a test sets it itself."""
+    from koopenv.envs.models import SEATS_DIR_VAR
+
+    monkeypatch.delenv(SEATS_DIR_VAR, raising=False)
+
+
 DAMAGES = ("truncated", "empty", "bit-flipped", "text", ".npy")
 """The ways :func:`damage_file` damages a file."""
 

@@ -15,11 +15,17 @@ takes seconds, once per machine (on disk), never per episode:
   (damaged, or another format version) is refitted with a warning and replaced.
 
 ``KOOPENV_CACHE_DIR`` moves the whole cache (tests and ``SubprocVecEnv`` workers share it).
+``KOOPENV_SEATS`` (:data:`SEATS_DIR_VAR`) replaces the study drivers' seats with candidate
+models from a folder (``scripts/fit_candidates.py`` writes one), so that a new fit can be
+carried through training, selection and transfer before it becomes the seats'.
 """
 
 from __future__ import annotations
 
 import functools
+import json
+import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -137,17 +143,114 @@ def _model_path(route: Route, seed: int, key: str) -> Path:
     return cache_root() / "envs" / name
 
 
-@functools.lru_cache(maxsize=64)
+SEATS_DIR_VAR = "KOOPENV_SEATS"
+"""Environment variable: a folder of candidate seats. Where it is set, :func:`koopman_driver`
+(every ``koopman:<id>`` seat, the population's training seats, the fidelity tool's and
+the transfer's surrogates) loads ``<folder>/driver<id>.npz`` (:data:`CANDIDATE_FILE`) instead
+of the cached fit, for the study and route the folder's :data:`CANDIDATE_MANIFEST` names.
+Subprocesses inherit it, so ``SubprocVecEnv`` workers seat the same models."""
+
+CANDIDATE_FILE = "driver{}.npz"
+"""Name of driver ``<id>``'s model in a folder of candidate seats."""
+
+CANDIDATE_MANIFEST = "seats.json"
+"""The file of a candidate folder that names the study (route fingerprint, study seed) and the
+recipe its models were fitted by (``scripts/fit_candidates.py`` writes it)."""
+
+
+class CandidateSeatsWarning(UserWarning):
+    """The seats of this process are candidate models (:data:`SEATS_DIR_VAR`), not the fits
+    of the environment's own recipe."""
+
+
+_ANNOUNCED: set[str] = set()
+"""Candidate folders this process has warned about (once each)."""
+
+
+def candidate_seats() -> str:
+    """The folder of ``$KOOPENV_SEATS`` (:data:`SEATS_DIR_VAR`); ``""`` where the seats are
+    the environment's own fits."""
+    return os.environ.get(SEATS_DIR_VAR, "")
+
+
 def koopman_driver(driver_id: int, route: Route | None = None, seed: int = 0) -> Any:
-    """The Koopman model of study driver ``driver_id`` (disk-cached fit).
+    """The Koopman model of study driver ``driver_id``: the disk-cached fit, or with
+    ``$KOOPENV_SEATS`` set the candidate in that folder (:data:`SEATS_DIR_VAR`).
 
     :param driver_id: 1..18
     :param route: the study's route (default route if None)
     :param seed: study seed
     """
+    return _koopman_driver(driver_id, route, seed, candidate_seats())
+
+
+@functools.lru_cache(maxsize=64)
+def _koopman_driver(driver_id: int, route: Route | None, seed: int, folder: str) -> Any:
     _check_id(driver_id)
     route = resolve_route(route)
-    return _cached_fit(route, seed, f"driver{driver_id}", (driver_id,))
+    if not folder:
+        return _cached_fit(route, seed, f"driver{driver_id}", (driver_id,))
+    model = load_candidate(folder, driver_id, route=route, seed=seed)
+    if folder not in _ANNOUNCED:
+        _ANNOUNCED.add(folder)
+        warnings.warn(f"the seats koopman:<id> are the candidates of {folder!r} "
+                      f"({model.candidate_recipe_}), not the environment's own fits "
+                      f"({SEATS_DIR_VAR})", CandidateSeatsWarning, stacklevel=3)
+    return model
+
+
+def write_candidate_manifest(folder: str | os.PathLike, *, route: Route, seed: int,
+                             recipe: str) -> Path:
+    """Name the study and the recipe of a folder of candidate seats
+    (:data:`CANDIDATE_MANIFEST`).
+
+    :param folder: the folder of ``driver<id>.npz`` files
+    :param route: the route the study was driven on
+    :param seed: the study seed
+    :param recipe: how the models were fitted, in words (shown wherever they are seated)
+    """
+    path = Path(folder) / CANDIDATE_MANIFEST
+    path.write_text(json.dumps({"route": route.fingerprint(), "study_seed": int(seed),
+                                "recipe": recipe}, indent=1) + "\n")
+    return path
+
+
+
+def load_candidate(folder: str | os.PathLike, driver_id: int, *, route: Route | None = None,
+                   seed: int = 0) -> Any:
+    """Driver ``driver_id``'s candidate model from ``folder`` (:data:`CANDIDATE_FILE`).
+
+    :param folder: a folder of candidate seats
+    :param driver_id: the study driver
+    :param route: the route it is seated on (default route if None): must be the manifest's
+    :param seed: the study seed it stands for: must be the manifest's
+    :raises FileNotFoundError: the folder lacks the driver's file
+    :raises ValueError: the folder's manifest names another study or route
+    :return: the model, its manifest's recipe in ``candidate_recipe_``
+    """
+    from koopenv.drivers.koopman import KoopmanDriverModel
+
+    folder = Path(folder)
+    path = folder / CANDIDATE_FILE.format(driver_id)
+    if not path.is_file():
+        raise FileNotFoundError(f"candidate seats {str(folder)!r} ({SEATS_DIR_VAR}): no "
+                                f"{path.name}; expected driver<id>.npz for every seated driver "
+                                "(scripts/fit_candidates.py writes them)")
+    manifest = folder / CANDIDATE_MANIFEST
+    recipe = "no manifest"
+    if manifest.is_file():
+        meta = json.loads(manifest.read_text())
+        recipe = meta.get("recipe", "")
+        want = {"route": resolve_route(route).fingerprint(), "study_seed": int(seed)}
+        wrong = {k: (meta.get(k), v) for k, v in want.items() if meta.get(k) != v}
+        if wrong:
+            raise ValueError(f"candidate seats {str(folder)!r}: fitted for "
+                             + ", ".join(f"{k} {a!r}" for k, (a, _) in wrong.items())
+                             + ", seated for " + ", ".join(f"{k} {b!r}" for k, (_, b)
+                                                             in wrong.items()))
+    model = KoopmanDriverModel.load(path)
+    model.candidate_recipe_ = recipe
+    return model
 
 
 @functools.lru_cache(maxsize=8)

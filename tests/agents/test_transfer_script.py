@@ -40,3 +40,19 @@ def test_the_split_names_the_people_raised_clearly(load_script):
     assert "| 1 | +18.0 | +14.0 | +40 | +40 | -2.0 | -6.0 |" in text
     assert "(drivers 1)" in text and "fuel -2.0 g against -6.0 g" in text
     assert np.isfinite(mod.population_changes(_table()).to_numpy()).all()
+
+
+def test_a_policy_folder_without_the_policies_is_a_clear_exit(tmp_path, load_script):
+    mod = load_script("transfer")
+    with pytest.raises(SystemExit, match=r"--policy-dir .*ppo_population\.zip"):
+        mod.main(["--policy-dir", str(tmp_path), "--out", str(tmp_path / "out")])
+
+
+def test_the_report_names_candidate_seats(monkeypatch, load_script):
+    from koopenv.envs.models import SEATS_DIR_VAR
+
+    mod = load_script("transfer")
+    monkeypatch.delenv(SEATS_DIR_VAR, raising=False)
+    assert mod._seats_line() == []
+    monkeypatch.setenv(SEATS_DIR_VAR, "runs/cand")
+    assert "candidate seats of `runs/cand`" in mod._seats_line()[0]
