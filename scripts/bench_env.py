@@ -7,9 +7,10 @@ driving = 40 samples of 25 ms):
 * ``koopman:<id>`` single env under Gymnasium's ``benchmark_step``, as a ratio to CartPole-v1
   measured the same way in the same process (target >= 0.3x); its vector env of 1024 under
   ``benchmark_vector_step`` (target >= 600k env-steps/s). ``benchmark_step`` draws every
-  action with ``action_space.sample()``, which for a ``Box`` costs several times a CartPole
-  step (a dozen numpy calls), so the same ratio of an env that does nothing with koopenv's
-  spaces is printed beside it: the most the harness lets a ``Box``-action env reach;
+  action with ``action_space.sample()``; Gymnasium's ``Box`` takes about 16 us for it, two
+  CartPole steps, and koopenv's :class:`koopenv.envs.actions.ActionBox` makes the same
+  draw in about 2 us. The same ratio of an env that does nothing with koopenv's spaces is
+  printed beside it: the most the harness lets an env with these spaces reach;
 * ``human:<id>`` (the synthetic person) single env (>= 5,000 steps/s) and vector env of 1024
   (>= 100k env-steps/s);
 * the cost of traffic (``traffic=True``, lead vehicles): the Koopman single and vector envs

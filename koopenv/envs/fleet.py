@@ -207,6 +207,9 @@ class Fleet:
         self._bound: tuple | None = None
         """The closed-form step's bound state (:meth:`_bind_closed_form`), made at the first
         step (the guard's arrays exist from the first reset)."""
+        self._period_out: tuple = ()
+        """The closed-form step's period tracks and sums, made with :attr:`_bound` and
+        written in place every step (:attr:`last_period`)."""
         self._observe_in_kernel = not config.online_model and config.obs_noise_mps <= 0
         """Whether the closed-form step makes the observation (no RLS update or noise
         between the period and the observation)."""
@@ -422,7 +425,8 @@ class Fleet:
         vs, fs, trace_dt, sums = self._period_by_sample(u_seen, v_adv, mask)
         self.last_period = (vs, fs, trace_dt)
         """Speeds [m/s] and forces [N] at the K + 1 sample instants of the last period, and
-        the K sample durations [s] (0 after an arrival), (N, K + 1), (N, K + 1), (N, K)."""
+        the K sample durations [s] (0 after an arrival), (N, K + 1), (N, K + 1), (N, K); the
+        next step may write them in place, so copy what is kept."""
         reward, terms = np.empty(n), np.empty((len(bookkeeping.TERM_NAMES), n))
         terminated, truncated = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
         before = self.runaway.copy()
@@ -448,10 +452,13 @@ class Fleet:
         n, k = self.n, self.k
         if self._bound is None:
             self._bound = self._bind_closed_form()
+            # the period's tracks and sums are read within the step (last_period's readers
+            # copy what they keep), so they are written in place: fewer allocations a step
+            self._period_out = (np.empty((n, k + 1)), np.empty((n, k + 1)), np.empty((n, k)),
+                                np.empty((n, len(sample.SUM_FIELDS))))
         w, own = self._attention(mask)
         blend = w is not None
-        vs, fs = np.empty((n, k + 1)), np.empty((n, k + 1))
-        dts, sums = np.empty((n, k)), np.empty((n, len(sample.SUM_FIELDS)))
+        vs, fs, dts, sums = self._period_out
         reward, terms = np.empty(n), np.empty((len(bookkeeping.TERM_NAMES), n))
         terminated, truncated = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
         in_kernel = observe and self._observe_in_kernel

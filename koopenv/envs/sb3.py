@@ -60,7 +60,7 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from koopenv.envs.actions import check_actions, check_hold_periods
+from koopenv.envs.actions import ActionBox, check_actions, check_hold_periods
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import Fleet
 from koopenv.envs.registration import ENV_ID
@@ -187,7 +187,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
             make_kwargs["render_mode"] = render_mode
         self.spec = dataclasses.replace(gym.spec(ENV_ID), kwargs=make_kwargs)
         obs_space = spaces.Box(self.fleet.obs_low, self.fleet.obs_high, dtype=np.float32)
-        super().__init__(num_envs, obs_space, spaces.Box(-1.0, 1.0, (1,), np.float32))
+        super().__init__(num_envs, obs_space, ActionBox((1,)))
         # VecEnv sets render_modes; VecVideoRecorder reads the frame rate from here too
         self.metadata["render_fps"] = RENDER_FPS
         self._actions = np.zeros(num_envs)

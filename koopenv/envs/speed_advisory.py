@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from koopenv.envs.actions import check_actions
+from koopenv.envs.actions import ActionBox, check_actions
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import Fleet
 from koopenv.envs.render import HistoryRow, record_history
@@ -173,7 +173,7 @@ class SpeedAdvisoryEnv(gym.Env):
                              f"{self.metadata['render_modes']}")
         self.render_mode = render_mode
         self.fleet = Fleet(self.config, 1)
-        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.action_space = ActionBox((1,))
         self.observation_space = spaces.Box(self.fleet.obs_low, self.fleet.obs_high,
                                             dtype=np.float32)
         self.obs_names = self.fleet.obs_names

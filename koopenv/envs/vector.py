@@ -29,7 +29,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from koopenv.envs import bookkeeping, traffic
-from koopenv.envs.actions import check_actions
+from koopenv.envs.actions import ActionBox, check_actions
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.fleet import Fleet
 from koopenv.envs.render import HistoryRow, record_history
@@ -67,10 +67,10 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
         self.num_envs = num_envs
         self.render_mode = render_mode
         self.fleet = Fleet(self.config, num_envs)
-        self.single_action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.single_action_space = ActionBox((1,))
         self.single_observation_space = spaces.Box(self.fleet.obs_low, self.fleet.obs_high,
                                                    dtype=np.float32)
-        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.action_space = ActionBox((num_envs, 1))
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.obs_names = self.fleet.obs_names
         self._autoreset = np.zeros(num_envs, dtype=bool)
