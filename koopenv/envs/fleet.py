@@ -106,9 +106,16 @@ class StepResult:
     reward: FloatArray
     terminated: NDArray[np.bool_]
     truncated: NDArray[np.bool_]
-    terms: dict[str, FloatArray]
+    term_rows: FloatArray
+    """The reward's terms, (n_terms, N), rows in the order of
+    :data:`koopenv.envs.bookkeeping.TERM_NAMES`."""
     obs: NDArray[np.float32] | None = None
     """The observations after the step, (N, obs_dim), with ``step(..., observe=True)``."""
+
+    @property
+    def terms(self) -> dict[str, FloatArray]:
+        """The reward's terms by name, (N,) each."""
+        return dict(zip(bookkeeping.TERM_NAMES, self.term_rows, strict=True))
 
 
 class Fleet:
@@ -441,7 +448,7 @@ class Fleet:
         if self.online:
             self._update_online(vs, fs, v_adv, sums[:, sample.SUM_DT], mask)
         return StepResult(reward=reward, terminated=terminated, truncated=truncated,
-                          terms=dict(zip(bookkeeping.TERM_NAMES, terms, strict=True)),
+                          term_rows=terms,
                           obs=self.observe() if observe else None)
 
     def _step_closed_form(self, action: FloatArray, mask: NDArray[np.bool_],
@@ -478,7 +485,7 @@ class Fleet:
         if observe and not in_kernel:
             obs = self.observe()
         return StepResult(reward=reward, terminated=terminated, truncated=truncated,
-                          terms=dict(zip(bookkeeping.TERM_NAMES, terms, strict=True)),
+                          term_rows=terms,
                           obs=obs if observe else None)
 
     def _bind_closed_form(self) -> tuple:
@@ -701,10 +708,16 @@ class Fleet:
     def _noise(self) -> FloatArray:
         return np.array([r.standard_normal() if r is not None else 0.0 for r in self.rngs])
 
-    def info(self, i: int, terms: dict[str, FloatArray] | None = None) -> dict:
-        """The info dict of env ``i``."""
-        zero = dict.fromkeys(bookkeeping.TERM_NAMES, 0.0)
-        rewards = zero if terms is None else {k: float(val[i]) for k, val in terms.items()}
+    def info(self, i: int, term_rows: FloatArray | None = None) -> dict:
+        """The info dict of env ``i``.
+
+        :param i: the env
+        :param term_rows: the step's reward terms (:attr:`StepResult.term_rows`); None: zeros
+            (after a reset)
+        """
+        values = [0.0] * len(bookkeeping.TERM_NAMES) if term_rows is None else \
+            term_rows[:, i].tolist()
+        rewards = dict(zip(bookkeeping.TERM_NAMES, values, strict=True))
         return {
             "rewards": rewards,
             "fuel_g": float(self.fuel_g[i]),

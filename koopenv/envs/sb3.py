@@ -250,7 +250,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
                     record_history(self._histories[i], self.fleet, i, res.reward[i])
             ended = live & (res.terminated | res.truncated)
             for i in np.flatnonzero(ended):
-                infos[i] = self.fleet.info(i, res.terms)
+                infos[i] = self.fleet.info(i, res.term_rows)
                 truncated[i] = res.truncated[i] and not res.terminated[i]
             done |= ended
             live = live & ~ended
@@ -274,7 +274,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
             self._names[i] = self.fleet.driver_name(i)  # a population draws a new driver
             self._start_history(i)
         for i in np.flatnonzero(~done):
-            infos[i] = (self.fleet.info(i, res.terms) if self.full_infos
+            infos[i] = (self.fleet.info(i, res.term_rows) if self.full_infos
                         else {"driver": self._names[i]})
         if ended.size:
             obs = self.fleet.observe_rows(obs, done)

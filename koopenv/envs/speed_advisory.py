@@ -205,7 +205,7 @@ class SpeedAdvisoryEnv(gym.Env):
         if self.render_mode is not None:
             record_history(self._history, self.fleet, 0, res.reward[0])
         obs = res.obs[0]
-        info = self.fleet.info(0, res.terms)
+        info = self.fleet.info(0, res.term_rows)
         if self.render_mode == "human":
             self.render()
         return obs, float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]), info
