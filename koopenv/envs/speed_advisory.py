@@ -33,7 +33,8 @@ class SpeedAdvisoryEnv(gym.Env):
 
     ## Action Space
 
-    ``Box(-1, 1, (1,), float32)``. With ``action_mode="offset"`` (default) the displayed
+    ``Box(-1, 1, (1,), float32)`` (:class:`koopenv.envs.actions.ActionBox`, which samples
+    faster). With ``action_mode="offset"`` (default) the displayed
     advisory is ``v_adv = clip(v_dp(s_look) + a * offset_range_mps, 0, cap(s))``, where
     ``v_dp`` is the DP eco profile, ``s_look = s + max(v, 3 m/s) * preview_s`` and ``cap`` the
     speed limit lowered in turn zones; ``a = 0`` is the paper's system (show the DP profile).
@@ -160,7 +161,9 @@ class SpeedAdvisoryEnv(gym.Env):
       advice map, not passed through it; lead vehicles (``traffic``, default off, so every
       earlier episode is unchanged); with traffic a leader pulls in at a decision period's
       start (it used to at any sample) and a collision costs ``collision_penalty``
-      (``info["rewards"]["collision"]``, ``info["violations"]["collisions"]``).
+      (``info["rewards"]["collision"]``, ``info["violations"]["collisions"]``); the action
+      space is an :class:`~koopenv.envs.actions.ActionBox`, a ``Box(-1, 1, (1,), float32)``
+      that equals Gymnasium's and samples the same actions under a seed, faster.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
