@@ -110,11 +110,10 @@ def surrogate_specs(folder: str, ids: list[int]):
 
 
 def _seat_words() -> str:
-    from koopenv.envs.models import SEATS_DIR_VAR, candidate_seats
+    from koopenv.envs.models import candidate_seats_note
 
-    folder = candidate_seats()
-    return (f"`koopman:<id>` (the candidate seats of `{folder}`, `{SEATS_DIR_VAR}`)" if folder
-            else "`koopman:<id>`")
+    note = candidate_seats_note()
+    return f"`koopman:<id>` ({note})" if note else "`koopman:<id>`"
 
 
 def parse_ids(text: str) -> list[int]:

@@ -142,11 +142,10 @@ def _gains(table: pd.DataFrame) -> pd.DataFrame:
 
 def _seats_line() -> list[str]:
     """A line naming candidate seats where ``$KOOPENV_SEATS`` put them in place."""
-    from koopenv.envs.models import SEATS_DIR_VAR, candidate_seats
+    from koopenv.envs.models import candidate_seats_note
 
-    folder = candidate_seats()
-    return [f"Surrogates: the candidate seats of `{folder}` (`{SEATS_DIR_VAR}`), not the "
-            "environment's own fits.", ""] if folder else []
+    note = candidate_seats_note()
+    return [f"Surrogates: {note}.", ""] if note else []
 
 
 def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings,

@@ -173,6 +173,14 @@ def candidate_seats() -> str:
     return os.environ.get(SEATS_DIR_VAR, "")
 
 
+def candidate_seats_note() -> str:
+    """The words a report says its surrogates with: ``""`` for the environment's own fits, else
+    which candidate folder seated them (one wording for every script)."""
+    folder = candidate_seats()
+    return (f"the candidate seats of `{folder}` (`{SEATS_DIR_VAR}`), not the environment's own "
+            "fits" if folder else "")
+
+
 def koopman_driver(driver_id: int, route: Route | None = None, seed: int = 0) -> Any:
     """The Koopman model of study driver ``driver_id``: the disk-cached fit, or with
     ``$KOOPENV_SEATS`` set the candidate in that folder (:data:`SEATS_DIR_VAR`).
@@ -215,7 +223,6 @@ def write_candidate_manifest(folder: str | os.PathLike, *, route: Route, seed: i
     return path
 
 
-
 def load_candidate(folder: str | os.PathLike, driver_id: int, *, route: Route | None = None,
                    seed: int = 0) -> Any:
     """Driver ``driver_id``'s candidate model from ``folder`` (:data:`CANDIDATE_FILE`).
@@ -242,12 +249,12 @@ def load_candidate(folder: str | os.PathLike, driver_id: int, *, route: Route | 
         meta = json.loads(manifest.read_text())
         recipe = meta.get("recipe", "")
         want = {"route": resolve_route(route).fingerprint(), "study_seed": int(seed)}
-        wrong = {k: (meta.get(k), v) for k, v in want.items() if meta.get(k) != v}
+        wrong = [k for k, v in want.items() if meta.get(k) != v]
         if wrong:
-            raise ValueError(f"candidate seats {str(folder)!r}: fitted for "
-                             + ", ".join(f"{k} {a!r}" for k, (a, _) in wrong.items())
-                             + ", seated for " + ", ".join(f"{k} {b!r}" for k, (_, b)
-                                                             in wrong.items()))
+            fitted = ", ".join(f"{k} {meta.get(k)!r}" for k in wrong)
+            seated = ", ".join(f"{k} {want[k]!r}" for k in wrong)
+            raise ValueError(f"candidate seats {str(folder)!r}: fitted for {fitted}, seated "
+                             f"for {seated}")
     model = KoopmanDriverModel.load(path)
     model.candidate_recipe_ = recipe
     return model
