@@ -9,9 +9,11 @@ seeds that no fit, choice or training used; every (seat, advisor) is one vector 
 the seeds (:func:`agents.common.fidelity.rollout_rows`). The population policy is tried on
 all 18 people and on their surrogates, and its change of J is split into trip time and
 equivalent fuel on each: where a person's J rises, whether the surrogate got the time or the
-fuel wrong. Writes ``OUT/transfer.md``, ``OUT/transfer.csv`` (every episode),
-``OUT/transfer.png`` and ``OUT/population.png`` (the split, per driver). The committed
-``results/transfer/`` is this command with its defaults (about 3 minutes on 2 cores).
+fuel wrong. It is also tried on fresh cohorts of people drawn as the study's were and never
+fitted or trained on (``--new-people``). Writes ``OUT/transfer.md``, ``OUT/transfer.csv``
+(every episode), ``OUT/transfer.png`` and ``OUT/population.png`` (the split, per driver).
+The committed ``results/transfer/`` is this command with its defaults (about a minute on 2
+cores).
 
 Acceptance (issue "surrogates that answer changed advice"): for drivers 17 and 18 the
 personalised policy lowers the person's J below the DP advice's by at least half of what it
@@ -46,6 +48,12 @@ class TransferSettings:
     """Episodes per seat and advisor [-] (red-light luck moves one trip's J by tens)."""
     population_episodes: int = 10
     """Episodes per person for the population policy over all 18 people [-]."""
+    new_people: str = "1,2"
+    """Seeds of fresh cohorts of 18 people each, drawn from the distribution the study's
+    people were drawn from (:func:`koopenv.drivers.human.sample_population`) and never fitted
+    or trained on, comma-separated (empty: none). The population policy against the DP advice
+    on them, the same episode seeds: does it help people beyond the ones whose surrogates it
+    was trained on?"""
     hold_periods: int = 1
     """Decision periods the action of a policy trained *unheld* is held (1: as trained); 8
     holds its offsets as long as the identification protocol's shortest hold
@@ -123,6 +131,7 @@ def main(argv=None) -> pd.DataFrame:
         for i in models.study_driver_ids():
             parts.append(_rows(f"koopman:{i}", pop_seeds, adv, driver=i, seat="surrogate",
                                advisor=name).assign(study="population"))
+    parts += _new_people_rows(st, pop_seeds, policy("population"))
     table = pd.concat(parts, ignore_index=True)
     table["study"] = table["study"].fillna("personalised")
     table.to_csv(out / "transfer.csv", index=False)
@@ -131,6 +140,75 @@ def main(argv=None) -> pd.DataFrame:
     plot_population(table, out / "population.png")
     print((out / "transfer.md").read_text())
     return table
+
+
+NEW_PEOPLE = "new people {}"
+"""``study`` label of the rows of a fresh cohort (its :func:`sample_population` seed)."""
+
+
+def parse_cohorts(text: str) -> list[int]:
+    """The cohort seeds of ``--new-people`` (``"1,2"``; empty: none)."""
+    try:
+        seeds = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"--new-people {text!r}: comma-separated integer seeds") from None
+    if 0 in seeds:
+        raise SystemExit("--new-people: seed 0 draws the study's own people; give other seeds")
+    return seeds
+
+
+def _new_people_rows(st: TransferSettings, seeds: list[int], policy) -> list[pd.DataFrame]:
+    """The DP advice and the population policy on each fresh cohort of ``--new-people``."""
+    from agents.baselines import DPAdvisor
+    from koopenv.drivers.human import HumanDriver, sample_population
+    from koopenv.envs import models
+    from koopenv.progress import progress_bar
+
+    n = len(models.study_driver_ids())
+    jobs = [(c, name) for c in parse_cohorts(st.new_people) for name in ("dp", "population")]
+    parts = []
+    for c, name in progress_bar(jobs, desc="new people (cohort x advisor)"):
+        people = sample_population(n, c)
+        rows = [(i, s) for i in range(n) for s in seeds]
+        crowd = HumanDriver([people[i] for i, _ in rows])
+        adv = DPAdvisor() if name == "dp" else policy
+        tab = _rows(crowd, [s for _, s in rows], adv, seat="person", advisor=name)
+        parts.append(tab.assign(driver=[i + 1 for i, _ in rows], study=NEW_PEOPLE.format(c)))
+    return parts
+
+
+def person_changes(crowd: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
+    """Per person of ``crowd`` (rows of the ``dp`` and ``population`` advisors on the same
+    seeds): the mean change of J, population policy less DP advice, and its paired standard
+    error (the two advisors ran the same seeds, so the change is judged pair by pair)."""
+    paired = crowd.pivot_table(index=["driver", "seed"], columns="advisor", values="J")
+    diff = (paired["population"] - paired["dp"]).groupby(level="driver")
+    return diff.mean(), diff.std(ddof=1) / np.sqrt(diff.count())
+
+
+def change_summary(change: pd.Series, se: pd.Series) -> str:
+    """``mean +x, raised for n of N people (largest +y, driver i); more than two paired
+    standard errors above zero for m``."""
+    return (f"mean {change.mean():+.1f}, raised for {int((change > 0).sum())} of {len(change)} "
+            f"people (largest {change.max():+.1f}, driver {int(change.idxmax())}); more than two "
+            f"paired standard errors above zero for {int((change > 2.0 * se).sum())}")
+
+
+def _new_people_lines(table: pd.DataFrame, st: TransferSettings) -> list[str]:
+    cohorts = parse_cohorts(st.new_people)
+    if not cohorts:
+        return []
+    size = table[table.study == NEW_PEOPLE.format(cohorts[0])].driver.nunique()
+    lines = ["", "## Population policy on people it was never fitted to", "",
+             f"Fresh cohorts of {size} people, drawn as the study's were "
+             "(`koopenv.drivers.human.sample_population(18, seed)`); nobody fitted a surrogate "
+             "of them or trained on them. Same episode seeds as above. J(population policy) - "
+             "J(DP advice) per person:", "",
+             "| cohort seed | summary |", "|---|---|"]
+    for c in cohorts:
+        change, se = person_changes(table[table.study == NEW_PEOPLE.format(c)])
+        lines.append(f"| {c} | {change_summary(change, se)} |")
+    return lines
 
 
 def _gains(table: pd.DataFrame) -> pd.DataFrame:
@@ -154,6 +232,7 @@ def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings,
     lines = ["# Transfer: advisors trained on surrogates, tried on the people", "",
              f"`python scripts/transfer.py --drivers {st.drivers} --seed {st.seed} --episodes "
              f"{st.episodes} --population-episodes {st.population_episodes}"
+             + (f" --new-people {st.new_people}" if st.new_people != "1,2" else "")
              + (f" --hold-periods {st.hold_periods}" if st.hold_periods != 1 else "")
              + (f" --policy-dir {st.policy_dir}" if st.policy_dir else "") + "`",
              "", *_seats_line(),
@@ -189,24 +268,17 @@ def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings,
                          f"{'' if np.isnan(share) else f'{100 * share:.0f} %'} | "
                          f"{viol[0]:.2f} vs {viol[1]:.2f} | {'yes' if ok else '**no**'} |")
     crowd = table[(table.study == "population") & (table.seat == "person")]
-    pop = crowd.groupby(["driver", "advisor"]).J.mean().unstack()
-    change = pop["population"] - pop["dp"]
-    # the two advisors ran the same seeds, so the change is judged pair by pair
-    paired = crowd.pivot_table(index=["driver", "seed"], columns="advisor", values="J")
-    diff = (paired["population"] - paired["dp"]).groupby(level="driver")
-    se = diff.std(ddof=1) / np.sqrt(diff.count())
+    change, se = person_changes(crowd)
     clear = change > 2.0 * se
     lines += ["", "## Population policy on all 18 people", "",
               f"J(population policy) - J(DP advice) per person, {st.population_episodes} "
-              f"seeds each: mean {change.mean():+.1f}, raised for {int((change > 0).sum())} "
-              f"of {len(change)} people (largest {change.max():+.1f}, driver "
-              f"{int(change.idxmax())}); more than two paired standard errors above zero "
-              f"for {int(clear.sum())}.", "",
+              f"seeds each: {change_summary(change, se)}.", "",
               "| driver | " + " | ".join(str(i) for i in change.index) + " |",
               "|---|" + "---|" * len(change),
               "| change of J | " + " | ".join(f"{x:+.1f}" for x in change) + " |",
               "| paired SE | " + " | ".join(f"{x:.1f}" for x in se) + " |"]
     lines += _population_split(table, clear)
+    lines += _new_people_lines(table, st)
     path.write_text("\n".join(lines) + "\n")
 
 

@@ -56,3 +56,36 @@ def test_the_report_names_candidate_seats(monkeypatch, load_script):
     assert mod._seats_line() == []
     monkeypatch.setenv(SEATS_DIR_VAR, "runs/cand")
     assert "candidate seats of `runs/cand`" in mod._seats_line()[0]
+
+
+def test_person_changes_pair_the_seeds_and_the_summary_counts_the_raised(load_script):
+    mod = load_script("transfer")
+    crowd = _table()
+    crowd = crowd[crowd.seat == "person"]
+    change, se = mod.person_changes(crowd)
+    # driver 1: +20 s and -2 g on both seeds (J = 0.5 t + f), driver 2: -2.5 s and +1 g
+    assert change[1] == pytest.approx(18.0) and change[2] == pytest.approx(-1.5)
+    assert se[1] == pytest.approx(0.0) and se[2] == pytest.approx(0.0)
+    text = mod.change_summary(change, pd.Series({1: 1.0, 2: 1.0}))
+    assert text.startswith("mean +8.2, raised for 1 of 2 people (largest +18.0, driver 1)")
+    assert text.endswith("above zero for 1")
+
+
+def test_new_people_are_reported_per_cohort(load_script):
+    mod = load_script("transfer")
+    person = _table()
+    person = person[person.seat == "person"]
+    table = pd.concat([person.assign(study=mod.NEW_PEOPLE.format(c)) for c in (3, 5)])
+    st = mod.TransferSettings(new_people="3,5")
+    text = "\n".join(mod._new_people_lines(table, st))
+    assert "Fresh cohorts of 2 people" in text
+    assert "| 3 | mean +8.2, raised for 1 of 2 people" in text and "| 5 | mean +8.2" in text
+    assert mod._new_people_lines(table, mod.TransferSettings(new_people="")) == []
+
+
+@pytest.mark.parametrize("text,message", [("1,x", "comma-separated integer seeds"),
+                                          ("0,1", "seed 0 draws the study's own people")])
+def test_bad_new_people_seeds_are_a_clear_exit(text, message, load_script):
+    mod = load_script("transfer")
+    with pytest.raises(SystemExit, match=message):
+        mod.parse_cohorts(text)
