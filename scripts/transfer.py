@@ -92,6 +92,7 @@ def main(argv=None) -> pd.DataFrame:
     st = parse_args(argv)
     if st.hold_periods < 1:
         raise SystemExit(f"--hold-periods must be >= 1, got {st.hold_periods}")
+    parse_cohorts(st.new_people)  # a bad --new-people fails before the long runs
 
     holds: dict[str, int] = {}
     paths = {kind: Path(st.policy_dir) / path.name if st.policy_dir else path
@@ -201,7 +202,8 @@ def _new_people_lines(table: pd.DataFrame, st: TransferSettings) -> list[str]:
     size = table[table.study == NEW_PEOPLE.format(cohorts[0])].driver.nunique()
     lines = ["", "## Population policy on people it was never fitted to", "",
              f"Fresh cohorts of {size} people, drawn as the study's were "
-             "(`koopenv.drivers.human.sample_population(18, seed)`); nobody fitted a surrogate "
+             f"(`koopenv.drivers.human.sample_population({size}, seed)`); nobody fitted a "
+             "surrogate "
              "of them or trained on them. Same episode seeds as above. J(population policy) - "
              "J(DP advice) per person:", "",
              "| cohort seed | summary |", "|---|---|"]
@@ -232,7 +234,8 @@ def write_markdown(table: pd.DataFrame, path: Path, st: TransferSettings,
     lines = ["# Transfer: advisors trained on surrogates, tried on the people", "",
              f"`python scripts/transfer.py --drivers {st.drivers} --seed {st.seed} --episodes "
              f"{st.episodes} --population-episodes {st.population_episodes}"
-             + (f" --new-people {st.new_people}" if st.new_people != "1,2" else "")
+             + (f" --new-people {st.new_people}"
+                if st.new_people != TransferSettings.new_people else "")
              + (f" --hold-periods {st.hold_periods}" if st.hold_periods != 1 else "")
              + (f" --policy-dir {st.policy_dir}" if st.policy_dir else "") + "`",
              "", *_seats_line(),
