@@ -65,6 +65,11 @@ def check_actions(action: Any, n: int) -> NDArray[np.float64]:
         value = float(action[0])
         if math.isfinite(value):
             return np.array([value])
+    elif (type(action) is np.ndarray and action.dtype.kind == "f"
+          and action.shape in ((n,), (n, 1))):  # a batch from a policy, quickly
+        out = action.astype(np.float64).reshape(n)
+        if np.isfinite(out).all():
+            return out
     if action is None:
         raise InvalidActionError("action is None; expected a number in [-1, 1] per env")
     arr = np.asarray(action)

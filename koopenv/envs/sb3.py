@@ -235,9 +235,52 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
 
     def step_wait(self):
         n = self.num_envs
+        infos: list[dict[str, Any] | None] = [None] * n
+        if self.hold_periods == 1 and self.render_mode is None:
+            # one period for every env: no masks to carry between periods (PPO's common case)
+            res = self.fleet.step(self._actions, self._all, observe=True)
+            rewards = res.reward + 0.0  # as the masked sum below gives it (0.0 + r)
+            done = res.terminated | res.truncated
+            truncated = res.truncated & ~res.terminated
+            for i in np.flatnonzero(done):
+                infos[i] = self.fleet.info(i, res.term_rows)
+        else:
+            rewards, done, truncated, res = self._held_periods(infos)
+        obs = res.obs if res.obs is not None else self.fleet.observe()
+        # The returned (float32) rewards are summed, so ``r`` is what a caller adding them gets
+        rewards = rewards.astype(np.float32)
+        self._ep_returns += rewards
+        self._ep_lengths += 1
+        ended = np.flatnonzero(done)
+        for i in ended:
+            infos[i]["terminal_observation"] = obs[i].copy()
+            infos[i]["TimeLimit.truncated"] = bool(truncated[i])
+            infos[i]["episode"] = {"r": float(self._ep_returns[i]),
+                                   "l": int(self._ep_lengths[i]),
+                                   "t": round(time.time() - self._t_start, 6)}
+            self._ep_returns[i] = 0.0
+            self._ep_lengths[i] = 0
+            self.fleet.reset(i, self.fleet.rngs[i])
+            self._names[i] = self.fleet.driver_name(i)  # a population draws a new driver
+            self._start_history(i)
+        if self.full_infos:
+            for i in np.flatnonzero(~done):
+                infos[i] = self.fleet.info(i, res.term_rows)
+        else:
+            names = self._names
+            infos = [{"driver": names[i]} if info is None else info
+                     for i, info in enumerate(infos)]
+        if ended.size:
+            obs = self.fleet.observe_rows(obs, done)
+        return obs, rewards, done, infos
+
+    def _held_periods(self, infos: list) -> tuple:
+        """The step's ``hold_periods`` periods (or one, rendering): each env's summed reward,
+        whether it ended and by a time limit; the last period's result. Fills ``infos`` of
+        the envs that ended."""
+        n = self.num_envs
         rewards = np.zeros(n)
         done = np.zeros(n, dtype=bool)
-        infos: list[dict[str, Any] | None] = [None] * n
         truncated = np.zeros(n, dtype=bool)
         live = self._all
         for k in range(self.hold_periods):
@@ -256,29 +299,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
             live = live & ~ended
             if not live.any():
                 break
-        obs = res.obs if res.obs is not None else self.fleet.observe()
-        # The returned (float32) rewards are summed, so ``r`` is what a caller adding them gets
-        rewards = rewards.astype(np.float32)
-        self._ep_returns += rewards
-        self._ep_lengths += 1
-        ended = np.flatnonzero(done)
-        for i in ended:
-            infos[i]["terminal_observation"] = obs[i].copy()
-            infos[i]["TimeLimit.truncated"] = bool(truncated[i])
-            infos[i]["episode"] = {"r": float(self._ep_returns[i]),
-                                   "l": int(self._ep_lengths[i]),
-                                   "t": round(time.time() - self._t_start, 6)}
-            self._ep_returns[i] = 0.0
-            self._ep_lengths[i] = 0
-            self.fleet.reset(i, self.fleet.rngs[i])
-            self._names[i] = self.fleet.driver_name(i)  # a population draws a new driver
-            self._start_history(i)
-        for i in np.flatnonzero(~done):
-            infos[i] = (self.fleet.info(i, res.term_rows) if self.full_infos
-                        else {"driver": self._names[i]})
-        if ended.size:
-            obs = self.fleet.observe_rows(obs, done)
-        return obs, rewards, done, infos
+        return rewards, done, truncated, res
 
     def _start_history(self, i: int) -> None:
         """Start env ``i``'s HUD trace at its episode's first state (when rendering)."""

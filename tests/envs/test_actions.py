@@ -41,3 +41,14 @@ def test_the_envs_spaces_and_a_pickled_copy():
     copy.seed(2)
     venv.action_space.seed(2)
     np.testing.assert_array_equal(copy.sample(), venv.action_space.sample())
+
+
+def test_a_batch_of_finite_floats_is_taken_as_float64_and_copied():
+    from koopenv.envs.actions import check_actions
+
+    for batch in (np.array([0.5, -1.0, 0.25], np.float32), np.array([[0.5], [-1.0], [0.25]])):
+        out = check_actions(batch, 3)
+        assert out.dtype == np.float64 and out.shape == (3,)
+        assert np.array_equal(out, [0.5, -1.0, 0.25])
+        batch[0] = 9.0  # the caller's array is not the env's
+        assert out[0] == 0.5

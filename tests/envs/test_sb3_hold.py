@@ -83,3 +83,39 @@ def test_hold_of_one_is_the_adapter_as_before():
 def test_a_hold_that_is_not_a_positive_int_is_refused(hold):
     with pytest.raises(ValueError, match="hold_periods must be an int >= 1"):
         SB3SpeedAdvisoryVecEnv(1, hold_periods=hold, **SHORT)
+
+
+def test_the_one_period_step_equals_the_held_loop_over_one_period():
+    # step_wait has a path of its own for one period without rendering; the general loop
+    # (_held_periods) must give the same step, episode ends and infos included
+    fast = SB3SpeedAdvisoryVecEnv(3, seed=7, **SHORT)
+    loop = SB3SpeedAdvisoryVecEnv(3, seed=7, **SHORT)
+    loop.hold_periods = 2  # routes step_wait through the loop; one period per step below
+    of, ol = fast.reset(), loop.reset()
+    assert np.array_equal(of, ol)
+
+    def one_period(venv, act):
+        infos = [None] * venv.num_envs
+        venv._actions = act[:, 0].astype(float)
+        venv.hold_periods = 1
+        try:
+            return venv._held_periods(infos), infos
+        finally:
+            venv.hold_periods = 2
+
+    ends = 0
+    for _ in range(45):
+        act = actions_for(of)
+        (rl, dl, tl, res), infos_l = one_period(loop, act)
+        of, rf, df, infos_f = fast.step(act)
+        assert np.array_equal(rf, rl.astype(np.float32)) and np.array_equal(df, dl)
+        assert np.array_equal(of[~df], res.obs[~df])  # the ended rows start anew in `fast`
+        for i in np.flatnonzero(df):
+            ends += 1
+            assert infos_f[i]["TimeLimit.truncated"] == bool(tl[i])
+            assert infos_f[i]["rewards"] == infos_l[i]["rewards"]
+        for i in np.flatnonzero(~df):
+            assert infos_f[i] == {"driver": "koopman:18"}
+        for i in np.flatnonzero(dl):
+            loop.fleet.reset(i, loop.fleet.rngs[i])
+    assert ends == 3  # every env ended its 40-period episode once
