@@ -29,7 +29,7 @@ rollout), ``sequence_fidelity_summary.csv`` and ``fig_sequence_baseline.png``. T
 
     .venv/bin/python scripts/sequence_baseline.py
 
-(single-threaded; seed 0; about 20 minutes on 2 cores).
+(single-threaded; seed 0; about 10 minutes on 2 cores).
 """
 
 from __future__ import annotations
