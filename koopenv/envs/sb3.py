@@ -236,16 +236,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
     def step_wait(self):
         n = self.num_envs
         infos: list[dict[str, Any] | None] = [None] * n
-        if self.hold_periods == 1 and self.render_mode is None:
-            # one period for every env: no masks to carry between periods (PPO's common case)
-            res = self.fleet.step(self._actions, self._all, observe=True)
-            rewards = res.reward + 0.0  # as the masked sum below gives it (0.0 + r)
-            done = res.terminated | res.truncated
-            truncated = res.truncated & ~res.terminated
-            for i in np.flatnonzero(done):
-                infos[i] = self.fleet.info(i, res.term_rows)
-        else:
-            rewards, done, truncated, res = self._held_periods(infos)
+        rewards, done, truncated, res = self._held_periods(infos)
         obs = res.obs if res.obs is not None else self.fleet.observe()
         # The returned (float32) rewards are summed, so ``r`` is what a caller adding them gets
         rewards = rewards.astype(np.float32)
@@ -275,30 +266,35 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         return obs, rewards, done, infos
 
     def _held_periods(self, infos: list) -> tuple:
-        """The step's ``hold_periods`` periods (or one, rendering): each env's summed reward,
-        whether it ended and by a time limit; the last period's result. Fills ``infos`` of
-        the envs that ended."""
-        n = self.num_envs
-        rewards = np.zeros(n)
-        done = np.zeros(n, dtype=bool)
-        truncated = np.zeros(n, dtype=bool)
+        """The step's ``hold_periods`` periods: each env's summed reward, whether it ended and
+        by a time limit; the last period's result. Fills ``infos`` of the envs that ended.
+
+        Every env steps the first period, so only the later ones carry a mask (PPO's common
+        case, one period a step, has none)."""
+        done = np.zeros(self.num_envs, dtype=bool)
+        truncated = np.zeros(self.num_envs, dtype=bool)
         live = self._all
         for k in range(self.hold_periods):
             # observed once, after the step's last period (an env that ended earlier has not
             # moved since, so that is its terminal observation)
             res = self.fleet.step(self._actions, live, observe=k == self.hold_periods - 1)
-            rewards[live] += res.reward[live]
+            if k == 0:
+                rewards = res.reward + 0.0  # 0.0 + r, as the masked sum adds the later ones
+                ended = res.terminated | res.truncated
+            else:
+                rewards[live] += res.reward[live]
+                ended = live & (res.terminated | res.truncated)
             if self.render_mode is not None:
                 for i in np.flatnonzero(live):
                     record_history(self._histories[i], self.fleet, i, res.reward[i])
-            ended = live & (res.terminated | res.truncated)
             for i in np.flatnonzero(ended):
                 infos[i] = self.fleet.info(i, res.term_rows)
-                truncated[i] = res.truncated[i] and not res.terminated[i]
+            truncated |= ended & res.truncated & ~res.terminated
             done |= ended
-            live = live & ~ended
-            if not live.any():
-                break
+            if k + 1 < self.hold_periods:
+                live = ~done
+                if not live.any():
+                    break
         return rewards, done, truncated, res
 
     def _start_history(self, i: int) -> None:

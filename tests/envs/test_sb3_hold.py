@@ -86,8 +86,8 @@ def test_a_hold_that_is_not_a_positive_int_is_refused(hold):
 
 
 def test_the_one_period_step_equals_the_held_loop_over_one_period():
-    # step_wait has a path of its own for one period without rendering; the general loop
-    # (_held_periods) must give the same step, episode ends and infos included
+    # step_wait's bookkeeping (rewards, ends, time limits, infos, the fresh rows after an
+    # end) against the raw periods of _held_periods, one period a step
     fast = SB3SpeedAdvisoryVecEnv(3, seed=7, **SHORT)
     loop = SB3SpeedAdvisoryVecEnv(3, seed=7, **SHORT)
     loop.hold_periods = 2  # routes step_wait through the loop; one period per step below
