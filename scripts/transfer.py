@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -85,7 +86,6 @@ def main(argv=None) -> pd.DataFrame:
     from agents.baselines import DPAdvisor
     from agents.common.advisors import HeldAdvisor
     from agents.training import SHIPPED_POLICIES, PolicyAdvisor
-    from koopenv.drivers.human import HumanDriver
     from koopenv.envs import models
     from koopenv.progress import progress_bar
 
@@ -122,13 +122,10 @@ def main(argv=None) -> pd.DataFrame:
         for name, adv in advisors.items():
             parts.append(_rows(spec, seeds, adv, driver=i, seat=seat, advisor=name))
     pop_seeds = list(range(st.seed, st.seed + st.population_episodes))
-    people = [(i, s) for i in models.study_driver_ids() for s in pop_seeds]
-    crowd = HumanDriver([models.human_params(i) for i, _ in people])
+    crowd = _crowd({i: models.human_params(i) for i in models.study_driver_ids()}, pop_seeds)
     for name, adv in progress_bar((("dp", DPAdvisor()), ("population", policy("population"))),
                                   desc="population (advisor)"):
-        tab = _rows(crowd, [s for _, s in people], adv, seat="person", advisor=name)
-        tab["driver"] = [i for i, _ in people]
-        parts.append(tab.assign(study="population"))
+        parts.append(crowd(adv, name, study="population"))
         for i in models.study_driver_ids():
             parts.append(_rows(f"koopman:{i}", pop_seeds, adv, driver=i, seat="surrogate",
                                advisor=name).assign(study="population"))
@@ -158,23 +155,35 @@ def parse_cohorts(text: str) -> list[int]:
     return seeds
 
 
+def _crowd(people: dict[int, Any], seeds: list[int]):
+    """Every person of ``people`` (driver id -> :class:`koopenv.drivers.human.HumanParams`) on
+    every seed, in one vector env of people: ``run(advisor, name, **labels)`` gives their
+    rows (``seat`` person, ``advisor`` name, ``driver`` the id)."""
+    from koopenv.drivers.human import HumanDriver
+
+    rows = [(i, s) for i in people for s in seeds]
+    driver = HumanDriver([people[i] for i, _ in rows])
+
+    def run(adv, name: str, **labels) -> pd.DataFrame:
+        tab = _rows(driver, [s for _, s in rows], adv, seat="person", advisor=name)
+        return tab.assign(driver=[i for i, _ in rows], **labels)
+
+    return run
+
+
 def _new_people_rows(st: TransferSettings, seeds: list[int], policy) -> list[pd.DataFrame]:
     """The DP advice and the population policy on each fresh cohort of ``--new-people``."""
     from agents.baselines import DPAdvisor
-    from koopenv.drivers.human import HumanDriver, sample_population
+    from koopenv.drivers.human import sample_population
     from koopenv.envs import models
     from koopenv.progress import progress_bar
 
     n = len(models.study_driver_ids())
-    jobs = [(c, name) for c in parse_cohorts(st.new_people) for name in ("dp", "population")]
     parts = []
-    for c, name in progress_bar(jobs, desc="new people (cohort x advisor)"):
-        people = sample_population(n, c)
-        rows = [(i, s) for i in range(n) for s in seeds]
-        crowd = HumanDriver([people[i] for i, _ in rows])
-        adv = DPAdvisor() if name == "dp" else policy
-        tab = _rows(crowd, [s for _, s in rows], adv, seat="person", advisor=name)
-        parts.append(tab.assign(driver=[i + 1 for i, _ in rows], study=NEW_PEOPLE.format(c)))
+    for c in progress_bar(parse_cohorts(st.new_people), desc="new people (cohort)"):
+        crowd = _crowd(dict(enumerate(sample_population(n, c), start=1)), seeds)
+        for name, adv in (("dp", DPAdvisor()), ("population", policy)):
+            parts.append(crowd(adv, name, study=NEW_PEOPLE.format(c)))
     return parts
 
 
@@ -203,9 +212,8 @@ def _new_people_lines(table: pd.DataFrame, st: TransferSettings) -> list[str]:
     lines = ["", "## Population policy on people it was never fitted to", "",
              f"Fresh cohorts of {size} people, drawn as the study's were "
              f"(`koopenv.drivers.human.sample_population({size}, seed)`); nobody fitted a "
-             "surrogate "
-             "of them or trained on them. Same episode seeds as above. J(population policy) - "
-             "J(DP advice) per person:", "",
+             "surrogate of them or trained on them. Same episode seeds as above. "
+             "J(population policy) - J(DP advice) per person:", "",
              "| cohort seed | summary |", "|---|---|"]
     for c in cohorts:
         change, se = person_changes(table[table.study == NEW_PEOPLE.format(c)])
