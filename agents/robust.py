@@ -30,19 +30,22 @@ MEMORY = 0.8
 """Weight of a driver's earlier excess when a trip of theirs ends [-]: about five trips."""
 
 
-def dp_baselines(driver_ids: Sequence[int], seeds: Sequence[int] = BASELINE_SEEDS,
-                 **config: Any) -> dict[int, float]:
-    """Mean J of the DP advice on each driver's surrogate (``koopman:<id>``).
+def dp_baselines(driver_ids: Sequence[int], seeds: Sequence[int] = BASELINE_SEEDS, *,
+                 seat: str = "koopman", **config: Any) -> dict[int, float]:
+    """Mean J of the DP advice on each driver's training seat (``<seat>:<id>``: the
+    surrogate, or the person for an oracle run).
 
     :param driver_ids: study drivers
     :param seeds: episode seeds
+    :param seat: ``"koopman"`` or ``"human"``
+        (:attr:`agents.training.TrainSettings.population_seat`)
     :param config: further env configuration (the training env's)
     """
     from agents.common.fidelity import rollout_rows
 
     out = {}
     for i in driver_ids:
-        tab, _ = rollout_rows(f"koopman:{i}", [0.0] * len(seeds), list(seeds), **config)
+        tab, _ = rollout_rows(f"{seat}:{i}", [0.0] * len(seeds), list(seeds), **config)
         out[int(i)] = float(tab.J.mean())
     return out
 

@@ -141,6 +141,8 @@ ALGOS = ("ppo", "sac")
 WARM_STARTS = ("mpc", "none")
 """Initial policies by name (:attr:`TrainSettings.warm_start`; a saved zip is the third
 kind)."""
+POPULATION_SEATS = ("koopman", "human")
+"""Who may sit in a population run's seats (:attr:`TrainSettings.population_seat`)."""
 HELD_OUT_DRIVERS = (17, 18)
 """Study drivers the population policy never sees in training (its evaluation drivers)."""
 HOLD_ATTR = "advice_hold_periods"
@@ -247,6 +249,13 @@ class TrainSettings:
     """Population runs: weight each training driver's rewards by a soft maximum over the
     drivers of their excess trip cost over the DP advice [1 / cost unit]
     (:class:`agents.robust.DriverWeighting`); 0 trains for the mean over the drivers."""
+    population_seat: str = "koopman"
+    """Who sits in the seats of a population run or an id list (:data:`POPULATION_SEATS`):
+    ``"koopman"``, the drivers' surrogates (the recipe), or ``"human"``, the synthetic people
+    themselves. A policy trained on the people is an *oracle*: it is judged on the very
+    people it learned from, so it is never one to ship, but it tells what the learning recipe
+    can gain with a perfect model from what the surrogates' errors cost
+    (``docs/personalisation.md``, *The population policy trained on the people*)."""
     torch_threads: int = 1
     """Torch CPU threads (the machine is shared) [-]."""
     progress: bool = True
@@ -267,6 +276,12 @@ class TrainSettings:
             raise ValueError("TrainSettings.change_cost: must be >= 0")
         if not self.dro_step >= 0:
             raise ValueError("TrainSettings.dro_step: must be >= 0")
+        if self.population_seat not in POPULATION_SEATS:
+            raise ValueError(f"TrainSettings.population_seat: {self.population_seat!r} is not "
+                             f"one of {POPULATION_SEATS}")
+        if self.population_seat != "koopman" and seat_ids(self.driver) is None:
+            raise ValueError("TrainSettings.population_seat: seats a population run or an id "
+                             "list; for one person set driver='human:<id>'")
         if self.dro_step > 0 and seat_ids(self.driver) is None:
             raise ValueError("TrainSettings.dro_step: weights drivers against one another, so "
                              "it needs several (driver='population' or a comma list of ids)")
@@ -452,13 +467,15 @@ def row_drivers(ids: Sequence[int], n_envs: int) -> list[int]:
 
 
 def make_vec_env(driver: str, n_envs: int, seed: int, *, hold_periods: int = 1,
-                 **config: Any) -> VecEnv:
+                 population_seat: str = "koopman", **config: Any) -> VecEnv:
     """The training env: one batched env, or one per driver for a population.
 
     :param driver: see :attr:`TrainSettings.driver`
     :param n_envs: total number of episodes stepped together
     :param seed: env ``i`` is seeded ``seed + i``
     :param hold_periods: decision periods per step (:attr:`TrainSettings.hold_periods`)
+    :param population_seat: who sits in a population's seats
+        (:attr:`TrainSettings.population_seat`)
     :param config: further env configuration
     """
     ids = seat_ids(driver)
@@ -468,7 +485,7 @@ def make_vec_env(driver: str, n_envs: int, seed: int, *, hold_periods: int = 1,
             hold_periods=hold_periods, **config)
     else:
         counts = driver_counts(ids, n_envs)
-        venv = MultiDriverVecEnv([SB3SpeedAdvisoryVecEnv(c, driver=f"koopman:{i}",
+        venv = MultiDriverVecEnv([SB3SpeedAdvisoryVecEnv(c, driver=f"{population_seat}:{i}",
                                                          hold_periods=hold_periods, **config)
                                   for i, c in zip(ids, counts, strict=True) if c > 0])
     venv.seed(seed)
@@ -827,7 +844,7 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
         {"format_version": 1, "settings": dataclasses.asdict(st), "env_config": env_config},
         indent=2, default=str))
     venv = make_vec_env(st.driver, st.n_envs, st.seed, hold_periods=st.hold_periods,
-                        **env_config)
+                        population_seat=st.population_seat, **env_config)
     if st.shaping:
         venv = DPProgressShaping(venv, **{k: env_config[k] for k in ("route", "soc0", "gamma")
                                     if k in env_config})
@@ -840,7 +857,8 @@ def train(st: TrainSettings, **env_config: Any) -> TrainResult:
 
         ids = seat_ids(st.driver)
         weighting = venv = DriverWeighting(venv, row_drivers(ids, st.n_envs),
-                                           dp_baselines(ids, **env_config), st.dro_step)
+                                           dp_baselines(ids, seat=st.population_seat,
+                                                        **env_config), st.dro_step)
     csv_path = out / "logs" / "progress.csv"
     csv_path.parent.mkdir(exist_ok=True)
     model, ckpt, skipped = _load_checkpoint(st, venv, out) if st.resume else (None, None, [])

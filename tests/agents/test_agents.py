@@ -151,6 +151,22 @@ def test_multi_driver_env_steps_all_seats():
     assert [i["driver"] for i in infos] == ["koopman:1", "koopman:1", "koopman:2", "koopman:3"]
 
 
+def test_an_oracle_population_seats_the_people():
+    venv = make_vec_env("1,2", 2, seed=0, population_seat="human", **SHORT)
+    venv.reset()
+    _, _, _, infos = venv.step(np.zeros((2, 1), dtype=np.float32))
+    assert [i["driver"] for i in infos] == ["human:1", "human:2"]
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"population_seat": "ghost"}, "population_seat: 'ghost' is not one of"),
+    ({"driver": "18", "population_seat": "human"}, "driver='human:<id>'"),
+])
+def test_bad_population_seats_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        TrainSettings(**{"driver": "population", **kwargs})
+
+
 def test_training_checkpoints_and_resume(tmp_path):
     st = TrainSettings(driver="18", timesteps=256, n_envs=4, n_steps=32, batch_size=64,
                        n_epochs=1, checkpoint_every=128, out=str(tmp_path), progress=False,

@@ -92,6 +92,14 @@ def test_the_baseline_is_the_dp_advice_on_each_surrogate():
     assert got == {17: pytest.approx(float(tab.J.mean()))}
 
 
+def test_an_oracle_run_weights_by_the_people_baselines():
+    from agents.common.fidelity import rollout_rows
+
+    got = dp_baselines([17], seeds=[900], seat="human", max_time_s=60.0)
+    tab, _ = rollout_rows("human:17", [0.0], [900], max_time_s=60.0)
+    assert got == {17: pytest.approx(float(tab.J.iloc[0]))}
+
+
 def test_the_settings_refuse_weighting_a_single_seat():
     from agents.training import TrainSettings
 
