@@ -39,7 +39,9 @@ from typing import Any
 import numpy as np
 
 from agents.common.hold import protocol_hold_periods
+from agents.common.shield import SHIELD_MARGINS_S
 from koopenv.envs.config import EnvConfig
+from koopenv.progress import progress_bar
 
 VALIDATION_SEED = 100
 """First seed of the validation episodes (evaluation uses 1000+, fidelity 2000+, transfer
@@ -93,18 +95,30 @@ def validation_j(advisor_path: Path | None, seats: Sequence[Any], episodes: int,
 
 
 def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 10,
-                      incumbent: str | Path | None = None, **config: Any) -> dict[str, Any]:
-    """Score a run's candidates on its training seats and copy the chosen one to
-    ``<run>/selected.zip``.
+                      incumbent: str | Path | None = None,
+                      shield_margins: Sequence[float] | None = None,
+                      **config: Any) -> dict[str, Any]:
+    """Score a run's candidates on its training seats, copy the chosen one to
+    ``<run>/selected.zip`` and, for a population, choose its signal shield margin there
+    (:func:`choose_shield_margin`).
+
+    The shield is for the people a population policy is not fitted to: it keeps the policy
+    from timing its slowing to a surrogate's arrival at a light. For one seat it is tried only
+    when asked: on study driver 18 the surrogate preferred a 12 s margin by 0.1 of J (noise)
+    and the share of the gain that reached the person fell from 55 to 36 %.
 
     :param run: a finished ``scripts/train_advisor.py`` output folder
     :param seats: its training seats
     :param episodes: validation seeds per seat
     :param incumbent: an advisor zip the run would replace; a candidate too, chosen on a tie
+    :param shield_margins: margins the shield is tried with [s]; empty: the chosen zip is
+        copied as it is; None: :data:`agents.common.shield.SHIELD_MARGINS_S` with several
+        seats, none with one
     :param config: further env configuration
     :return: ``{"criterion": "mean" or "worst", "mean_J": {"dp": ..., "bc_init": ...,
         "ppo_final": ...}, "worst_change_J": {...}, "per_seat_J": {...}, "chosen": name,
-        "path": <run>/selected.zip, ...}`` (and ``"incumbent"`` among the candidates with one)
+        "path": <run>/selected.zip, "shield": what :func:`choose_shield_margin` returned or
+        None, ...}`` (and ``"incumbent"`` among the candidates with one)
     :raises FileNotFoundError: naming the candidates the run lacks, or a missing incumbent
     """
     run = Path(run)
@@ -135,13 +149,61 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
     chosen = choose({c: scores[c] for c in files}, eligible)
     path = run / "selected.zip"
     shutil.copyfile(files[chosen], path)
-    return {"seats": [str(s) for s in seats], "seeds_per_seat": episodes,
+    if shield_margins is None:
+        shield_margins = SHIELD_MARGINS_S if len(seats) > 1 else ()
+    shield = (choose_shield_margin(path, seats, margins=shield_margins, episodes=episodes,
+                                   **config) if len(shield_margins) else None)
+    return {"seats": [str(s) for s in seats], "seeds_per_seat": episodes, "shield": shield,
             "first_seed": VALIDATION_SEED, "criterion": criterion, "mean_J": means,
             "worst_change_J": worst,
             "per_seat_J": {c: [float(x) for x in v] for c, v in per_seat.items()},
             "hold_periods": holds,
             "eligible": eligible, "chosen": chosen, "path": str(path),
             **({"incumbent": str(incumbent)} if incumbent else {})}
+
+
+def choose_shield_margin(path: str | Path, seats: Sequence[Any], *,
+                         margins: Sequence[float] = SHIELD_MARGINS_S, episodes: int = 10,
+                         **config: Any) -> dict[str, Any]:
+    """Choose a policy's signal shield margin on its training seats and save it in the zip.
+
+    Each margin is scored as the candidates are (:func:`select_run_policy`): by the worst
+    seat's change of J against the DP advice with several seats, by the mean J with one; a
+    tie goes to the smaller margin. The chosen margin is written into the zip
+    (:data:`agents.common.shield.SHIELD_ATTR`), so every loader applies it.
+
+    :param path: an SB3 zip in the ``offset`` action mode (rewritten in place)
+    :param seats: the training seats
+    :param margins: margins to try [s], each >= 0
+    :param episodes: validation seeds per seat
+    :param config: further env configuration
+    :return: ``{"margins_s": [...], "mean_J": [...], "worst_change_J": [...],
+        "criterion": ..., "chosen_s": ...}``
+    :raises ValueError: on no margins or a negative one
+    """
+    from agents.common.fidelity import rollout_rows
+    from agents.training import PolicyAdvisor, write_shield_margin
+
+    margins = [float(m) for m in margins]
+    if not margins or min(margins) < 0 or not np.all(np.isfinite(margins)):
+        raise ValueError(f"choose_shield_margin: margins must be finite numbers >= 0, got "
+                         f"{margins}")
+    seeds = list(range(VALIDATION_SEED, VALIDATION_SEED + episodes))
+    dp = validation_j(None, seats, episodes, **config)
+    per_margin = []
+    for m in progress_bar(margins, desc="shield margin"):
+        adv = PolicyAdvisor(path, shield_margin_s=m)
+        per_margin.append(np.array([rollout_rows(seat, None, seeds, advisor=adv, **config)[0]
+                                    .J.mean() for seat in seats]))
+    criterion = "worst" if len(seats) > 1 else "mean"
+    scores = [float(np.max(j - dp)) if criterion == "worst" else float(np.mean(j))
+              for j in per_margin]
+    best = int(np.argmin(scores))  # the first, i.e. the smallest listed, on a tie
+    write_shield_margin(path, margins[best])
+    return {"margins_s": margins, "criterion": criterion,
+            "mean_J": [float(np.mean(j)) for j in per_margin],
+            "worst_change_J": [float(np.max(j - dp)) for j in per_margin],
+            "dp_mean_J": float(np.mean(dp)), "chosen_s": margins[best]}
 
 
 def hold_of(path: Path) -> int:

@@ -130,6 +130,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
 from agents.common import ADVICE_CHANGE_COST
 from agents.common.hold import PROTOCOL_HOLD_PERIODS, HeldAdvisor, check_hold_periods
+from agents.common.shield import SHIELD_ATTR, SignalShield
 from koopenv.atomic import write_atomic
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.sb3 import ArrayVecEnv, SB3SpeedAdvisoryVecEnv
@@ -996,13 +997,20 @@ class PolicyAdvisor:
     each row is asked for a new action at its episode's start (:meth:`bind`, or SB3's
     ``episode_start``) and every ``hold_periods`` calls after.
 
+    A policy saved with a signal shield margin (:data:`agents.common.shield.SHIELD_ATTR`, set
+    by :func:`agents.selection.choose_shield_margin`) is shielded with it
+    (:class:`agents.common.shield.SignalShield`): a slowing offset that would miss a green the
+    DP advice may make shows the DP advice.
+
     :param path: SB3 zip
     :param name: label in results
+    :param shield_margin_s: the shield's margin [s] (0: none); None takes the policy's own
     """
 
     action_mode = "offset"
 
-    def __init__(self, path: str | Path, name: str = "ppo") -> None:
+    def __init__(self, path: str | Path, name: str = "ppo",
+                 shield_margin_s: float | None = None) -> None:
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"policy {path} does not exist; train it with "
@@ -1016,10 +1024,16 @@ class PolicyAdvisor:
                                                f"{path}: {HOLD_ATTR}")
         """Decision periods each action is held for [-] (1: unheld)."""
         self._held = HeldAdvisor(self.model, self.hold_periods)
+        self.shield_margin_s = float((getattr(self.model, SHIELD_ATTR, 0.0) or 0.0)
+                                     if shield_margin_s is None else shield_margin_s)
+        """The signal shield's margin saved with the policy [s] (0: unshielded;
+        :mod:`agents.common.shield`)."""
+        self._advisor = (self._held if self.shield_margin_s == 0 else
+                         SignalShield(self._held, self.shield_margin_s))
 
     def bind(self, env: Any) -> None:
         """Start a new evaluation: every row's next call asks the policy."""
-        self._held.bind(env)
+        self._advisor.bind(env)
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         """SB3's ``predict``; deterministic by default; held as trained. A policy trained
@@ -1027,9 +1041,9 @@ class PolicyAdvisor:
         columns (:data:`koopenv.envs.traffic.TRAFFIC_OBS_NAMES`, the last ones): it advises
         blind to the leader, as the DP advice does."""
         observation = self._traffic_blind(observation)
-        if self.hold_periods == 1:
+        if self.hold_periods == 1 and self.shield_margin_s == 0:
             return self.model.predict(observation, state, episode_start, deterministic)
-        return self._held.predict(observation, state, episode_start, deterministic)
+        return self._advisor.predict(observation, state, episode_start, deterministic)
 
 
     def _traffic_blind(self, observation):
@@ -1040,6 +1054,23 @@ class PolicyAdvisor:
         if obs.shape[-1] == trained + len(TRAFFIC_OBS_NAMES):
             return obs[..., :trained]
         return observation
+
+
+def write_shield_margin(path: str | Path, margin_s: float) -> None:
+    """Save a signal shield margin [s] into a policy zip (:data:`SHIELD_ATTR`; 0: none), so
+    that :class:`PolicyAdvisor` applies it wherever the zip is loaded.
+
+    :param path: an SB3 zip (rewritten in place)
+    :param margin_s: margin [s], >= 0
+    :raises ValueError: on a negative or non-finite margin
+    """
+    if not (np.isfinite(margin_s) and margin_s >= 0):
+        raise ValueError(f"write_shield_margin: margin_s must be a finite number >= 0, got "
+                         f"{margin_s!r}")
+    path = Path(path)
+    model = _algo_class(_zip_algo(path) or "ppo").load(path, device="cpu")
+    setattr(model, SHIELD_ATTR, float(margin_s))
+    model.save(path)
 
 
 def _zip_algo(path: Path) -> str | None:

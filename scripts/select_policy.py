@@ -36,6 +36,7 @@ def seats(driver: str) -> list[str]:
 
 def main(argv: list[str] | None = None) -> dict:
     """Score the run's candidates, copy the chosen one, print and return the scores."""
+    from agents.common.shield import SHIELD_MARGINS_S
     from agents.selection import select_run_policy
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -45,11 +46,22 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--episodes", type=int, default=10, help="validation seeds per seat")
     p.add_argument("--incumbent", default=None,
                    help="advisor zip the run would replace (kept unless beaten)")
+    p.add_argument("--shield-margins", default=None,
+                   help="signal shield margins to try on the chosen policy [s], comma list "
+                        "('' keeps it unshielded; default "
+                        + ",".join(f"{m:g}" for m in SHIELD_MARGINS_S)
+                        + " for the population, none for one seat; agents.common.shield)")
     a = p.parse_args(argv)
     try:
+        margins = (None if a.shield_margins is None else
+                   [float(x) for x in a.shield_margins.split(",") if x.strip()])
+    except ValueError:
+        raise SystemExit(f"--shield-margins {a.shield_margins!r}: a comma list of numbers "
+                         "of seconds") from None
+    try:
         out = select_run_policy(a.run, seats(a.driver), episodes=a.episodes,
-                                incumbent=a.incumbent)
-    except FileNotFoundError as err:
+                                incumbent=a.incumbent, shield_margins=margins)
+    except (FileNotFoundError, ValueError) as err:
         raise SystemExit(str(err)) from None
     out["driver"] = a.driver
     (Path(a.run) / "selection.json").write_text(json.dumps(out, indent=2) + "\n")
@@ -62,6 +74,13 @@ def main(argv: list[str] | None = None) -> dict:
     if out["criterion"] == "worst":
         print("chosen by the worst seat's change of J against the DP advice: "
               + " | ".join(f"{k} {v:+.1f}" for k, v in out["worst_change_J"].items()))
+    sh = out["shield"]
+    if sh is not None:
+        key = "worst_change_J" if sh["criterion"] == "worst" else "mean_J"
+        print(f"signal shield margin [s], by {key}: "
+              + " | ".join(f"{m:g} {v:+.1f}" if key == "worst_change_J" else f"{m:g} {v:.1f}"
+                           for m, v in zip(sh["margins_s"], sh[key], strict=True))
+              + f" -> {sh['chosen_s']:g}")
     return out
 
 

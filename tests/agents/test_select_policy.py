@@ -19,6 +19,17 @@ def select():
     return module
 
 
+@pytest.fixture
+def shield_calls(monkeypatch):
+    """The shield margin choice recorded instead of run (the candidates here are not zips)."""
+    from agents import selection
+
+    calls = []
+    monkeypatch.setattr(selection, "choose_shield_margin",
+                        lambda path, seats, **k: calls.append((Path(path).name, k)) or None)
+    return calls
+
+
 def test_the_lower_validation_j_is_chosen_and_ties_keep_the_warm_start():
     from agents.selection import choose
 
@@ -53,7 +64,7 @@ def test_an_incumbent_that_is_not_there_is_a_clear_error(select, tmp_path):
                      "--incumbent", str(tmp_path / "shipped.zip")])
 
 
-def test_the_incumbent_is_kept_unless_a_new_candidate_beats_it(tmp_path, monkeypatch):
+def test_the_incumbent_is_kept_unless_a_new_candidate_beats_it(tmp_path, monkeypatch, shield_calls):
     from agents import selection
 
     for name in ("bc_init.zip", "ppo_final.zip", "shipped.zip"):
@@ -71,9 +82,12 @@ def test_the_incumbent_is_kept_unless_a_new_candidate_beats_it(tmp_path, monkeyp
                                       incumbent=tmp_path / "shipped.zip")
     assert out["chosen"] == "ppo_final"
     assert (tmp_path / "selected.zip").read_bytes() == b"ppo_final.zip"
+    assert shield_calls == []  # one seat: the shield only when asked for
+    selection.select_run_policy(tmp_path, ["koopman:18"], shield_margins=[0.0, 6.0])
+    assert shield_calls == [("selected.zip", {"margins": [0.0, 6.0], "episodes": 10})]
 
 
-def test_a_candidate_held_less_than_the_protocol_is_not_chosen(tmp_path, monkeypatch):
+def test_a_candidate_held_less_than_the_protocol_is_not_chosen(tmp_path, monkeypatch, shield_calls):
     from agents import selection
 
     for name in ("bc_init.zip", "ppo_final.zip", "shipped.zip"):
@@ -104,7 +118,7 @@ def test_the_protocol_hold_in_decision_periods():
     assert protocol_hold_periods(10.0) == 1
 
 
-def test_several_seats_choose_by_the_worst_seat(tmp_path, monkeypatch):
+def test_several_seats_choose_by_the_worst_seat(tmp_path, monkeypatch, shield_calls):
     from agents import selection
 
     for name in ("bc_init.zip", "ppo_final.zip"):
@@ -120,5 +134,31 @@ def test_several_seats_choose_by_the_worst_seat(tmp_path, monkeypatch):
     assert out["worst_change_J"] == {"bc_init": -2.0, "ppo_final": 10.0}
     assert out["mean_J"]["ppo_final"] < out["mean_J"]["bc_init"]
     assert out["chosen"] == "bc_init"
+    # a population's margin is chosen on the copy that ships, with the default margins
+    assert shield_calls == [("selected.zip", {"margins": selection.SHIELD_MARGINS_S,
+                                              "episodes": 10})]
+    selection.select_run_policy(tmp_path, ["koopman:1", "koopman:2"], shield_margins=())
+    assert len(shield_calls) == 1  # an empty list: unshielded
     one = selection.select_run_policy(tmp_path, ["koopman:1"])
     assert one["criterion"] == "mean"
+
+
+def test_the_shield_margin_is_chosen_on_the_training_seats_and_saved(tmp_path):
+    from agents.common.shield import SHIELD_ATTR
+    from agents.selection import choose_shield_margin
+    from agents.training import PolicyAdvisor, TrainSettings, train
+
+    st = TrainSettings(driver="18", timesteps=64, n_envs=2, n_steps=32, batch_size=64,
+                       n_epochs=1, out=str(tmp_path), progress=False, warm_start="none")
+    path = train(st, max_time_s=60.0).policy_path
+    out = choose_shield_margin(path, ["koopman:17", "koopman:18"], margins=[0.0, 6.0],
+                               episodes=1, max_time_s=60.0)
+    assert out["criterion"] == "worst" and out["chosen_s"] in (0.0, 6.0)
+    best = int(np.argmin(out["worst_change_J"]))
+    assert out["chosen_s"] == [0.0, 6.0][best]
+    assert PolicyAdvisor(path).shield_margin_s == out["chosen_s"]
+    from stable_baselines3 import PPO
+
+    assert getattr(PPO.load(path, device="cpu"), SHIELD_ATTR) == out["chosen_s"]
+    with pytest.raises(ValueError, match="margins must be"):
+        choose_shield_margin(path, ["koopman:18"], margins=[-1.0])
