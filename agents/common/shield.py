@@ -16,14 +16,17 @@ offset with the DP advice where the green ahead is within reach of the DP advice
 slower advice would miss it, both judged with a margin:
 
     light ahead green and nearer than the observation's distance scale, offset a < 0,
-    d / v_dp <= t_change + margin   (the DP advice may still make the green), and
-    d / v_a  >  t_change - margin   (the slower advice may not)
+    d / v_0 <= t_change + margin   (the DP advice may still make the green), and
+    d / v_a >  t_change - margin   (the slower advice may not)
 
 with ``d`` the distance to the light, ``t_change`` the time left of its green,
-``v_dp`` the DP advice at the car (the observation's ``dp_0m``) and
-``v_a = v_dp + a * offset_range``. It reads nothing but the observation, so it works for any
-seat and in any vector env, and it never speeds anyone up: where it acts it shows the
-DP advice.
+``v_0 = max(v_dp, v)`` the faster of the DP advice at the car (the observation's ``dp_0m``)
+and the car's own speed, and ``v_a = v_0 + a * offset_range``. The car's speed counts because
+people who drive faster than the advice make greens the DP speed would not (study person 4,
+seed 3004: 17 m/s at an advice of 15.6 m/s, through the light at 1,597 m with a second of
+green left); where in doubt the rule protects the green. It reads nothing but the
+observation, so it works for any seat and in any vector env, and it never speeds anyone up:
+where it acts it shows the DP advice.
 
 The margin is chosen on the training surrogates, like everything else a shipped policy is
 chosen by (:func:`agents.selection.choose_shield_margin`, run by ``scripts/select_policy.py``
@@ -71,10 +74,11 @@ def green_at_risk(obs: np.ndarray, action: np.ndarray, margin_s: float,
     a = np.asarray(action, dtype=float).reshape(len(obs), -1)[:, 0]
     d = obs[:, _COL["light_distance"]] * D_SCALE_M
     t_change = obs[:, _COL["light_time_to_change"]] * T_SCALE_S
-    v_dp = np.maximum(obs[:, _COL["dp_0m"]] * V_SCALE_MPS, MIN_SPEED_MPS)
-    v_a = np.maximum(v_dp + a * offset_range_mps, MIN_SPEED_MPS)
+    v_0 = np.maximum(np.maximum(obs[:, _COL["dp_0m"]], obs[:, _COL["speed"]]) * V_SCALE_MPS,
+                     MIN_SPEED_MPS)
+    v_a = np.maximum(v_0 + a * offset_range_mps, MIN_SPEED_MPS)
     ahead = (obs[:, _COL["light_green"]] > 0.5) & (d < D_SCALE_M)
-    return (ahead & (a < 0) & (d / v_dp <= t_change + margin_s)
+    return (ahead & (a < 0) & (d / v_0 <= t_change + margin_s)
             & (d / v_a > t_change - margin_s))
 
 

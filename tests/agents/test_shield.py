@@ -11,8 +11,9 @@ from koopenv.envs.bookkeeping import D_SCALE_M, OBS_NAMES, T_SCALE_S, V_SCALE_MP
 COL = {n: i for i, n in enumerate(OBS_NAMES)}
 
 
-def obs_row(d_m=500.0, v_dp=15.0, phase="green", t_change_s=40.0):
+def obs_row(d_m=500.0, v_dp=15.0, phase="green", t_change_s=40.0, v=0.0):
     o = np.zeros(len(OBS_NAMES))
+    o[COL["speed"]] = v / V_SCALE_MPS
     o[COL["light_distance"]] = min(d_m / D_SCALE_M, 1.0)
     o[COL[f"light_{phase}"]] = 1.0
     o[COL["light_time_to_change"]] = t_change_s / T_SCALE_S
@@ -36,6 +37,14 @@ def test_a_slowing_that_misses_the_green_the_dp_advice_makes_is_at_risk():
 ])
 def test_no_green_at_stake_no_override(row, action):
     assert not green_at_risk(row[None], np.array([[action]]), 3.0, 5.0).any()
+
+
+def test_a_car_faster_than_the_advice_makes_greens_the_dp_speed_would_not():
+    # 612 m at the DP's 15.6 m/s is 39.2 s, past a 33 s green + 6 s; at the car's 17 m/s, 36 s
+    slow = obs_row(d_m=612.0, v_dp=15.6, t_change_s=33.0, v=14.0)
+    fast = obs_row(d_m=612.0, v_dp=15.6, t_change_s=33.0, v=17.0)
+    got = green_at_risk(np.stack([slow, fast]), np.array([[-0.38], [-0.38]]), 6.0, 5.0)
+    assert got.tolist() == [False, True]
 
 
 def test_a_wider_margin_protects_the_marginal_greens():
