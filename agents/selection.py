@@ -98,9 +98,10 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
                       incumbent: str | Path | None = None,
                       shield_margins: Sequence[float] | None = None,
                       **config: Any) -> dict[str, Any]:
-    """Score a run's candidates on its training seats, copy the chosen one to
-    ``<run>/selected.zip`` and, for a population, choose its signal shield margin there
-    (:func:`choose_shield_margin`).
+    """Score a run's candidates on its training seats and copy the chosen one to
+    ``<run>/selected.zip``; for a population each candidate is scored with the signal shield
+    margin best for it (:func:`shield_margin_scores`), as it would ship, and the chosen one's
+    margin is saved in ``selected.zip``.
 
     The shield is for the people a population policy is not fitted to: it keeps the policy
     from timing its slowing to a surrogate's arrival at a light. For one seat it is tried only
@@ -117,8 +118,9 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
     :param config: further env configuration
     :return: ``{"criterion": "mean" or "worst", "mean_J": {"dp": ..., "bc_init": ...,
         "ppo_final": ...}, "worst_change_J": {...}, "per_seat_J": {...}, "chosen": name,
-        "path": <run>/selected.zip, "shield": what :func:`choose_shield_margin` returned or
-        None, ...}`` (and ``"incumbent"`` among the candidates with one)
+        "path": <run>/selected.zip, "shields": {candidate: what
+        :func:`shield_margin_scores` returned}, "shield": the chosen one's or None, ...}``
+        (and ``"incumbent"`` among the candidates with one)
     :raises FileNotFoundError: naming the candidates the run lacks, or a missing incumbent
     """
     run = Path(run)
@@ -131,8 +133,17 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
         if not Path(incumbent).is_file():
             raise FileNotFoundError(f"incumbent {incumbent}: no such file")
         files = {"incumbent": Path(incumbent), **files}  # first: it wins a tie
+    if shield_margins is None:
+        shield_margins = SHIELD_MARGINS_S if len(seats) > 1 else ()
     per_seat = {"dp": validation_j(None, seats, episodes, **config)}
-    per_seat.update({c: validation_j(f, seats, episodes, **config) for c, f in files.items()})
+    shields = {}
+    for c, f in files.items():  # each candidate as it would ship: with its best margin
+        if len(shield_margins):
+            shields[c] = shield_margin_scores(f, seats, per_seat["dp"], margins=shield_margins,
+                                              episodes=episodes, **config)
+            per_seat[c] = np.asarray(shields[c]["per_seat_J"][shields[c]["best"]])
+        else:
+            per_seat[c] = validation_j(f, seats, episodes, **config)
     means = {c: float(np.mean(v)) for c, v in per_seat.items()}
     worst = {c: float(np.max(per_seat[c] - per_seat["dp"])) for c in files}
     criterion = "worst" if len(seats) > 1 else "mean"
@@ -149,11 +160,12 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
     chosen = choose({c: scores[c] for c in files}, eligible)
     path = run / "selected.zip"
     shutil.copyfile(files[chosen], path)
-    if shield_margins is None:
-        shield_margins = SHIELD_MARGINS_S if len(seats) > 1 else ()
-    shield = (choose_shield_margin(path, seats, margins=shield_margins, episodes=episodes,
-                                   **config) if len(shield_margins) else None)
-    return {"seats": [str(s) for s in seats], "seeds_per_seat": episodes, "shield": shield,
+    if shields:
+        from agents.training import write_shield_margin
+
+        write_shield_margin(path, shields[chosen]["chosen_s"])
+    return {"seats": [str(s) for s in seats], "seeds_per_seat": episodes,
+            "shield": shields.get(chosen), "shields": shields,
             "first_seed": VALIDATION_SEED, "criterion": criterion, "mean_J": means,
             "worst_change_J": worst,
             "per_seat_J": {c: [float(x) for x in v] for c, v in per_seat.items()},
@@ -162,48 +174,69 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
             **({"incumbent": str(incumbent)} if incumbent else {})}
 
 
+def shield_margin_scores(path: str | Path, seats: Sequence[Any], dp: np.ndarray, *,
+                         margins: Sequence[float] = SHIELD_MARGINS_S, episodes: int = 10,
+                         **config: Any) -> dict[str, Any]:
+    """A policy's J on its training seats under each signal shield margin (its saved margin
+    set aside), and the best margin.
+
+    The margins are ranked as the candidates are (:func:`select_run_policy`): by the worst
+    seat's change of J against the DP advice with several seats, by the mean J with one; a
+    tie goes to the margin listed first.
+
+    :param path: an SB3 zip in the ``offset`` action mode
+    :param seats: the training seats
+    :param dp: the DP advice's mean J per seat (:func:`validation_j` of None)
+    :param margins: margins to try [s], each >= 0
+    :param episodes: validation seeds per seat
+    :param config: further env configuration
+    :return: ``{"margins_s": [...], "criterion": ..., "mean_J": [...],
+        "worst_change_J": [...], "per_seat_J": [[...], ...], "dp_mean_J": ...,
+        "chosen_s": ..., "best": index of the chosen margin}``
+    :raises ValueError: on no margins or a negative one
+    """
+    from agents.common.fidelity import rollout_rows
+    from agents.training import PolicyAdvisor
+
+    margins = [float(m) for m in margins]
+    if not margins or min(margins) < 0 or not np.all(np.isfinite(margins)):
+        raise ValueError(f"shield margins must be finite numbers >= 0, got {margins}")
+    seeds = list(range(VALIDATION_SEED, VALIDATION_SEED + episodes))
+    per_margin = []
+    for m in progress_bar(margins, desc=f"shield margin ({Path(path).name})"):
+        adv = PolicyAdvisor(path, shield_margin_s=m)
+        per_margin.append(np.array([rollout_rows(seat, None, seeds, advisor=adv, **config)[0]
+                                    .J.mean() for seat in seats]))
+    criterion = "worst" if len(seats) > 1 else "mean"
+    worst = [float(np.max(j - dp)) for j in per_margin]
+    means = [float(np.mean(j)) for j in per_margin]
+    best = int(np.argmin(worst if criterion == "worst" else means))  # first on a tie
+    return {"margins_s": margins, "criterion": criterion, "mean_J": means,
+            "worst_change_J": worst, "per_seat_J": [[float(x) for x in j] for j in per_margin],
+            "dp_mean_J": float(np.mean(dp)), "chosen_s": margins[best], "best": best}
+
+
 def choose_shield_margin(path: str | Path, seats: Sequence[Any], *,
                          margins: Sequence[float] = SHIELD_MARGINS_S, episodes: int = 10,
                          **config: Any) -> dict[str, Any]:
-    """Choose a policy's signal shield margin on its training seats and save it in the zip.
-
-    Each margin is scored as the candidates are (:func:`select_run_policy`): by the worst
-    seat's change of J against the DP advice with several seats, by the mean J with one; a
-    tie goes to the smaller margin. The chosen margin is written into the zip
-    (:data:`agents.common.shield.SHIELD_ATTR`), so every loader applies it.
+    """Choose a policy's signal shield margin on its training seats
+    (:func:`shield_margin_scores`) and save it in the zip
+    (:data:`agents.common.shield.SHIELD_ATTR`), so that every loader applies it.
 
     :param path: an SB3 zip in the ``offset`` action mode (rewritten in place)
     :param seats: the training seats
     :param margins: margins to try [s], each >= 0
     :param episodes: validation seeds per seat
     :param config: further env configuration
-    :return: ``{"margins_s": [...], "mean_J": [...], "worst_change_J": [...],
-        "criterion": ..., "chosen_s": ...}``
+    :return: what :func:`shield_margin_scores` returns
     :raises ValueError: on no margins or a negative one
     """
-    from agents.common.fidelity import rollout_rows
-    from agents.training import PolicyAdvisor, write_shield_margin
+    from agents.training import write_shield_margin
 
-    margins = [float(m) for m in margins]
-    if not margins or min(margins) < 0 or not np.all(np.isfinite(margins)):
-        raise ValueError(f"choose_shield_margin: margins must be finite numbers >= 0, got "
-                         f"{margins}")
-    seeds = list(range(VALIDATION_SEED, VALIDATION_SEED + episodes))
     dp = validation_j(None, seats, episodes, **config)
-    per_margin = []
-    for m in progress_bar(margins, desc="shield margin"):
-        adv = PolicyAdvisor(path, shield_margin_s=m)
-        per_margin.append(np.array([rollout_rows(seat, None, seeds, advisor=adv, **config)[0]
-                                    .J.mean() for seat in seats]))
-    criterion = "worst" if len(seats) > 1 else "mean"
-    scores = [float(np.max(j - dp)) if criterion == "worst" else float(np.mean(j))
-              for j in per_margin]
-    best = int(np.argmin(scores))  # the first, i.e. the smallest listed, on a tie
-    write_shield_margin(path, margins[best])
-    return {"margins_s": margins, "criterion": criterion,
-            "mean_J": [float(np.mean(j)) for j in per_margin],
-            "worst_change_J": [float(np.max(j - dp)) for j in per_margin],
-            "dp_mean_J": float(np.mean(dp)), "chosen_s": margins[best]}
+    out = shield_margin_scores(path, seats, dp, margins=margins, episodes=episodes, **config)
+    write_shield_margin(path, out["chosen_s"])
+    return out
 
 
 def hold_of(path: Path) -> int:

@@ -10,7 +10,9 @@ training seat: a study id (its surrogate), a seat specification or ``population`
 population's training drivers, :data:`agents.training.HELD_OUT_DRIVERS` left out,
 ``--episodes`` seeds each). ``--incumbent`` adds the advisor the run would replace as a
 third candidate, kept on a tie. With several seats (``population``) the candidates are
-ranked by their worst seat's change of J against the DP advice. A candidate held for less
+ranked by their worst seat's change of J against the DP advice, each with the signal shield
+margin best for it (``--shield-margins``; the chosen one's margin is saved in
+``selected.zip``). A candidate held for less
 than the identification protocol's shortest hold (an unheld policy) is scored but chosen
 only if no candidate is held that long (:mod:`agents.selection`).
 """
@@ -74,10 +76,9 @@ def main(argv: list[str] | None = None) -> dict:
     if out["criterion"] == "worst":
         print("chosen by the worst seat's change of J against the DP advice: "
               + " | ".join(f"{k} {v:+.1f}" for k, v in out["worst_change_J"].items()))
-    sh = out["shield"]
-    if sh is not None:
+    for name, sh in out["shields"].items():
         key = "worst_change_J" if sh["criterion"] == "worst" else "mean_J"
-        print(f"signal shield margin [s], by {key}: "
+        print(f"{name}: signal shield margin [s], by {key}: "
               + " | ".join(f"{m:g} {v:+.1f}" if key == "worst_change_J" else f"{m:g} {v:.1f}"
                            for m, v in zip(sh["margins_s"], sh[key], strict=True))
               + f" -> {sh['chosen_s']:g}")

@@ -21,12 +21,23 @@ def select():
 
 @pytest.fixture
 def shield_calls(monkeypatch):
-    """The shield margin choice recorded instead of run (the candidates here are not zips)."""
+    """The shield margins scored and saved, recorded instead of run (the candidates here are
+    not zips): each candidate scores as its validation_j, with a 3 s margin."""
+    import agents.training
     from agents import selection
 
     calls = []
-    monkeypatch.setattr(selection, "choose_shield_margin",
-                        lambda path, seats, **k: calls.append((Path(path).name, k)) or None)
+
+    def scores(path, seats, dp, **k):
+        calls.append((Path(path).name, k))
+        j = selection.validation_j(Path(path), seats, k["episodes"])
+        return {"per_seat_J": [list(j)], "best": 0, "chosen_s": 3.0, "criterion": "worst",
+                "margins_s": [3.0], "worst_change_J": [float(np.max(j - dp))],
+                "mean_J": [float(np.mean(j))]}
+
+    monkeypatch.setattr(selection, "shield_margin_scores", scores)
+    monkeypatch.setattr(agents.training, "write_shield_margin",
+                        lambda path, m: calls.append((Path(path).name, m)))
     return calls
 
 
@@ -84,7 +95,9 @@ def test_the_incumbent_is_kept_unless_a_new_candidate_beats_it(tmp_path, monkeyp
     assert (tmp_path / "selected.zip").read_bytes() == b"ppo_final.zip"
     assert shield_calls == []  # one seat: the shield only when asked for
     selection.select_run_policy(tmp_path, ["koopman:18"], shield_margins=[0.0, 6.0])
-    assert shield_calls == [("selected.zip", {"margins": [0.0, 6.0], "episodes": 10})]
+    asked = {"margins": [0.0, 6.0], "episodes": 10}
+    assert shield_calls == [("bc_init.zip", asked), ("ppo_final.zip", asked),
+                            ("selected.zip", 3.0)]
 
 
 def test_a_candidate_held_less_than_the_protocol_is_not_chosen(tmp_path, monkeypatch, shield_calls):
@@ -134,11 +147,14 @@ def test_several_seats_choose_by_the_worst_seat(tmp_path, monkeypatch, shield_ca
     assert out["worst_change_J"] == {"bc_init": -2.0, "ppo_final": 10.0}
     assert out["mean_J"]["ppo_final"] < out["mean_J"]["bc_init"]
     assert out["chosen"] == "bc_init"
-    # a population's margin is chosen on the copy that ships, with the default margins
-    assert shield_calls == [("selected.zip", {"margins": selection.SHIELD_MARGINS_S,
-                                              "episodes": 10})]
+    # a population's candidates are each scored with their best margin (default margins),
+    # and the chosen one's is saved in the copy that ships
+    asked = {"margins": selection.SHIELD_MARGINS_S, "episodes": 10}
+    assert shield_calls == [("bc_init.zip", asked), ("ppo_final.zip", asked),
+                            ("selected.zip", 3.0)]
+    assert out["shield"]["chosen_s"] == 3.0 and set(out["shields"]) == {"bc_init", "ppo_final"}
     selection.select_run_policy(tmp_path, ["koopman:1", "koopman:2"], shield_margins=())
-    assert len(shield_calls) == 1  # an empty list: unshielded
+    assert len(shield_calls) == 3  # an empty list: unshielded
     one = selection.select_run_policy(tmp_path, ["koopman:1"])
     assert one["criterion"] == "mean"
 
