@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--incumbent", default=None,
                    help="advisor zip the run would replace (kept unless beaten)")
     p.add_argument("--shield-margins", default=None,
-                   help="signal shield margins to try on the chosen policy [s], comma list "
+                   help="signal shield margins each candidate is scored with [s], comma list "
                         "('' keeps it unshielded; default "
                         + ",".join(f"{m:g}" for m in SHIELD_MARGINS_S)
                         + " for the population, none for one seat; agents.common.shield)")
