@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from agents.common.hold import protocol_hold_periods
-from agents.common.shield import SHIELD_MARGINS_S
+from agents.common.shield import SHIELD_MARGINS_S, check_margin
 from koopenv.envs.config import EnvConfig
 from koopenv.progress import progress_bar
 
@@ -80,10 +80,23 @@ def validation_j(advisor_path: Path | None, seats: Sequence[Any], episodes: int,
     :param config: further env configuration (the run's)
     """
     from agents import load_advisor
+
+    advisor = None if advisor_path is None else load_advisor(advisor_path)  # once, all seats
+    return seat_j(advisor, seats, episodes, **config)
+
+
+def seat_j(advisor: Any, seats: Sequence[Any], episodes: int, **config: Any) -> np.ndarray:
+    """Mean J of an advisor object over ``episodes`` validation seeds, per seat (the DP advice
+    for ``None``; :func:`validation_j` loads the advisor of a zip).
+
+    :param advisor: an advisor with SB3's ``predict``, or None
+    :param seats: the training seats
+    :param episodes: validation seeds per seat
+    :param config: further env configuration
+    """
     from agents.common.fidelity import rollout_rows
 
     seeds = list(range(VALIDATION_SEED, VALIDATION_SEED + episodes))
-    advisor = None if advisor_path is None else load_advisor(advisor_path)  # once, all seats
     values = []
     for seat in seats:
         if advisor is None:
@@ -92,6 +105,12 @@ def validation_j(advisor_path: Path | None, seats: Sequence[Any], episodes: int,
             tab, _ = rollout_rows(seat, None, seeds, advisor=advisor, **config)
         values.append(float(tab.J.mean()))
     return np.asarray(values)
+
+
+def criterion_for(seats: Sequence[Any]) -> str:
+    """How candidates (and shield margins) are ranked: ``"worst"`` seat's change of J
+    against the DP advice with several seats, ``"mean"`` J with one."""
+    return "worst" if len(seats) > 1 else "mean"
 
 
 def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 10,
@@ -146,7 +165,7 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
             per_seat[c] = validation_j(f, seats, episodes, **config)
     means = {c: float(np.mean(v)) for c, v in per_seat.items()}
     worst = {c: float(np.max(per_seat[c] - per_seat["dp"])) for c in files}
-    criterion = "worst" if len(seats) > 1 else "mean"
+    criterion = criterion_for(seats)
     scores = worst if criterion == "worst" else means
     holds = {c: hold_of(f) for c, f in files.items()}
     least = protocol_hold_periods(EnvConfig.from_kwargs(None, **config).decision_period_s)
@@ -195,19 +214,14 @@ def shield_margin_scores(path: str | Path, seats: Sequence[Any], dp: np.ndarray,
         "chosen_s": ..., "best": index of the chosen margin}``
     :raises ValueError: on no margins or a negative one
     """
-    from agents.common.fidelity import rollout_rows
     from agents.training import PolicyAdvisor
 
-    margins = [float(m) for m in margins]
-    if not margins or min(margins) < 0 or not np.all(np.isfinite(margins)):
-        raise ValueError(f"shield margins must be finite numbers >= 0, got {margins}")
-    seeds = list(range(VALIDATION_SEED, VALIDATION_SEED + episodes))
-    per_margin = []
-    for m in progress_bar(margins, desc=f"shield margin ({Path(path).name})"):
-        adv = PolicyAdvisor(path, shield_margin_s=m)
-        per_margin.append(np.array([rollout_rows(seat, None, seeds, advisor=adv, **config)[0]
-                                    .J.mean() for seat in seats]))
-    criterion = "worst" if len(seats) > 1 else "mean"
+    if not len(margins):
+        raise ValueError("shield margins: none given")
+    margins = [check_margin(m, "shield margins") for m in margins]
+    per_margin = [seat_j(PolicyAdvisor(path, shield_margin_s=m), seats, episodes, **config)
+                  for m in progress_bar(margins, desc=f"shield margin ({Path(path).name})")]
+    criterion = criterion_for(seats)
     worst = [float(np.max(j - dp)) for j in per_margin]
     means = [float(np.mean(j)) for j in per_margin]
     best = int(np.argmin(worst if criterion == "worst" else means))  # first on a tie

@@ -130,7 +130,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
 from agents.common import ADVICE_CHANGE_COST
 from agents.common.hold import PROTOCOL_HOLD_PERIODS, HeldAdvisor, check_hold_periods
-from agents.common.shield import SHIELD_ATTR, SignalShield
+from agents.common.shield import SHIELD_ATTR, SignalShield, check_margin
 from koopenv.atomic import write_atomic
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.sb3 import ArrayVecEnv, SB3SpeedAdvisoryVecEnv
@@ -998,7 +998,7 @@ class PolicyAdvisor:
     ``episode_start``) and every ``hold_periods`` calls after.
 
     A policy saved with a signal shield margin (:data:`agents.common.shield.SHIELD_ATTR`, set
-    by :func:`agents.selection.choose_shield_margin`) is shielded with it
+    by the selection, :mod:`agents.selection`) is shielded with it
     (:class:`agents.common.shield.SignalShield`): a slowing offset that would miss a green the
     DP advice may make shows the DP advice.
 
@@ -1064,12 +1064,10 @@ def write_shield_margin(path: str | Path, margin_s: float) -> None:
     :param margin_s: margin [s], >= 0
     :raises ValueError: on a negative or non-finite margin
     """
-    if not (np.isfinite(margin_s) and margin_s >= 0):
-        raise ValueError(f"write_shield_margin: margin_s must be a finite number >= 0, got "
-                         f"{margin_s!r}")
+    margin_s = check_margin(margin_s, "write_shield_margin: margin_s")
     path = Path(path)
     model = _algo_class(_zip_algo(path) or "ppo").load(path, device="cpu")
-    setattr(model, SHIELD_ATTR, float(margin_s))
+    setattr(model, SHIELD_ATTR, margin_s)
     model.save(path)
 
 

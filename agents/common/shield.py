@@ -59,6 +59,19 @@ reaches nothing, and the rule must not divide by zero)."""
 _COL = {name: i for i, name in enumerate(OBS_NAMES)}
 
 
+def check_margin(margin_s: Any, where: str) -> float:
+    """A shield margin as a float [s].
+
+    :param margin_s: the margin
+    :param where: what to name in the error
+    :raises ValueError: on a negative or non-finite margin
+    """
+    value = float(margin_s)
+    if not (np.isfinite(value) and value >= 0):
+        raise ValueError(f"{where} must be a finite number >= 0, got {margin_s!r}")
+    return value
+
+
 def green_at_risk(obs: np.ndarray, action: np.ndarray, margin_s: float,
                   offset_range_mps: float) -> np.ndarray:
     """Rows whose slowing offset would miss a green the DP advice may make (module docstring).
@@ -94,15 +107,13 @@ class SignalShield:
 
     def __init__(self, advisor: Any, margin_s: float,
                  offset_range_mps: float | None = None) -> None:
-        if not (np.isfinite(margin_s) and margin_s >= 0):
-            raise ValueError(f"SignalShield: margin_s must be a finite number >= 0, got "
-                             f"{margin_s!r}")
+        margin_s = check_margin(margin_s, "SignalShield: margin_s")
         mode = getattr(advisor, "action_mode", "offset")
         if mode != "offset":
             raise ValueError(f"SignalShield: shields offsets from the DP advice; the advisor's "
                              f"action mode is {mode!r}")
         self.advisor = advisor
-        self.margin_s = float(margin_s)
+        self.margin_s = margin_s
         self.offset_range_mps = float(EnvConfig().offset_range_mps if offset_range_mps is None
                                       else offset_range_mps)
         self.action_mode = "offset"
