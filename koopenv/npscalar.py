@@ -47,7 +47,7 @@ def np_minimum(a: float, b: float) -> float:
     :param a: first value
     :param b: second value
     """
-    return a if (a < b or a != a) else b
+    return a if ((a < b) | (a != a)) else b
 
 
 @njit(**INLINE)
@@ -57,7 +57,7 @@ def np_maximum(a: float, b: float) -> float:
     :param a: first value
     :param b: second value
     """
-    return a if (a > b or a != a) else b
+    return a if ((a > b) | (a != a)) else b
 
 
 @njit(**INLINE)
