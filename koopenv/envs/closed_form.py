@@ -4,7 +4,7 @@ The Koopman seats (:class:`koopenv.envs.seats.KoopmanSeat`) need nothing from Py
 a period: their force commands follow from the lifted state at its start. So for them the
 whole step -- the display (:func:`koopenv.envs.bookkeeping.display_row`), the advice map
 (:func:`~koopenv.envs.bookkeeping.taken_row`), an inattentive spell's blend, the K samples
-(:func:`koopenv.envs.sample.car_period`), the period's totals and reward
+(:func:`koopenv.envs.sample.chunk_period`), the period's totals and reward
 (:func:`~koopenv.envs.bookkeeping.settle_row`) and the observation
 (:func:`~koopenv.envs.bookkeeping.observe_row`) -- runs car by car in one numba call,
 :func:`closed_form_step`. Every rule is the row function of its own module, the same one the
@@ -50,7 +50,7 @@ from koopenv.envs.bookkeeping import (
     taken_row,
     traffic_columns_row,
 )
-from koopenv.envs.sample import CHUNK_CARS, Road, car_period, period_work
+from koopenv.envs.sample import CHUNK_CARS, Road, chunk_period, chunk_work
 from koopenv.jit import JIT
 
 STATE_NAMES = ("tables", "sensor_tables", "prof_s", "prof_v", "preview_m", "absolute",
@@ -86,25 +86,29 @@ def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset
         (fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway,
          recent_limit, weights, extra, low, high, action, mask, w, own, u, VS, FS, DTS, SUMS,
          reward, terms, terminated, truncated, obs))
-    work = period_work(DTS.shape[1], road.expo.shape[0])
+    work, lanes, lane, flags = chunk_work(DTS.shape[1], road.expo.shape[0])
     cols = np.empty(obs.shape[1])
     ran = 0
-    for i in range(lo, hi):
-        if mask[i]:
-            v_adv[i] = display_row(sensor, prof_s, prof_v, action[i], S[i], V[i], absolute,
-                                   offset_range, preview_s)
-        taken = taken_row(sensor, v_adv[i], S[i], mapped[i], advice[i])
-        u[i] = w[i] * taken + (1.0 - w[i]) * own[i] if blend else taken
-        car_period(road, i, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI,
-                   LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, work)
-        ran += settle_row(i, SUMS, mask, VS, S, T, soc, fuel_g, batt_j, eqf_g, ice_s, n_red,
-                          n_stop, speeding_s, cost, compliance, arrived, runaway, recent_limit,
-                          weights, reward, terms, terminated, truncated)
-        if observe:
-            if TRACK.shape[1]:
-                traffic_columns_row(LEAD[i], V[i], extra[i])
-            observe_row(obs, i, road, sensor, prof_s, prof_v, preview_m, S, V, F, soc, T,
-                        v_adv, SI, LI, clock, extra, length, weights[5], low, high, cols)
+    for c0 in range(lo, hi, CHUNK_CARS):  # the cars of a chunk drive their samples together
+        c1 = min(hi, c0 + CHUNK_CARS)
+        for i in range(c0, c1):
+            if mask[i]:
+                v_adv[i] = display_row(sensor, prof_s, prof_v, action[i], S[i], V[i], absolute,
+                                       offset_range, preview_s)
+            taken = taken_row(sensor, v_adv[i], S[i], mapped[i], advice[i])
+            u[i] = w[i] * taken + (1.0 - w[i]) * own[i] if blend else taken
+        chunk_period(road, c0, c1, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived,
+                     SI, LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, work,
+                     lanes, lane, flags)
+        for i in range(c0, c1):
+            ran += settle_row(i, SUMS, mask, VS, S, T, soc, fuel_g, batt_j, eqf_g, ice_s, n_red,
+                              n_stop, speeding_s, cost, compliance, arrived, runaway,
+                              recent_limit, weights, reward, terms, terminated, truncated)
+            if observe:
+                if TRACK.shape[1]:
+                    traffic_columns_row(LEAD[i], V[i], extra[i])
+                observe_row(obs, i, road, sensor, prof_s, prof_v, preview_m, S, V, F, soc, T,
+                            v_adv, SI, LI, clock, extra, length, weights[5], low, high, cols)
     return ran
 
 
