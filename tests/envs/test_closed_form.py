@@ -4,8 +4,9 @@ The step is an order of calls to the row functions of bookkeeping and sample; th
 them equals its plain-Python self is ``test_sample.py``'s (JIT off, bit for bit), and that
 the fused step reproduces the committed results is ``test_committed_results.py``'s. Here:
 the observation made inside the step equals the fleet's own observation after it, cars
-outside the mask are left as they were, and the parallel path equals the serial one under
-masks, drift spells and advice maps.
+outside the mask are left as they were, the parallel path equals the serial one under
+masks, drift spells and advice maps, and cars driven side by side in a chunk
+(``sample.chunk_period``) equal each car driven alone.
 """
 
 from __future__ import annotations
@@ -82,3 +83,27 @@ def test_parallel_step_equals_serial_step_under_masks_drift_and_maps(monkeypatch
             rows.append(np.concatenate([res.obs.ravel(), res.reward, _state(fleet)]))
         runs.append(np.array(rows))
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.filterwarnings("ignore::koopenv.envs.fleet.RunawayWarning")
+@pytest.mark.parametrize("traffic", [False, True])
+def test_cars_driven_side_by_side_in_chunks_equal_each_car_driven_alone(traffic):
+    # 19 cars: a full chunk of 16 and a short one (sample.chunk_period), against 19 fleets of
+    # one car with the same seeds, actions and masks; arrivals and idle cars included
+    n, kw = 19, dict(driver="koopman:population", max_time_s=100.0, traffic=traffic)
+    fleet = _fleet(n, 21, **kw)
+    alone = [Fleet(EnvConfig.from_kwargs(None, **kw), 1) for _ in range(n)]
+    for i, one in enumerate(alone):
+        one.reset(0, np.random.default_rng(21 + i))
+    rng = np.random.default_rng(2)
+    ended = np.zeros(n, dtype=bool)
+    for _ in range(130):
+        act, mask = rng.uniform(-1, 1, n), rng.random(n) < 0.85
+        got = fleet.step(act, mask, observe=True)
+        ended |= got.truncated | got.terminated
+        for i, one in enumerate(alone):
+            ref = one.step(act[i:i + 1], mask[i:i + 1], observe=True)
+            np.testing.assert_array_equal(got.obs[i], ref.obs[0])
+            assert got.reward[i] == ref.reward[0]
+            np.testing.assert_array_equal(_state(fleet)[i::n], _state(one))
+    assert ended.all()  # the time limit ended every episode inside the run
