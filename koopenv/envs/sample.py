@@ -43,8 +43,11 @@ step have no branch (``&`` and ``|`` for the conditions, selects for the clips),
 loops -- over a period's samples, over a chunk's cars -- compile to vector instructions; and
 the cars of a chunk go through each sample together, so that the chains of dependent
 arithmetic of different cars overlap in the processor. Measured on the project's 2-core
-machine, alternating with the code before in one machine state (``scripts/bench_env.py``'s
-vector env, koopman:17, N = 1024): 202-234k -> 251-262k env-steps/s.
+machine, the code before and after alternating (koopman:17): the ECMS step on random samples
+73 -> 10 ns a sample; a car's period on one thread (256 cars, best of four runs) 4.9-5.0 ->
+4.2-4.6 us; ``scripts/bench_env.py``'s vector env of 1024 202-234k -> 251-262k env-steps/s
+(three runs each, with the machine at about two thirds of its usual speed; a second series,
+in which its speed changed within runs, was too noisy to tell the two apart).
 
 Why numba
 ---------
