@@ -86,7 +86,7 @@ def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset
         (fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway,
          recent_limit, weights, extra, low, high, action, mask, w, own, u, VS, FS, DTS, SUMS,
          reward, terms, terminated, truncated, obs))
-    work, lanes, lane, flags = chunk_work(DTS.shape[1], road.expo.shape[0])
+    work, lanes, lane, ilane, flags = chunk_work(DTS.shape[1], road.expo.shape[0])
     cols = np.empty(obs.shape[1])
     ran = 0
     for c0 in range(lo, hi, CHUNK_CARS):  # the cars of a chunk drive their samples together
@@ -99,7 +99,7 @@ def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset
             u[i] = w[i] * taken + (1.0 - w[i]) * own[i] if blend else taken
         chunk_period(road, c0, c1, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived,
                      SI, LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, work,
-                     lanes, lane, flags)
+                     lanes, lane, ilane, flags)
         for i in range(c0, c1):
             ran += settle_row(i, SUMS, mask, VS, S, T, soc, fuel_g, batt_j, eqf_g, ice_s, n_red,
                               n_stop, speeding_s, cost, compliance, arrived, runaway,

@@ -947,14 +947,14 @@ def _track_hits(road, traffic_on, lead, track, dts) -> float:
 @njit(**JIT)
 def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI,
                  LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, work, lanes,
-                 lane, flags) -> None:
+                 lane, ilane, flags) -> None:
     """The period of cars ``lo .. hi - 1`` (at most :data:`CHUNK_CARS`) of a closed-form seat:
     commands from each car's lifted state, K samples, energy. The arrays are those of
     :func:`koopenv.envs.closed_form.closed_form_step` (``LEAD`` (N, len(LEAD_FIELDS)) the
     leaders' state, :mod:`koopenv.envs.traffic`; ``TRACK`` (N, 3, K + 1) the cars' tracks
     with their leaders driven (:func:`leader_periods`), the car's positions written,
-    :data:`TRACK_FIELDS`; no rows without traffic); ``work``, ``lanes``, ``lane`` and
-    ``flags`` are :func:`chunk_work`'s scratch.
+    :data:`TRACK_FIELDS`; no rows without traffic); ``work``, ``lanes``, ``lane``, ``ilane``
+    and ``flags`` are :func:`chunk_work`'s scratch.
 
     The cars go through each sample together, in three loops over the chunk: the forces
     (:func:`sample_force`), the vehicle step (:func:`rk4_speed`, a loop the compiler turns
@@ -962,7 +962,14 @@ def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, s
     those of :func:`car_sample` run car after car. A car's samples form one chain of
     dependent arithmetic (RK4's four stages, then the next sample's guard), so car after car
     the processor mostly waited on it; side by side, the cars' chains overlap. Measured on
-    the project's 2-core machine, one machine state: 79 -> 50 ns a sample with the guard."""
+    the project's 2-core machine, one machine state: 79 -> 50 ns a sample with the guard.
+
+    During the period a car's state lives in the chunk's own rows, written back to the
+    fleet's arrays at its end: written there every sample, the state of cars of neighbouring
+    chunks shared cache lines (16 cars' ``int8`` decisions are 16 bytes), and the threads of
+    a parallel step slowed each other down: a vector env of 1024 ran 251-334k env-steps/s
+    against 309-380k for the code before the chunks, alternating in one series; with the
+    chunk's own rows 231-344k against 188-243k."""
     k = DTS.shape[1]
     n_obs = road.expo.shape[0]
     c = road.c
@@ -970,19 +977,23 @@ def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, s
     psi = work[4, :n_obs]
     gap = work[8, :k]
     plan, tf, tv = lanes[0], lanes[1], lanes[2]
-    red, stops, speeding, net, v_new, a_cap = lane
-    started, active = flags[0], flags[1]
+    red, stops, speeding, net, v_new, a_cap, s, v, f, t, dw, clk, req = lane
+    si, li, dec = ilane[0], ilane[1], ilane[2]
+    started, active, guard = flags[0], flags[1], flags[2]
     m = hi - lo
-    for g in range(m):
+    for g in range(m):  # the chunk's cars' state into the chunk's own rows (see above)
         i = lo + g
         started[g] = mask[i] and not arrived[i]
         active[g] = started[g]
         if not started[g]:
             _idle_period(i, V[i], F[i], VS, FS, DTS, SUMS)
             continue
-        VS[i, 0] = V[i]
-        FS[i, 0] = F[i]
-        lift_scaled(road, V[i], F[i], psi)
+        s[g], v[g], f[g], t[g], dw[g] = S[i], V[i], F[i], T[i], DW[i]
+        clk[g], req[g], guard[g] = clock[i], dwell_req[i], guarded[i]
+        si[g], li[g], dec[g] = SI[i], LI[i], DEC[i]
+        VS[i, 0] = v[g]
+        FS[i, 0] = f[g]
+        lift_scaled(road, v[g], f[g], psi)
         us = u[i] * c[INV_SV]
         for j in range(k):  # rows @ psi_0, summed over the observables in order
             acc = rows[i, j, 0] * psi[0]
@@ -999,41 +1010,42 @@ def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, s
             for g in range(m):  # they made it slower without traffic too)
                 i = lo + g
                 a_cap[g] = gap_guard_accel(c, TRACK[i, TR_LEAD_S, j], TRACK[i, TR_LEAD_V, j],
-                                           LEAD[i, L_HEADWAY], S[i], V[i])
+                                           LEAD[i, L_HEADWAY], s[g], v[g])
         for g in range(m):
-            i = lo + g
             if not active[g]:
                 net[g] = 0.0
                 continue
-            f, fg, SI[i], DW[i], DEC[i] = sample_force(road, plan[g, j], S[i], V[i], T[i],
-                                                       clock[i], SI[i], LI[i], DW[i], DEC[i],
-                                                       guarded[i], dwell_req[i], a_cap[g])
-            F[i] = f
-            tf[g, j] = f
-            net[g] = f - fg
+            f[g], fg, si[g], dw[g], dec[g] = sample_force(road, plan[g, j], s[g], v[g], t[g],
+                                                          clk[g], si[g], li[g], dw[g], dec[g],
+                                                          guard[g], req[g], a_cap[g])
+            tf[g, j] = f[g]
+            net[g] = f[g] - fg
         for g in range(m):  # vector instructions: no branch, no call
-            v_new[g] = rk4_speed(c, V[lo + g], net[g])
+            v_new[g] = rk4_speed(c, v[g], net[g])
         for g in range(m):
             i = lo + g
-            if not active[g]:
-                _hold_sample(i, j, V[i], F[i], VS, FS, DTS, tf[g], tv[g])
+            if not active[g]:  # arrived in the period (a car that idles was written above)
+                if started[g]:
+                    _hold_sample(i, j, v[g], f[g], VS, FS, DTS, tf[g], tv[g])
                 continue
-            v, v1 = V[i], v_new[g]
-            s1, SI[i], LI[i], DW[i], DEC[i], ran_stop, ran_red, exc, done = sample_motion(
-                road, S[i], v, v1, T[i], clock[i], SI[i], LI[i], DW[i], DEC[i])
-            tv[g, j] = 0.5 * (v + v1)
+            v0, v1 = v[g], v_new[g]
+            s1, si[g], li[g], dw[g], dec[g], ran_stop, ran_red, exc, done = sample_motion(
+                road, s[g], v0, v1, t[g], clk[g], si[g], li[g], dw[g], dec[g])
+            tv[g, j] = 0.5 * (v0 + v1)
             DTS[i, j] = dt
             VS[i, j + 1] = v1
-            FS[i, j + 1] = F[i]
+            FS[i, j + 1] = f[g]
             if traffic_on:
                 TRACK[i, TR_CAR_S, j + 1] = s1
-            S[i], V[i], T[i] = s1, v1, T[i] + dt
+            s[g], v[g], t[g] = s1, v1, t[g] + dt
             red[g], stops[g], speeding[g], active[g] = _tally(red[g], stops[g], speeding[g],
                                                               ran_stop, ran_red, exc, done,
                                                               arrived, i)
     for g in range(m):
         i = lo + g
         if started[g]:
+            S[i], V[i], F[i], T[i], DW[i] = s[g], v[g], f[g], t[g], dw[g]
+            SI[i], LI[i], DEC[i] = si[g], li[g], dec[g]
             _settle_car(road, i, tf[g], tv[g], soc[i], v_adv[i], red[g], stops[g], speeding[g],
                         _track_hits(road, traffic_on, LEAD[i], TRACK[i], DTS[i]), VS, DTS,
                         SUMS, gap, work)
@@ -1074,13 +1086,15 @@ def period_work(k: int, n_obs: int) -> np.ndarray:
 
 @njit(**JIT)
 def chunk_work(k: int, n_obs: int):
-    """Scratch of :func:`chunk_period` for ``k`` samples: ``(work, lanes, lane, flags)``, a
-    car's :func:`period_work`; each car's force plan, applied forces and mean speeds
-    (3, CHUNK_CARS, k); its red lights, stop signs, speeding, net force, next speed and gap
-    guard's cap in the sample (6, CHUNK_CARS); whether it started the period and still drives
-    (2, CHUNK_CARS)."""
-    return (period_work(k, n_obs), np.zeros((3, CHUNK_CARS, k)), np.zeros((6, CHUNK_CARS)),
-            np.zeros((2, CHUNK_CARS), dtype=np.bool_))
+    """Scratch of :func:`chunk_period` for ``k`` samples: ``(work, lanes, lane, ilane,
+    flags)``: a car's :func:`period_work`; each car's force plan, applied forces and mean
+    speeds (3, CHUNK_CARS, k); its red lights, stop signs, speeding, net force, next speed,
+    gap guard's cap, position, speed, force, time, dwell, signal clock and required dwell
+    (13, CHUNK_CARS); its next stop sign, next light and light decision (3, CHUNK_CARS);
+    whether it started the period, still drives and is guarded (3, CHUNK_CARS)."""
+    return (period_work(k, n_obs), np.zeros((3, CHUNK_CARS, k)), np.zeros((13, CHUNK_CARS)),
+            np.zeros((3, CHUNK_CARS), dtype=np.int64),
+            np.zeros((3, CHUNK_CARS), dtype=np.bool_))
 
 
 @njit(**JIT)

@@ -63,6 +63,10 @@ def test_cars_outside_the_mask_keep_their_state_and_earn_nothing():
                                       old[~mask], err_msg=k)
     assert np.all(res.reward[~mask] == 0.0)
     assert np.all(np.asarray(fleet.s)[mask] > before["s"][mask])
+    vs, fs, dts = fleet.last_period  # their period: held at their speed and force, 0 s long
+    np.testing.assert_array_equal(vs[~mask], np.repeat(before["v"][~mask, None], vs.shape[1], 1))
+    np.testing.assert_array_equal(fs[~mask], np.repeat(before["f"][~mask, None], fs.shape[1], 1))
+    assert np.all(dts[~mask] == 0.0)
 
 
 # koopman:4 runs away under drift and random advice (flagged, truncated): part of the compared
@@ -106,4 +110,6 @@ def test_cars_driven_side_by_side_in_chunks_equal_each_car_driven_alone(traffic)
             np.testing.assert_array_equal(got.obs[i], ref.obs[0])
             assert got.reward[i] == ref.reward[0]
             np.testing.assert_array_equal(_state(fleet)[i::n], _state(one))
+            for got_trace, ref_trace in zip(fleet.last_period, one.last_period, strict=True):
+                np.testing.assert_array_equal(got_trace[i], ref_trace[0])
     assert ended.all()  # the time limit ended every episode inside the run
