@@ -45,9 +45,10 @@ the cars of a chunk go through each sample together, so that the chains of depen
 arithmetic of different cars overlap in the processor. Measured on the project's 2-core
 machine, the code before and after alternating (koopman:17): the ECMS step on random samples
 73 -> 10 ns a sample; a car's period on one thread (256 cars, best of four runs) 4.9-5.0 ->
-4.2-4.6 us; ``scripts/bench_env.py``'s vector env of 1024 202-234k -> 251-262k env-steps/s
-(three runs each, with the machine at about two thirds of its usual speed; a second series,
-in which its speed changed within runs, was too noisy to tell the two apart).
+4.2-4.6 us; ``scripts/bench_env.py``'s vector env of 1024 188-243k -> 231-344k env-steps/s
+(five runs each, with the machine at one half to two thirds of its usual speed and changing
+within runs; see :func:`chunk_period` for the series before its cars' state had rows of
+its own).
 
 Why numba
 ---------
