@@ -905,6 +905,16 @@ def _hold_sample(i, j, v, f, VS, FS, DTS, tf, tv) -> None:
 
 
 @njit(**INLINE)
+def _trace_sample(i, j, f, v, v_new, dt, VS, FS, DTS) -> float:
+    """Sample ``j`` of car ``i``, from ``v`` to ``v_new`` [m/s] under the force ``f`` [N] for
+    ``dt`` [s], into the period's traces; returns its mean speed [m/s] (the energy's)."""
+    DTS[i, j] = dt
+    VS[i, j + 1] = v_new
+    FS[i, j + 1] = f
+    return 0.5 * (v + v_new)
+
+
+@njit(**INLINE)
 def _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req,
                   VS, FS, DTS, tf, tv, a_cap):
     """Sample ``j`` of car ``i`` under the command ``f_cmd`` (:func:`car_sample`, the gap
@@ -914,10 +924,7 @@ def _drive_sample(road, i, j, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, 
     s_new, v_new, f, si, li, dwell, dec, ran_stop, ran_red, exc, done = car_sample(
         road, f_cmd, s, v, t, clk, si, li, dwell, dec, guarded, dwell_req, a_cap)
     tf[j] = f
-    tv[j] = 0.5 * (v + v_new)
-    DTS[i, j] = dt
-    VS[i, j + 1] = v_new
-    FS[i, j + 1] = f
+    tv[j] = _trace_sample(i, j, f, v, v_new, dt, VS, FS, DTS)
     return s_new, v_new, f, t + dt, si, li, dwell, dec, ran_stop, ran_red, exc, done
 
 
@@ -1032,10 +1039,7 @@ def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, s
             v0, v1 = v[g], v_new[g]
             s1, si[g], li[g], dw[g], dec[g], ran_stop, ran_red, exc, done = sample_motion(
                 road, s[g], v0, v1, t[g], clk[g], si[g], li[g], dw[g], dec[g])
-            tv[g, j] = 0.5 * (v0 + v1)
-            DTS[i, j] = dt
-            VS[i, j + 1] = v1
-            FS[i, j + 1] = f[g]
+            tv[g, j] = _trace_sample(i, j, f[g], v0, v1, dt, VS, FS, DTS)
             if traffic_on:
                 TRACK[i, TR_CAR_S, j + 1] = s1
             s[g], v[g], t[g] = s1, v1, t[g] + dt
