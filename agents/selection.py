@@ -122,10 +122,12 @@ def select_run_policy(run: str | Path, seats: Sequence[Any], *, episodes: int = 
     margin best for it (:func:`shield_margin_scores`), as it would ship, and the chosen one's
     margin is saved in ``selected.zip``.
 
-    The shield is for the people a population policy is not fitted to: it keeps the policy
-    from timing its slowing to a surrogate's arrival at a light. For one seat it is tried only
-    when asked: on study driver 18 the surrogate preferred a 12 s margin by 0.1 of J (noise)
-    and the share of the gain that reached the person fell from 55 to 36 %.
+    The shield is for the people a population policy is not fitted to: it lets the policy
+    slow a car only on its way to a red light, where slowing pays whatever the driver. For
+    one seat it is tried only when asked: the personalised policies' own surrogates prefer
+    them unshielded (driver 17's mean J -20.5 against the DP advice unshielded, -13.4 at
+    6 s; driver 18's -17.2 and -9.3, validation seeds 100-109), and so do their people
+    (``docs/personalisation.md``).
 
     :param run: a finished ``scripts/train_advisor.py`` output folder
     :param seats: its training seats

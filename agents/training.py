@@ -999,8 +999,8 @@ class PolicyAdvisor:
 
     A policy saved with a signal shield margin (:data:`agents.common.shield.SHIELD_ATTR`, set
     by the selection, :mod:`agents.selection`) is shielded with it
-    (:class:`agents.common.shield.SignalShield`): a slowing offset that would miss a green the
-    DP advice may make shows the DP advice.
+    (:class:`agents.common.shield.SignalShield`): a slowing offset is shown only on the way
+    to a red light, elsewhere the DP advice.
 
     :param path: SB3 zip
     :param name: label in results

@@ -14,6 +14,8 @@ Manual's pre-timed signal model; yellow 3-5 s per ITE practice.)
 
 :func:`fixed_time_phase` broadcasts over arrays; :func:`signal_phase_row` is the same clock for
 one signal at one time, compiled, for per-car kernels (it gives the same numbers, bit for bit).
+:func:`time_into_cycle` goes back from what a driver is shown (the phase and its time to
+change, as in SPaT messages) to ``tau``, so that the rest of the cycle can be read ahead.
 """
 
 from __future__ import annotations
@@ -50,6 +52,26 @@ def fixed_time_phase(t_s: np.ndarray, cycle_s: np.ndarray, green_s: np.ndarray,
     phase = np.where(tau < green_s, GREEN, np.where(tau < end_yellow, YELLOW, RED))
     change_at = np.where(phase == GREEN, green_s, np.where(phase == YELLOW, end_yellow, cycle_s))
     return phase.astype(np.int64), change_at - tau
+
+
+def time_into_cycle(phase: np.ndarray, time_to_change_s: np.ndarray, cycle_s: np.ndarray,
+                    green_s: np.ndarray, yellow_s: np.ndarray) -> np.ndarray:
+    """The time into the cycle ``tau`` [s] of signals in ``phase`` with ``time_to_change_s``
+    left: the inverse of :func:`fixed_time_phase` (broadcasts over arrays).
+
+    :param phase: :data:`GREEN`, :data:`YELLOW` or :data:`RED`
+    :param time_to_change_s: time until the phase changes [s]
+    :param cycle_s: cycle length [s]; ``green_s``, ``yellow_s`` the green and yellow [s]
+    :return: ``tau`` [s]
+    :raises ValueError: on a phase code that is none of the three
+    """
+    phase = np.asarray(phase)
+    if not np.isin(phase, (GREEN, YELLOW, RED)).all():
+        raise ValueError(f"time_into_cycle: phase codes must be {GREEN}, {YELLOW} or {RED}, "
+                         f"got {np.unique(phase).tolist()}")
+    change_at = np.where(phase == GREEN, green_s,
+                         np.where(phase == YELLOW, np.add(green_s, yellow_s), cycle_s))
+    return change_at - np.asarray(time_to_change_s, dtype=float)
 
 
 @njit(**INLINE)

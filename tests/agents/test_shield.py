@@ -1,57 +1,108 @@
-"""The signal shield (agents.common.shield): a slowing offset may not trade a green for a red."""
+"""The signal shield (agents.common.shield): a slowing offset only on the way to a red light."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from agents.common.shield import SignalShield, green_at_risk
+from agents.common.shield import SignalPlan, SignalShield, slowing_refused
 from koopenv.envs.bookkeeping import D_SCALE_M, OBS_NAMES, T_SCALE_S, V_SCALE_MPS
 
 COL = {n: i for i, n in enumerate(OBS_NAMES)}
+PLAN = SignalPlan()  # the default route; its first light: 1,600 m, cycle 90 s, green 45 s
+LIGHT_M = 1600.0
 
 
-def obs_row(d_m=500.0, v_dp=15.0, phase="green", t_change_s=40.0, v=0.0):
-    o = np.zeros(len(OBS_NAMES))
+def obs_row(d_m=500.0, v_dp=15.0, phase="green", t_change_s=40.0, v=0.0, light_m=LIGHT_M):
+    o = np.zeros(len(OBS_NAMES), dtype=np.float32)
+    o[COL["position"]] = (light_m - d_m) / PLAN.length_m
     o[COL["speed"]] = v / V_SCALE_MPS
-    o[COL["light_distance"]] = min(d_m / D_SCALE_M, 1.0)
+    o[COL["light_distance"]] = d_m / D_SCALE_M
     o[COL[f"light_{phase}"]] = 1.0
     o[COL["light_time_to_change"]] = t_change_s / T_SCALE_S
     o[COL["dp_0m"]] = v_dp / V_SCALE_MPS
     return o
 
 
-def test_a_slowing_that_misses_the_green_the_dp_advice_makes_is_at_risk():
-    # DP: 500 m at 15 m/s = 33 s of a 40 s green; offset -0.8 x 5 m/s: 11 m/s, 45 s > 40 - 3
-    row = obs_row()
-    assert green_at_risk(row[None], np.array([[-0.8]]), 3.0, 5.0).tolist() == [True]
-    # a small slowing still makes it (500 / 14.5 = 34.5 s <= 37 s)
-    assert green_at_risk(row[None], np.array([[-0.1]]), 3.0, 5.0).tolist() == [False]
+def refused(rows, actions, margin_s=3.0, offset_range_mps=5.0):
+    return slowing_refused(np.stack(rows), np.array(actions, dtype=float).reshape(-1, 1),
+                           margin_s, offset_range_mps, PLAN).tolist()
 
 
-@pytest.mark.parametrize("row, action", [
-    (obs_row(), 0.5),                              # speeding up is never overridden
-    (obs_row(phase="red"), -0.8),                  # no green to lose
-    (obs_row(d_m=2000.0), -0.8),                   # beyond the observation's reach
-    (obs_row(t_change_s=10.0), -0.8),              # the DP advice misses it too (33 s > 13 s)
+def test_the_default_plan_is_the_default_route_s_signals():
+    assert PLAN.position_m[0] == LIGHT_M and PLAN.cycle_s[0] == 90.0
+    assert PLAN.green_s[0] == 45.0 and len(PLAN.position_m) == 6
+
+
+def test_no_slowing_towards_a_green_the_dp_advice_makes():
+    # DP: 500 m at 15 m/s = 33 s of a 40 s green; refused however little the slowing
+    assert refused([obs_row(), obs_row()], [-0.8, -0.1]) == [True, True]
+
+
+def test_slowing_towards_a_red_is_let_through_while_it_makes_the_next_green():
+    # red for 40 s more (50 s into the cycle): DP arrival at 33 s is 83 s into it, red; the
+    # next green runs 7-52 s after, until 85 s from now
+    red = obs_row(phase="red", t_change_s=40.0)
+    assert refused([red, red], [-0.8, -0.1]) == [False, False]  # 45 s, 34 s: <= 82 s
+    # 0.9 x 12 m/s slower: 4.2 m/s, 119 s, past that green's end too
+    assert refused([red], [-0.9], offset_range_mps=12.0) == [True]
+
+
+def test_a_red_the_dp_advice_meets_only_just_is_not_counted_on():
+    # green 32 s more: the DP arrival 33.3 s from now is 46.3 s into the cycle, 1.3 s after
+    # the green's end
+    just = obs_row(t_change_s=32.0)
+    assert refused([just], [-0.8], margin_s=0.0) == [False]
+    assert refused([just], [-0.8], margin_s=3.0) == [True]
+    # green 13 s more: the DP arrival is 65.3 s into the cycle, 20.3 s after the green's end
+    late = obs_row(t_change_s=13.0)
+    assert refused([late], [-0.8], margin_s=20.0) == [False]
+    assert refused([late], [-0.8], margin_s=21.0) == [True]
+
+
+@pytest.mark.parametrize("row, action, want", [
+    (obs_row(), 0.5, False),                       # speeding up is never refused
+    (obs_row(), 0.0, False),                       # nor the DP advice
+    (obs_row(phase="red", d_m=1500.0), -0.5, True),  # beyond the observation's reach
+    (obs_row(phase="red", light_m=1700.0), -0.5, True),  # no light of the plan there
 ])
-def test_no_green_at_stake_no_override(row, action):
-    assert not green_at_risk(row[None], np.array([[action]]), 3.0, 5.0).any()
+def test_everything_else_shows_the_dp_advice_when_slowing(row, action, want):
+    assert refused([row], [action]) == [want]
 
 
-def test_a_car_faster_than_the_advice_makes_greens_the_dp_speed_would_not():
-    # 612 m at the DP's 15.6 m/s is 39.2 s, past a 33 s green + 6 s; at the car's 17 m/s, 36 s
+def test_a_car_faster_than_the_advice_is_judged_at_its_own_speed():
+    # 612 m, green 33 s more (12 s into the cycle): at the DP's 15.6 m/s 39.2 s, 51.2 s into
+    # the cycle (6.2 s after the green's end); at the car's own 17 m/s 36 s, 48 s into it
     slow = obs_row(d_m=612.0, v_dp=15.6, t_change_s=33.0, v=14.0)
     fast = obs_row(d_m=612.0, v_dp=15.6, t_change_s=33.0, v=17.0)
-    got = green_at_risk(np.stack([slow, fast]), np.array([[-0.38], [-0.38]]), 6.0, 5.0)
-    assert got.tolist() == [False, True]
+    assert refused([slow, fast], [-0.38, -0.38], margin_s=4.0) == [False, True]
 
 
-def test_a_wider_margin_protects_the_marginal_greens():
-    # DP arrival 33.3 s against a 32 s green: lost already with 0 s, at stake with 3 s
-    row = obs_row(t_change_s=32.0)
-    assert not green_at_risk(row[None], np.array([[-0.8]]), 0.0, 5.0).any()
-    assert green_at_risk(row[None], np.array([[-0.8]]), 3.0, 5.0).all()
+def test_the_shield_reads_the_env_s_lights_as_the_env_runs_them():
+    """Over a trip, the light the observation shows is found in the plan and its time into
+    the cycle is the env's clock's."""
+    from koopenv.envs import SpeedAdvisoryEnv
+    from koopenv.route.signals import GREEN, RED, YELLOW, time_into_cycle
+
+    env = SpeedAdvisoryEnv(driver="koopman:17")
+    obs, _ = env.reset(seed=5)
+    fleet, lights = env.fleet, env.fleet.route.traffic_lights
+    checked = 0
+    for _ in range(400):
+        d = obs[COL["light_distance"]] * D_SCALE_M
+        if d < D_SCALE_M:
+            k, known = PLAN.light_at(obs[COL["position"]] * PLAN.length_m + d)
+            assert known
+            x = lights[int(k)]
+            phase = (GREEN if obs[COL["light_green"]] else
+                     YELLOW if obs[COL["light_yellow"]] else RED)
+            tau = time_into_cycle(phase, obs[COL["light_time_to_change"]] * T_SCALE_S,
+                                  x.cycle_s, x.green_s, x.yellow_s)
+            want = np.mod(fleet.t[0] + fleet.clock[0] - x.offset_s, x.cycle_s)
+            assert abs(float(tau) - want) < 1e-3 or abs(abs(float(tau) - want) - x.cycle_s) < 1e-3
+            checked += 1
+        obs, *_ = env.step(np.zeros(1, np.float32))
+    assert checked > 100
 
 
 class Fixed:
@@ -74,18 +125,36 @@ def test_the_shield_shows_the_dp_advice_on_the_rows_at_risk_only():
     assert inner.a[0, 0] == pytest.approx(-0.8)  # the inner advisor's array is not written
 
 
-def test_the_shield_takes_the_env_offset_range_at_bind():
+def test_the_shield_takes_the_env_offset_range_and_signals_at_bind():
+    import dataclasses
+
     import gymnasium as gym
 
     import koopenv  # noqa: F401  (registers the env)
+    from koopenv.envs.models import resolve_route
 
-    env = gym.make("koopenv/SpeedAdvisory-v0", driver="koopman:18", offset_range_mps=2.0)
+    route = resolve_route(None)
+    moved = dataclasses.replace(route, traffic_lights=tuple(
+        dataclasses.replace(x, cycle_s=x.cycle_s + 10.0) for x in route.traffic_lights))
+    env = gym.make("koopenv/SpeedAdvisory-v0", driver="koopman:18", offset_range_mps=2.0,
+                   route=moved)
     shield = SignalShield(Fixed([[-0.8]]), 3.0)
+    assert shield.plan.cycle_s[0] == 90.0
     shield.bind(env)
-    assert shield.offset_range_mps == 2.0
+    assert shield.offset_range_mps == 2.0 and shield.plan.cycle_s[0] == 100.0
 
 
-@pytest.mark.parametrize("margin", [-1.0, float("nan")])
+def test_a_route_without_lights_lets_no_slowing_through():
+    import dataclasses
+
+    from koopenv.envs.models import resolve_route
+
+    bare = SignalPlan(dataclasses.replace(resolve_route(None), traffic_lights=()))
+    row = obs_row(phase="red")
+    assert slowing_refused(row[None], np.array([[-0.5]]), 3.0, 5.0, bare).tolist() == [True]
+
+
+@pytest.mark.parametrize("margin", [-1.0, float("nan"), 0.0])
 def test_a_bad_margin_is_refused(margin):
     with pytest.raises(ValueError, match="margin_s must be"):
         SignalShield(Fixed([[0.0]]), margin)
