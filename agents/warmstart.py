@@ -24,6 +24,7 @@ teacher for the seated driver(s), whom the teacher only knows through the popula
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,6 +44,9 @@ class WarmStartResult:
     """Episodes finished during the rollouts [-]."""
     action_mse: float
     """Final training error of the cloned mean action [action units^2]."""
+    label_mean_square: float
+    """Mean square of the teacher's labels [action units^2]: the training error of a clone
+    that always shows the DP advice (action 0), what ``action_mse`` is to be read against."""
     wall_s: float
     """Wall time [s]."""
 
@@ -186,4 +190,5 @@ def dagger_warm_start(model: Any, venv: VecEnv, env_config: dict[str, Any], *, r
         bar.set_postfix(action_mse=f"{mse:.4f}", samples=len(cat[0]), refresh=False)
     bar.close()
     samples = sum(len(d[0]) for d in data)
-    return WarmStartResult(samples, episodes, mse, time.perf_counter() - t0)
+    label_ms = float(np.mean(np.concatenate([d[1] for d in data]) ** 2)) if data else math.nan
+    return WarmStartResult(samples, episodes, mse, label_ms, time.perf_counter() - t0)

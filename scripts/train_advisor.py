@@ -51,7 +51,8 @@ def main(argv: list[str] | None = None) -> None:
     if res.warm_start is not None:
         w = res.warm_start
         print(f"warm start (DAgger from the MPC advisor): {w.samples} labelled steps, "
-              f"{w.episodes} episodes, action MSE {w.action_mse:.4f}, wall {w.wall_s:.1f} s")
+              f"{w.episodes} episodes, action MSE {w.action_mse:.4f} (the labels' mean square "
+              f"{w.label_mean_square:.4f}), wall {w.wall_s:.1f} s")
     print(f"policy: {res.policy_path}")
     print(f"timesteps: {res.timesteps}  wall: {res.wall_s:.1f} s  "
           f"throughput: {res.timesteps_per_s:.0f} steps/s"

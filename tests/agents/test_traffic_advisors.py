@@ -11,7 +11,11 @@ from koopenv.envs import SpeedAdvisoryEnv
 
 
 def test_a_policy_trained_without_traffic_sees_the_observation_without_its_columns():
-    policy = shipped_policy("population")
+    from agents.training import SHIPPED_POLICIES, PolicyAdvisor
+
+    # unshielded, so that the shield's override (it reads the columns too) does not hide what
+    # the policy itself is shown
+    policy = PolicyAdvisor(SHIPPED_POLICIES["population"], shield_margin_s=0.0)
     env = SpeedAdvisoryEnv(driver="koopman:17", traffic=True)
     obs, _ = env.reset(seed=3)
     for _ in range(40):
@@ -20,6 +24,7 @@ def test_a_policy_trained_without_traffic_sees_the_observation_without_its_colum
     blind, _ = policy.model.predict(obs[:20], deterministic=True)
     action, _ = policy.predict(obs, deterministic=True)
     np.testing.assert_array_equal(action, blind)
+    assert shipped_policy("population").predict(obs)[0].shape == (1,)  # shielded, it runs too
 
 
 def test_episodes_in_traffic_report_the_gap_statistics():
