@@ -119,6 +119,15 @@ class SignalPlan:
         return nearer, np.abs(self.position_m[nearer] - position_m) <= LIGHT_MATCH_M
 
 
+def light_ahead(obs: np.ndarray, plan: SignalPlan) -> tuple[np.ndarray, np.ndarray,
+                                                             np.ndarray]:
+    """(distance to the light ahead [m], its index in ``plan``, whether ``plan`` has a light
+    there) of each row of ``obs`` ``(n, n_obs)``."""
+    d = obs[:, _COL["light_distance"]] * D_SCALE_M
+    light, known = plan.light_at(obs[:, _COL["position"]] * plan.length_m + d)
+    return d, light, known
+
+
 def slowing_refused(obs: np.ndarray, action: np.ndarray, margin_s: float,
                     offset_range_mps: float, plan: SignalPlan) -> np.ndarray:
     """Rows whose slowing offset the shield replaces by the DP advice (module docstring).
@@ -133,8 +142,7 @@ def slowing_refused(obs: np.ndarray, action: np.ndarray, margin_s: float,
     """
     obs = np.atleast_2d(np.asarray(obs, dtype=float))
     a = np.asarray(action, dtype=float).reshape(len(obs), -1)[:, 0]
-    d = obs[:, _COL["light_distance"]] * D_SCALE_M
-    light, known = plan.light_at(obs[:, _COL["position"]] * plan.length_m + d)
+    d, light, known = light_ahead(obs, plan)
     near = known & (d < D_SCALE_M)
     if not near.any():
         return a < 0
@@ -186,6 +194,7 @@ class SignalShield:
         self.action_mode = "offset"
         self.overridden = 0
         """Actions replaced by the DP advice since construction [-]."""
+        self._warned = False
 
     def bind(self, env: Any) -> None:
         """Start a new evaluation (binds the inner advisor if it binds); a SpeedAdvisory env
@@ -202,9 +211,29 @@ class SignalShield:
         action, state = self.advisor.predict(observation, state, episode_start, deterministic)
         risk = slowing_refused(observation, action, self.margin_s, self.offset_range_mps,
                                self.plan)
+        if not self._warned:
+            self._warn_if_unplanned(observation)
         if not risk.any():
             return action, state
         action = np.array(action, copy=True)
         action.reshape(len(risk), -1)[risk] = 0.0
         self.overridden += int(risk.sum())
         return action, state
+
+    def _warn_if_unplanned(self, observation) -> None:
+        """Warn once where the observation shows a light within reach that the plan lacks:
+        the env runs another route than the one bound (or the default one)."""
+        obs = np.atleast_2d(np.asarray(observation, dtype=float))
+        d, _, known = light_ahead(obs, self.plan)
+        lost = (d < D_SCALE_M) & ~known
+        if lost.any():
+            import warnings
+
+            i = int(np.flatnonzero(lost)[0])
+            at = obs[i, _COL["position"]] * self.plan.length_m + d[i]
+            warnings.warn(f"SignalShield: the observation shows a light at {at:.0f} m, which "
+                          f"the signal plan read (a route of {self.plan.length_m:.0f} m) does "
+                          f"not have; bind the advisor to the env it advises "
+                          f"(advisor.bind(env)) so that it reads that route's signals. Until "
+                          f"then no slowing is shown there.", RuntimeWarning, stacklevel=3)
+            self._warned = True

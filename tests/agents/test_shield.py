@@ -195,3 +195,17 @@ def test_a_shielded_policy_rollout_equals_the_shield_around_the_unshielded_one(t
     assert got.J.tolist() == by_hand.J.tolist()
     with pytest.raises(ValueError, match="margin_s must be"):
         write_shield_margin(path, -2.0)
+
+
+def test_a_shield_reading_another_route_s_plan_says_so_once():
+    shield = SignalShield(Fixed([[-0.5]]), 3.0, offset_range_mps=5.0)
+    foreign = obs_row(phase="red", light_m=1700.0)  # no light of the default route there
+    with pytest.warns(RuntimeWarning, match="bind the advisor to the env"):
+        action, _ = shield.predict(foreign[None])
+    assert action.tolist() == [[0.0]]
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        shield.predict(foreign[None])  # once is enough
+        SignalShield(Fixed([[-0.5]]), 3.0).predict(obs_row(phase="red")[None])  # planned
