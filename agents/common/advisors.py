@@ -117,7 +117,7 @@ def load_advisor(path: str | Path) -> Any:
     :raises FileNotFoundError: nothing loadable at ``path``
     :raises ValueError: naming the file: a truncated or damaged zip
         (:func:`agents.training.checkpoint_problem`), a description that is not JSON or
-        names an unknown action mode
+        names an unknown action mode, or an absolute action mode for a shielded policy
     """
     import json
 
@@ -146,6 +146,10 @@ def load_advisor(path: str | Path) -> Any:
     if mode not in ("offset", "absolute"):
         raise ValueError(f"{meta_path}: action_mode {mode!r} is not 'offset' or 'absolute'")
     advisor = PolicyAdvisor(zip_path, name=meta.get("name", zip_path.stem))
+    if mode != "offset" and advisor.shield_margin_s:
+        raise ValueError(f"load_advisor: {meta_path} says action_mode {mode!r}, but "
+                         f"{zip_path} carries a signal shield ({advisor.shield_margin_s:g} s), "
+                         "which shields offsets from the DP advice (agents.common.shield)")
     advisor.action_mode = mode
     advisor.meta = meta
     return advisor

@@ -35,9 +35,14 @@ def _script():
 
 
 def test_load_advisor_reads_the_folder_and_its_action_mode(tmp_path):
+    from agents.training import write_shield_margin
+
     shutil.copyfile(SHIPPED_POLICIES["population"], tmp_path / "advisor.zip")
     (tmp_path / "advisor.json").write_text(json.dumps({"action_mode": "absolute",
                                                        "name": "alice"}))
+    with pytest.raises(ValueError, match="carries a signal shield"):
+        load_advisor(tmp_path)  # the population zip's shield reads offsets
+    write_shield_margin(tmp_path / "advisor.zip", 0.0)
     adv = load_advisor(tmp_path)
     assert adv.action_mode == "absolute" and adv.name == "alice"
     obs = np.full(20, 0.5, dtype=np.float32)
