@@ -209,3 +209,29 @@ def test_a_shield_reading_another_route_s_plan_says_so_once():
         warnings.simplefilter("error")
         shield.predict(foreign[None])  # once is enough
         SignalShield(Fixed([[-0.5]]), 3.0).predict(obs_row(phase="red")[None])  # planned
+
+
+def test_the_shipped_population_policy_lowers_the_study_people_s_mean_j():
+    """The property the shield ships for (``results/transfer``: every study person's J
+    lowered, seeds 3000-3009), on three other seeds: the mean change over the 18 people is
+    a gain, and the shield acts on the way."""
+    from agents.baselines import DPAdvisor
+    from agents.common.fidelity import rollout_rows
+    from agents.training import SHIPPED_POLICIES, PolicyAdvisor, shipped_policy
+    from koopenv.drivers.human import HumanDriver, study_population
+
+    people = study_population(18, 0)
+    rows = [(p, seed) for p in people for seed in (6000, 6001, 6002)]
+    seeds = [seed for _, seed in rows]
+
+    def mean_j(advisor):
+        driver = HumanDriver([p for p, _ in rows])
+        return rollout_rows(driver, None, seeds, advisor=advisor)[0].J.to_numpy()
+
+    margin = shipped_policy("population").shield_margin_s
+    assert margin == 6.0
+    unshielded = PolicyAdvisor(SHIPPED_POLICIES["population"], shield_margin_s=0.0)
+    shield = SignalShield(unshielded, margin)  # as the zip's loader wraps it
+    change = mean_j(shield) - mean_j(DPAdvisor())
+    assert shield.overridden > 0
+    assert change.mean() < -2.0
