@@ -141,8 +141,15 @@ def slowing_refused(obs: np.ndarray, action: np.ndarray, margin_s: float,
     :return: boolean ``(n,)``
     """
     obs = np.atleast_2d(np.asarray(obs, dtype=float))
+    return _refused(obs, action, margin_s, offset_range_mps, plan, *light_ahead(obs, plan))
+
+
+def _refused(obs: np.ndarray, action: np.ndarray, margin_s: float, offset_range_mps: float,
+             plan: SignalPlan, d: np.ndarray, light: np.ndarray, known: np.ndarray
+             ) -> np.ndarray:
+    """:func:`slowing_refused` of 2-D ``obs`` whose :func:`light_ahead` is ``d, light,
+    known``."""
     a = np.asarray(action, dtype=float).reshape(len(obs), -1)[:, 0]
-    d, light, known = light_ahead(obs, plan)
     near = known & (d < D_SCALE_M)
     if not near.any():
         return a < 0
@@ -209,10 +216,12 @@ class SignalShield:
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         """The inner advisor's ``predict``, with the refused rows' offsets set to 0."""
         action, state = self.advisor.predict(observation, state, episode_start, deterministic)
-        risk = slowing_refused(observation, action, self.margin_s, self.offset_range_mps,
-                               self.plan)
+        obs = np.atleast_2d(np.asarray(observation, dtype=float))
+        d, light, known = light_ahead(obs, self.plan)
+        risk = _refused(obs, action, self.margin_s, self.offset_range_mps, self.plan, d, light,
+                        known)
         if not self._warned:
-            self._warn_if_unplanned(observation)
+            self._warn_if_unplanned(obs, d, known)
         if not risk.any():
             return action, state
         action = np.array(action, copy=True)
@@ -220,11 +229,9 @@ class SignalShield:
         self.overridden += int(risk.sum())
         return action, state
 
-    def _warn_if_unplanned(self, observation) -> None:
+    def _warn_if_unplanned(self, obs: np.ndarray, d: np.ndarray, known: np.ndarray) -> None:
         """Warn once where the observation shows a light within reach that the plan lacks:
         the env runs another route than the one bound (or the default one)."""
-        obs = np.atleast_2d(np.asarray(observation, dtype=float))
-        d, _, known = light_ahead(obs, self.plan)
         lost = (d < D_SCALE_M) & ~known
         if lost.any():
             import warnings

@@ -48,10 +48,15 @@ def fixed_time_phase(t_s: np.ndarray, cycle_s: np.ndarray, green_s: np.ndarray,
     tau = np.mod(np.asarray(t_s, dtype=float) - offset_s, cycle_s)
     # np.mod of a tiny negative number can round up to exactly the cycle length.
     tau = np.where(tau >= cycle_s, tau - cycle_s, tau)
-    end_yellow = green_s + yellow_s
-    phase = np.where(tau < green_s, GREEN, np.where(tau < end_yellow, YELLOW, RED))
-    change_at = np.where(phase == GREEN, green_s, np.where(phase == YELLOW, end_yellow, cycle_s))
-    return phase.astype(np.int64), change_at - tau
+    phase = np.where(tau < green_s, GREEN, np.where(tau < green_s + yellow_s, YELLOW, RED))
+    return phase.astype(np.int64), _phase_end(phase, cycle_s, green_s, yellow_s) - tau
+
+
+def _phase_end(phase: np.ndarray, cycle_s: np.ndarray, green_s: np.ndarray,
+               yellow_s: np.ndarray) -> np.ndarray:
+    """Time into the cycle [s] at which each signal's current ``phase`` ends."""
+    return np.where(phase == GREEN, green_s,
+                    np.where(phase == YELLOW, np.add(green_s, yellow_s), cycle_s))
 
 
 def time_into_cycle(phase: np.ndarray, time_to_change_s: np.ndarray, cycle_s: np.ndarray,
@@ -69,9 +74,8 @@ def time_into_cycle(phase: np.ndarray, time_to_change_s: np.ndarray, cycle_s: np
     if not np.isin(phase, (GREEN, YELLOW, RED)).all():
         raise ValueError(f"time_into_cycle: phase codes must be {GREEN}, {YELLOW} or {RED}, "
                          f"got {np.unique(phase).tolist()}")
-    change_at = np.where(phase == GREEN, green_s,
-                         np.where(phase == YELLOW, np.add(green_s, yellow_s), cycle_s))
-    return change_at - np.asarray(time_to_change_s, dtype=float)
+    return _phase_end(phase, cycle_s, green_s, yellow_s) - np.asarray(time_to_change_s,
+                                                                       dtype=float)
 
 
 @njit(**INLINE)
