@@ -25,10 +25,26 @@ per division. No fast-math: nothing is reassociated or fused, so results are num
 INLINE = dict(JIT, inline="always")
 """:data:`JIT` for the small functions called per sample from other compiled code: inlined
 into their callers (numba's IR inlining), which halved the cost of a car's sample (no call,
-no reference counting of the tables passed along as arguments; the arrays' own counts are
-spared by :mod:`koopenv.borrowed`)."""
+no reference counting of the tables passed along as arguments)."""
 
-JIT_SOURCES = ("borrowed.py", "npscalar.py", "route/signals.py", "drivers/road.py",
+KERNEL = dict(JIT, _nrt=False)
+""":data:`JIT` for the loops over cars and samples, which allocate nothing (their scratch
+is passed in): compiled without numba's reference counting (its ``_nrt`` option, the
+nopython mode numba had before it counted references), together with everything they call
+and inline.
+
+numba counts references to every array (or tuple of arrays, such as the route's tables) a
+compiled function binds or passes on: a call to an increment on binding and to a decrement
+on dropping. Inlined rules bind their arguments anew, so a sample of a car made dozens of
+such calls. Even on arrays whose owner is null (each call then only tests the pointer) they
+were opaque calls in the innermost loops: the compiler kept nothing in registers across
+them. Measured on the project's 2-core machine, one machine state (``scripts/bench_env.py``'s
+Koopman period, 1,024 cars, one thread, same numbers to the bit): 4.7-4.9 us a car's period
+with the arrays borrowed without an owner (the mechanism before this one), 2.6-2.8 us
+without the counting. A kernel compiled so may not allocate (numba refuses to compile it)
+and must return no array; the arrays it is given live in its caller."""
+
+JIT_SOURCES = ("npscalar.py", "route/signals.py", "drivers/road.py",
                "drivers/person.py", "drivers/human.py", "drivers/advice_map.py", "drivers/idm.py",
                "envs/traffic.py", "envs/sample.py",
                "envs/bookkeeping.py", "envs/closed_form.py")

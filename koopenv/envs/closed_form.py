@@ -26,8 +26,12 @@ steps: an env that does nothing with koopenv's spaces reaches 0.33-0.36x); a vec
 1024 on one thread 180k -> 182k env-steps/s (the samples dominate there). The fleet's state
 arrays keep their identity for the fleet's life (they are updated in place), so the fleet
 binds them once (:func:`bind_state`) and a step passes only its inputs and outputs; numba
-still unboxes every array on each call (about 6 us for the ~90 arrays), the price of keeping
-the state as named arrays that the people's and the driver objects' paths share.
+still unboxes every array on each call, the price of keeping the state as named arrays that
+the people's and the driver objects' paths share. The serial step is compiled without
+reference counting (:data:`koopenv.jit.KERNEL`; its scratch is bound with the state, made
+once by :func:`step_scratch`), which also spares the unboxing an owner record per array: a
+call of its 62 arguments that does nothing costs 5.6 us so, against 8.3 us counted (the two
+tuples of the route's tables are 2.4 us of it).
 
 Left outside: the online model's RLS update (numpy, between the settlement and the
 observation) and the observation noise (drawn from each env's Generator in Python); with
@@ -40,7 +44,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from koopenv.borrowed import borrow_all
 from koopenv.drivers.road import RoadTables
 from koopenv.envs import sample
 from koopenv.envs.bookkeeping import (
@@ -51,43 +54,30 @@ from koopenv.envs.bookkeeping import (
     traffic_columns_row,
 )
 from koopenv.envs.sample import CHUNK_CARS, Road, chunk_period, chunk_work
-from koopenv.jit import JIT
+from koopenv.jit import JIT, KERNEL
 
 STATE_NAMES = ("tables", "sensor_tables", "prof_s", "prof_v", "preview_m", "absolute",
                "offset_range", "preview_s", "mapped", "advice", "rows", "gains", "s", "v", "f",
                "t", "clock", "soc", "arrived", "stop_idx", "light_idx", "dwell", "dwell_req",
                "decision", "guarded", "lead", "track", "v_adv", "fuel_g", "batt_j",
                "eqf_g", "ice_s", "n_red", "n_stop", "speeding_s", "cost", "compliance", "runaway",
-               "recent_limit", "weights", "extra", "length", "low", "high")
+               "recent_limit", "weights", "extra", "length", "low", "high", "scratch")
 """The arguments :func:`bind_state` binds, in the kernels' order (see :func:`closed_form_step`
 for each)."""
 
 
-@njit(**JIT)
+@njit(**KERNEL)
 def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset_range, preview_s,
                mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req,
                DEC, guarded, LEAD, TRACK, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop,
                speeding_s, cost, compliance, runaway, recent_limit, weights, extra, length, low,
                high, action, mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward, terms,
-               terminated, truncated, obs) -> int:
+               terminated, truncated, obs, scratch) -> int:
     """Cars ``lo .. hi - 1``'s step; returns how many ran away in it. One loop for the serial
     step (all cars) and each task of the parallel one (a chunk): a call per car passing ~60
-    arrays cost about a fifth of the step's time."""
-    # every array below is a borrowed view (koopenv.borrowed): passed on per car and per
-    # sample without reference counting, as in the parallel kernel's tasks
-    road, sensor = borrow_all(road), borrow_all(sensor)
-    (prof_s, prof_v, preview_m, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI,
-     LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, v_adv) = borrow_all(
-        (prof_s, prof_v, preview_m, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived,
-         SI, LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, v_adv))
-    (fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway,
-     recent_limit, weights, extra, low, high, action, mask, w, own, u, VS, FS, DTS, SUMS, reward,
-     terms, terminated, truncated, obs) = borrow_all(
-        (fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway,
-         recent_limit, weights, extra, low, high, action, mask, w, own, u, VS, FS, DTS, SUMS,
-         reward, terms, terminated, truncated, obs))
-    work, lanes, lane, ilane, flags = chunk_work(DTS.shape[1], road.expo.shape[0])
-    cols = np.empty(obs.shape[1])
+    arrays cost about a fifth of the step's time. Compiled without reference counting
+    (:data:`koopenv.jit.KERNEL`), so its scratch comes from the caller (:func:`step_scratch`)."""
+    work, lanes, lane, ilane, flags, cols = scratch
     ran = 0
     for c0 in range(lo, hi, CHUNK_CARS):  # the cars of a chunk drive their samples together
         c1 = min(hi, c0 + CHUNK_CARS)
@@ -113,19 +103,30 @@ def _step_cars(lo, hi, road, sensor, prof_s, prof_v, preview_m, absolute, offset
 
 
 @njit(**JIT)
+def step_scratch(k: int, n_obs: int, obs_dim: int) -> tuple:
+    """:func:`_step_cars`' scratch for periods of ``k`` samples, ``n_obs`` observables and
+    observations of ``obs_dim`` columns: :func:`koopenv.envs.sample.chunk_work`'s and a row
+    of observation columns. The serial step's is bound with the fleet's state
+    (:func:`bind_state`); each task of the parallel one makes its own."""
+    work, lanes, lane, ilane, flags = chunk_work(k, n_obs)
+    return work, lanes, lane, ilane, flags, np.empty(obs_dim)
+
+
+@njit(**KERNEL)
 def _step_serial(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, offset_range,
                  preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
                  DW, dwell_req, DEC, guarded, LEAD, TRACK, v_adv, fuel_g, batt_j, eqf_g,
                  ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights,
-                 extra, length, low, high, action, mask, blend, w, own, observe, u, VS, FS, DTS,
-                 SUMS, reward, terms, terminated, truncated, obs) -> int:
-    return _step_cars(0, mask.shape[0], Road(*tables), RoadTables(*sensor_tables), prof_s, prof_v,
+                 extra, length, low, high, scratch, action, mask, blend, w, own, observe, u, VS,
+                 FS, DTS, SUMS, reward, terms, terminated, truncated, obs) -> int:
+    road = Road(*tables)
+    return _step_cars(0, mask.shape[0], road, RoadTables(*sensor_tables), prof_s, prof_v,
                       preview_m, absolute, offset_range, preview_s, mapped, advice, rows, gains, S,
                       V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC, guarded, LEAD,
                       TRACK, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red, n_stop, speeding_s, cost,
                       compliance, runaway, recent_limit, weights, extra, length, low, high, action,
                       mask, blend, w, own, observe, u, VS, FS, DTS, SUMS, reward, terms, terminated,
-                      truncated, obs)
+                      truncated, obs, scratch)
 
 
 @njit(parallel=True, **JIT)
@@ -133,21 +134,22 @@ def _step_parallel(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, o
                    preview_s, mapped, advice, rows, gains, S, V, F, T, clock, soc, arrived, SI, LI,
                    DW, dwell_req, DEC, guarded, LEAD, TRACK, v_adv, fuel_g, batt_j, eqf_g,
                    ice_s, n_red, n_stop, speeding_s, cost, compliance, runaway, recent_limit,
-                   weights, extra, length, low, high, action, mask, blend, w, own, observe, u, VS,
-                   FS, DTS, SUMS, reward, terms, terminated, truncated, obs) -> int:
+                   weights, extra, length, low, high, scratch, action, mask, blend, w, own, observe,
+                   u, VS, FS, DTS, SUMS, reward, terms, terminated, truncated, obs) -> int:
     road = Road(*tables)
     sensor = RoadTables(*sensor_tables)
     n = mask.shape[0]
     n_chunks = (n + CHUNK_CARS - 1) // CHUNK_CARS
     ran = 0
     for b in prange(n_chunks):  # chunks of cars as threads come free
+        own_scratch = step_scratch(DTS.shape[1], road.expo.shape[0], obs.shape[1])
         ran += _step_cars(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS), road, sensor, prof_s,
                           prof_v, preview_m, absolute, offset_range, preview_s, mapped, advice,
                           rows, gains, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC,
                           guarded, LEAD, TRACK, v_adv, fuel_g, batt_j, eqf_g, ice_s, n_red,
                           n_stop, speeding_s, cost, compliance, runaway, recent_limit, weights,
                           extra, length, low, high, action, mask, blend, w, own, observe, u, VS, FS,
-                          DTS, SUMS, reward, terms, terminated, truncated, obs)
+                          DTS, SUMS, reward, terms, terminated, truncated, obs, own_scratch)
     return ran
 
 
@@ -199,7 +201,8 @@ def closed_form_step(state: tuple, action, mask, blend: bool, w, own, observe: b
     :func:`koopenv.envs.bookkeeping.settle` takes them;
     ``extra`` (N, 0), or with traffic (N, 2) scratch for the observation's traffic columns
     (:func:`koopenv.envs.bookkeeping.traffic_columns_row`); ``length`` the route length [m],
-    ``low`` / ``high`` the observation's bounds.
+    ``low`` / ``high`` the observation's bounds; ``scratch`` the serial step's
+    (:func:`step_scratch`; the parallel step's tasks make their own).
 
     :param state: :func:`bind_state`'s tuple
     :param action: (N,) actions in [-1, 1]

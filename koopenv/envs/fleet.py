@@ -40,7 +40,7 @@ from koopenv.envs.bookkeeping import (
     PREVIEW_DISTANCES_M,
     V_SCALE_MPS,
 )
-from koopenv.envs.closed_form import bind_state, closed_form_step
+from koopenv.envs.closed_form import bind_state, closed_form_step, step_scratch
 from koopenv.envs.config import EnvConfig
 from koopenv.envs.physics import DT_S
 from koopenv.envs.seats import (
@@ -507,7 +507,8 @@ class Fleet:
             compliance=self.compliance, runaway=self.runaway, recent_limit=self._recent_limit,
             weights=self._weights,
             extra=self._traffic_cols if self.traffic else self._no_extra, length=self.length,
-            low=self.obs_low, high=self.obs_high)
+            low=self.obs_low, high=self.obs_high,
+            scratch=step_scratch(self.k, self.road.expo.shape[0], self.obs_dim))
 
     def _trailing_max_limit(self, lookback_m: float) -> FloatArray:
         """Per whole metre ``m`` of the route, the highest posted limit on ``[m - lookback_m,

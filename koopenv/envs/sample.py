@@ -63,11 +63,12 @@ as plain Python (the reference, slow), and the tests compare the compiled functi
 their ``py_func``. First use compiles the functions (cached in ``__pycache__`` next to this
 file, or ``NUMBA_CACHE_DIR``; see the README for the cost); later processes load the cache.
 
-The serial kernels work on *borrowed* views of their arrays (:mod:`koopenv.borrowed`): numba
-counts references to every array it passes on or binds, an atomic operation each, and for the
-route's tables and the fleet's arrays, passed down per car and per sample, that was about half
-of a serial Koopman period (7.0 against 3.6 us a car on one thread, 1,023 cars). The parallel
-kernels' tasks see their arrays without counts already.
+The loops over cars and samples are compiled without numba's reference counting
+(:data:`koopenv.jit.KERNEL`): it made dozens of opaque calls per car and sample (every array
+an inlined rule binds is counted), and without them a Koopman car's period on one thread
+takes 2.6-2.8 us instead of 4.7-4.9 us (1,024 cars, one machine state, the same numbers).
+So these loops allocate nothing: their scratch (:func:`period_work`, :func:`chunk_work`)
+comes from the compiled function that calls them.
 
 Arithmetic follows numpy's rules where the old numpy reference defined the results: sums
 over the samples of a period use numpy's pairwise summation (:func:`pairwise_sum`), the OCV
@@ -84,7 +85,6 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from koopenv.borrowed import borrow_all
 from koopenv.drivers.idm import idm_accel_row, idm_interaction_row
 from koopenv.drivers.person import person_row
 from koopenv.drivers.road import RoadTables, sense_row
@@ -110,7 +110,7 @@ from koopenv.envs.traffic import (
     P_RATIO,
     P_STAY,
 )
-from koopenv.jit import INLINE, JIT
+from koopenv.jit import INLINE, JIT, KERNEL
 from koopenv.npscalar import np_interp, np_maximum, np_minimum
 from koopenv.route.signals import signal_phase_row
 from koopenv.vehicle import PACIFICA_HYBRID, PHEVParams
@@ -340,38 +340,43 @@ def _block_sum(a: np.ndarray, lo: int, n: int) -> float:
     return res
 
 
+PAIRWISE_DEPTH = 64
+"""Frames of :func:`pairwise_sum`'s stack: the halving of ``n`` down to blocks of 128 is
+``log2(n / 128) + 1 < 64`` deep for any array."""
+
+
 @njit(**JIT)
-def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
+def pairwise_sum(a: np.ndarray, lo: int, n: int, stack: np.ndarray) -> float:
     """``a[lo:lo + n].sum()`` in numpy's pairwise order: blocks of at most 128, halves
     (rounded down to a multiple of 8) added as ``left + right``.
 
-    The halving is walked with an explicit stack, not recursion: numba's cache does not
-    reload recursive functions safely.
+    The halving is walked with an explicit stack, not recursion (numba's cache does not
+    reload recursive functions safely), kept in the caller's scratch so that the function
+    allocates nothing (the kernels are compiled without reference counting,
+    :data:`koopenv.jit.KERNEL`).
+
+    :param stack: scratch, (4, :data:`PAIRWISE_DEPTH`): each frame's start, length, whether
+        its left half is summed, and that half's sum
     """
     if n <= 128:
         return _block_sum(a, lo, n)
-    size = 64  # depth of the halving: log2(n / 128) + 1 < 64 for any array
-    f_lo = np.empty(size, np.int64)
-    f_n = np.empty(size, np.int64)
-    f_right = np.zeros(size, np.bool_)
-    f_left = np.empty(size)
     depth = 0
-    f_lo[0], f_n[0], f_right[0] = lo, n, False
+    stack[0, 0], stack[1, 0], stack[2, 0] = lo, n, 0.0
     result = 0.0
     returned = False
     while depth >= 0:
-        lo_, n_ = f_lo[depth], f_n[depth]
+        lo_, n_ = int(stack[0, depth]), int(stack[1, depth])
         half = n_ // 2
         half -= half % 8
         if returned:  # a child's sum is in result
-            if not f_right[depth]:  # the left half: now the right one
-                f_left[depth] = result
-                f_right[depth] = True
+            if stack[2, depth] == 0.0:  # the left half: now the right one
+                stack[3, depth] = result
+                stack[2, depth] = 1.0
                 returned = False
                 depth += 1
-                f_lo[depth], f_n[depth], f_right[depth] = lo_ + half, n_ - half, False
+                stack[0, depth], stack[1, depth], stack[2, depth] = lo_ + half, n_ - half, 0.0
             else:
-                result = f_left[depth] + result
+                result = stack[3, depth] + result
                 depth -= 1
             continue
         if n_ <= 128:
@@ -380,14 +385,15 @@ def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
             depth -= 1
             continue
         depth += 1
-        f_lo[depth], f_n[depth], f_right[depth] = lo_, half, False
+        stack[0, depth], stack[1, depth], stack[2, depth] = lo_, half, 0.0
     return result
 
 
 @njit(**INLINE)
-def row_sum(a: np.ndarray) -> float:
-    """``a.sum()`` of a 1-D array as numpy's ``sum(axis=1)`` adds one row."""
-    return 0.0 + pairwise_sum(a, 0, a.shape[0])
+def row_sum(a: np.ndarray, stack: np.ndarray) -> float:
+    """``a.sum()`` of a 1-D array as numpy's ``sum(axis=1)`` adds one row (``stack``:
+    :func:`pairwise_sum`'s scratch)."""
+    return 0.0 + pairwise_sum(a, 0, a.shape[0], stack)
 
 
 @njit(**INLINE)
@@ -818,7 +824,7 @@ def car_energy(road: Road, tf: np.ndarray, tv: np.ndarray, tdt: np.ndarray, soc:
     :param tv: mean speed of each sample [m/s], (K,)
     :param tdt: duration of each sample [s] (0 after the car arrived), (K,)
     :param soc: SoC at the period's start [-]
-    :param work: scratch, (4, K)
+    :param work: scratch, :func:`period_work`'s
     """
     c = road.c
     u_oc = np_interp(soc, road.ocv_soc, road.ocv_v)
@@ -832,13 +838,14 @@ def car_energy(road: Road, tf: np.ndarray, tv: np.ndarray, tdt: np.ndarray, soc:
         work[2, j] = p_batt * dt
         work[3, j] = current * dt
     k = tf.shape[0]
-    fuel_g = row_sum(work[0, :k])
-    batt_j = row_sum(work[2, :k])
+    stack = work[W_STACK:]
+    fuel_g = row_sum(work[0, :k], stack)
+    batt_j = row_sum(work[2, :k], stack)
     sums[SUM_FUEL] = fuel_g
     sums[SUM_BATT] = batt_j
     sums[SUM_EQF] = fuel_g + (c[S_EQ] / c[Q_LHV]) * batt_j
-    sums[SUM_DSOC] = -row_sum(work[3, :k]) / c[CAPACITY]
-    sums[SUM_ICE] = row_sum(work[1, :k])
+    sums[SUM_DSOC] = -row_sum(work[3, :k], stack) / c[CAPACITY]
+    sums[SUM_ICE] = row_sum(work[1, :k], stack)
 
 
 @njit(**JIT)
@@ -849,7 +856,7 @@ def energy_of_samples(tables: tuple, f: np.ndarray, v: np.ndarray, dt: np.ndarra
     :param tables: ``tuple(road)`` of a :class:`Road`
     """
     road = Road(*tables)
-    work = np.empty((4, f.shape[1]))
+    work = period_work(f.shape[1], 1)
     sums = np.empty(len(SUM_FIELDS))
     for i in range(f.shape[0]):
         car_energy(road, f[i], v[i], dt[i], soc[i], work, sums)
@@ -952,7 +959,7 @@ def _track_hits(road, traffic_on, lead, track, dts) -> float:
     return gap_period(road.c, lead, track, dts) if traffic_on else 0.0
 
 
-@njit(**JIT)
+@njit(**KERNEL)
 def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, soc, arrived, SI,
                  LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, work, lanes,
                  lane, ilane, flags) -> None:
@@ -1074,19 +1081,23 @@ def _settle_car(road, i, tf, tv, soc, v_adv, red, stops, speeding, hits, VS, DTS
     car_energy(road, tf, tv, DTS[i], soc, work, SUMS[i])
     for j in range(k):  # compliance: |v - v_adv| over the samples
         gap[j] = abs(VS[i, j + 1] - v_adv) * DTS[i, j]
-    SUMS[i, SUM_DT] = row_sum(DTS[i])
-    SUMS[i, SUM_GAP] = row_sum(gap)
+    SUMS[i, SUM_DT] = row_sum(DTS[i], work[W_STACK:])
+    SUMS[i, SUM_GAP] = row_sum(gap, work[W_STACK:])
     SUMS[i, SUM_RED] = red
     SUMS[i, SUM_STOP] = stops
     SUMS[i, SUM_SPEEDING] = speeding
     SUMS[i, SUM_COLLIDE] = hits
 
 
+W_STACK = 9
+"""The first of the four rows of :func:`period_work` that are :func:`pairwise_sum`'s stack."""
+
+
 @njit(**JIT)
 def period_work(k: int, n_obs: int) -> np.ndarray:
     """Scratch rows for a car's period of ``k`` samples (:func:`car_energy`'s, the lifted
-    state, the compliance gaps)."""
-    return np.zeros((9, max(k, n_obs)))
+    state, the compliance gaps, from row :data:`W_STACK` :func:`pairwise_sum`'s stack)."""
+    return np.zeros((W_STACK + 4, max(k, n_obs, PAIRWISE_DEPTH)))
 
 
 @njit(**JIT)
@@ -1102,11 +1113,9 @@ def chunk_work(k: int, n_obs: int):
             np.zeros((3, CHUNK_CARS), dtype=np.bool_))
 
 
-@njit(**JIT)
+@njit(**KERNEL)
 def _leaders_serial(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK) -> None:
-    road = borrow_all(Road(*tables))  # borrowed views (koopenv.borrowed), as in the parallel one
-    started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK = borrow_all(
-        (started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK))
+    road = Road(*tables)
     for i in range(started.shape[0]):
         if started[i]:
             leader_period(road, LEAD[i], PLAN[i], S[i], V[i], SI[i], LI[i], T[i] + clock[i],
@@ -1140,7 +1149,7 @@ def leader_periods(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK) -
     run(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK)
 
 
-@njit(**JIT)
+@njit(**KERNEL)
 def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DEC, guarded,
                      dwell_req, arrived, LEAD, TRACK, VS, FS, DTS, TF, TV, counts) -> int:
     """Sample ``j`` of a period of sample-by-sample seats, given every car's command.
@@ -1158,11 +1167,7 @@ def commanded_sample(tables, j, f_cmd, active, S, V, F, T, clock, SI, LI, DW, DE
     :param counts: (N, 3) running :data:`COUNT_FIELDS` of the period
     :return: number of cars that passed a light
     """
-    road = borrow_all(Road(*tables))  # borrowed views (koopenv.borrowed)
-    (f_cmd, active, S, V, F, T, clock, SI, LI, DW, DEC, guarded, dwell_req, arrived, LEAD, TRACK,
-     VS, FS, DTS, TF, TV, counts) = borrow_all(
-        (f_cmd, active, S, V, F, T, clock, SI, LI, DW, DEC, guarded, dwell_req, arrived, LEAD,
-         TRACK, VS, FS, DTS, TF, TV, counts))
+    road = Road(*tables)
     traffic_on = TRACK.shape[1] > 0
     crossed = 0
     for i in range(active.shape[0]):
@@ -1198,12 +1203,15 @@ def settle_period(tables, started, TF, TV, DTS, soc, v_adv, counts, LEAD, TRACK,
     :param started: (N,) bool, cars that were active at the period's start (others: zeros)
     :param LEAD: the leaders' state, updated; ``TRACK`` as for :func:`commanded_sample`
     """
-    road = borrow_all(Road(*tables))  # borrowed views (koopenv.borrowed)
-    started, TF, TV, DTS, soc, v_adv, counts, LEAD, TRACK, VS, SUMS = borrow_all(
-        (started, TF, TV, DTS, soc, v_adv, counts, LEAD, TRACK, VS, SUMS))
     k = DTS.shape[1]
-    work = period_work(k, 1)
-    gap = np.empty(k)
+    _settle_cars(Road(*tables), started, TF, TV, DTS, soc, v_adv, counts, LEAD, TRACK, VS, SUMS,
+                 np.empty(k), period_work(k, 1))
+
+
+@njit(**KERNEL)
+def _settle_cars(road, started, TF, TV, DTS, soc, v_adv, counts, LEAD, TRACK, VS, SUMS, gap,
+                 work) -> None:
+    """:func:`settle_period`'s loop over the cars (``gap``, ``work``: its scratch)."""
     for i in range(started.shape[0]):
         if not started[i]:
             SUMS[i, :] = 0.0
@@ -1269,31 +1277,35 @@ def _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived
     return li != li0
 
 
-@njit(**JIT)
-def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI,
-                   DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, params, pf,
-                   buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
-                   decision, kk, ep_start, ep_end) -> int:
-    # borrowed views (koopenv.borrowed): no reference counting per car and sample, as in the
-    # parallel kernel's tasks
-    road, sensor = borrow_all(Road(*tables)), borrow_all(RoadTables(*sensor_tables))
-    (mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC, guarded, LEAD,
-     TRACK, VS, FS, DTS, SUMS) = borrow_all(
-        (mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC, guarded,
-         LEAD, TRACK, VS, FS, DTS, SUMS))
-    (params, pf, buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
-     decision, kk, ep_start, ep_end) = borrow_all(
-        (params, pf, buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p,
-         light_seen, decision, kk, ep_start, ep_end))
-    work = period_work(DTS.shape[1], 1)
+@njit(**KERNEL)
+def _person_cars(lo, hi, road, sensor, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI,
+                 DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, params, pf, buffer,
+                 noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen, decision,
+                 kk, ep_start, ep_end, work) -> int:
+    """People ``lo .. hi - 1``'s periods (:func:`_person_car`); returns how many passed a
+    light. One loop for the serial kernel (all cars) and each task of the parallel one (a
+    chunk), compiled without reference counting (:data:`koopenv.jit.KERNEL`; ``work``, the
+    scratch, from the caller)."""
     crossed = 0
-    for i in range(mask.shape[0]):
+    for i in range(lo, hi):
         crossed += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI,
                                LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS,
                                SUMS, params, pf, buffer, noise, noise_ring, noise_drawn, w,
                                cleared_stop, dwell_p, light_seen, decision, kk, ep_start, ep_end,
                                work)
     return crossed
+
+
+@njit(**JIT)
+def _person_serial(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI,
+                   DW, dwell_req, DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, params, pf,
+                   buffer, noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen,
+                   decision, kk, ep_start, ep_end) -> int:
+    return _person_cars(0, mask.shape[0], Road(*tables), RoadTables(*sensor_tables), mask, u,
+                        v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req, DEC,
+                        guarded, LEAD, TRACK, VS, FS, DTS, SUMS, params, pf, buffer, noise,
+                        noise_ring, noise_drawn, w, cleared_stop, dwell_p, light_seen, decision,
+                        kk, ep_start, ep_end, period_work(DTS.shape[1], 1))
 
 
 @njit(parallel=True, **JIT)
@@ -1307,15 +1319,12 @@ def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, s
     n_chunks = (n + CHUNK_CARS - 1) // CHUNK_CARS
     crossed = 0
     for b in prange(n_chunks):  # chunks of cars as threads come free
-        work = period_work(DTS.shape[1], 1)
-        part = 0
-        for i in range(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS)):
-            part += _person_car(road, sensor, i, mask, u, v_adv, S, V, F, T, clock, soc,
-                                arrived, SI, LI, DW, dwell_req, DEC, guarded, LEAD, TRACK, VS,
-                                FS, DTS, SUMS, params, pf, buffer, noise, noise_ring, noise_drawn,
-                                w, cleared_stop, dwell_p, light_seen, decision, kk, ep_start,
-                                ep_end, work)
-        crossed += part
+        crossed += _person_cars(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS), road, sensor, mask,
+                                u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req,
+                                DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, params, pf, buffer,
+                                noise, noise_ring, noise_drawn, w, cleared_stop, dwell_p,
+                                light_seen, decision, kk, ep_start, ep_end,
+                                period_work(DTS.shape[1], 1))
     return crossed
 
 

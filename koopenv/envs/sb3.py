@@ -242,7 +242,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         rewards = rewards.astype(np.float32)
         self._ep_returns += rewards
         self._ep_lengths += 1
-        ended = np.flatnonzero(done)
+        ended = np.flatnonzero(done) if done.any() else ()  # flatnonzero costs more than any
         for i in ended:
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = bool(truncated[i])
@@ -258,10 +258,10 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
             for i in np.flatnonzero(~done):
                 infos[i] = self.fleet.info(i, res.term_rows)
         else:
-            names = self._names
-            infos = [{"driver": names[i]} if info is None else info
-                     for i, info in enumerate(infos)]
-        if ended.size:
+            infos = ([{"driver": name} for name in self._names] if not len(ended)
+                     else [{"driver": name} if info is None else info
+                           for name, info in zip(self._names, infos, strict=True)])
+        if len(ended):
             obs = self.fleet.observe_rows(obs, done)
         return obs, rewards, done, infos
 
@@ -287,8 +287,9 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
             if self.render_mode is not None:
                 for i in np.flatnonzero(live):
                     record_history(self._histories[i], self.fleet, i, res.reward[i])
-            for i in np.flatnonzero(ended):
-                infos[i] = self.fleet.info(i, res.term_rows)
+            if ended.any():
+                for i in np.flatnonzero(ended):
+                    infos[i] = self.fleet.info(i, res.term_rows)
             truncated |= ended & res.truncated & ~res.terminated
             done |= ended
             if k + 1 < self.hold_periods:

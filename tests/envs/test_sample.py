@@ -242,9 +242,10 @@ def test_lift_equals_the_monomials():
 
 def test_pairwise_sum_is_numpys():
     rng = np.random.default_rng(6)
+    stack = np.zeros((4, sample.PAIRWISE_DEPTH))
     for n in (0, 1, 7, 8, 9, 40, 128, 129, 300, 1000, 2400):
         a = rng.normal(size=n) * 10.0 ** rng.integers(-3, 6, n)
-        assert sample.row_sum(a) == a.sum()
+        assert sample.row_sum(a, stack) == a.sum()
 
 
 def test_speed_bound_is_the_cap_plus_margin_approached_under_the_braking_envelope():
