@@ -40,6 +40,12 @@ INFO_KEYS = ("fuel_g", "battery_kwh", "eqf_g", "elapsed_s", "position_m", "speed
 """Scalar info entries, as arrays in the vector env's ``infos``."""
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """``a``, made read-only (an info mask handed to several keys)."""
+    a.flags.writeable = False
+    return a
+
+
 class SpeedAdvisoryVectorEnv(VectorEnv):
     """N speed-advisory episodes as arrays (see the module docstring).
 
@@ -74,6 +80,7 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.obs_names = self.fleet.obs_names
         self._autoreset = np.zeros(num_envs, dtype=bool)
+        self._full = _read_only(np.ones(num_envs, dtype=bool))
         self._started = False
         self._renderer = None
         self._history: list[HistoryRow] = []
@@ -128,12 +135,16 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
         if self.render_mode is not None:  # the HUD's trace; nothing else reads it
             record_history(self._history, self.fleet, 0, res.reward[0])
         return (obs, res.reward.copy(), res.terminated.copy(), res.truncated.copy(),
-                self._infos(res.terms, np.ones(self.num_envs, dtype=bool)))
+                self._infos(res.term_rows, self._full))
 
-    def _infos(self, terms, mask) -> dict:
+    def _infos(self, term_rows, mask) -> dict:
+        """The infos of a step (``term_rows`` the reward's terms, (n_terms, N)) or of a reset
+        (None: terms 0) for the envs in ``mask``.
+
+        Every ``_k`` mask is one read-only array: a copy per key was a tenth of the Python
+        time of a step at N = 1024."""
         f = self.fleet
-        full = np.ones(self.num_envs, dtype=bool)
-        zero = np.zeros(self.num_envs)
+        mask = self._full if mask.all() else _read_only(mask.copy())
         info: dict[str, Any] = {
             "fuel_g": f.fuel_g.copy(), "battery_kwh": f.batt_j / 3.6e6, "eqf_g": f.eqf_g.copy(),
             "elapsed_s": f.t.copy(), "position_m": f.s.copy(), "speed_mps": f.v.copy(),
@@ -141,15 +152,19 @@ class SpeedAdvisoryVectorEnv(VectorEnv):
             "compliance_mps": f.compliance.copy(), "cost": f.cost.copy(),
             "runaway": f.runaway.copy(), "driver_fault": f.driver_fault.copy(),
         }
-        rewards = {k: (zero.copy() if terms is None else np.where(mask, terms[k], 0.0))
-                   for k in bookkeeping.TERM_NAMES}
+        if term_rows is None:
+            term_rows = np.zeros((len(bookkeeping.TERM_NAMES), self.num_envs))
+        elif mask is not self._full:
+            term_rows = np.where(mask, term_rows, 0.0)
+        rewards = dict(zip(bookkeeping.TERM_NAMES, term_rows, strict=True))
+        full = self._full
         info["rewards"] = {**rewards, **{f"_{k}": full for k in rewards}}
         viol = {"red_light": f.n_red.copy(), "stop_sign": f.n_stop.copy(),
                 "speeding_excess_m": f.speeding_s.copy(),
                 "collisions": f.lead[:, traffic.L_COLLISIONS].astype(int)}
         info["violations"] = {**viol, **{f"_{k}": full for k in viol}}
         for key in list(info):
-            info[f"_{key}"] = mask.copy()
+            info[f"_{key}"] = mask
         return info
 
     def render(self):
