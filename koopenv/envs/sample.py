@@ -406,6 +406,27 @@ def light_phase(road: Road, li: int, t_sig: float) -> tuple[int, float]:
     return signal_phase_row(t_sig, road.cycle[li], road.green[li], road.yellow[li],
                             road.offset[li])
 
+
+PHASE_HOLD_EPS_S = 1e-6
+"""How long before the predicted end of a light's phase :func:`light_phase_until` stops
+vouching for it [s]: far above the rounding of a signal time (about 1e-13 s at 1,000 s),
+far below a sample (25 ms)."""
+
+
+@njit(**INLINE)
+def light_phase_until(road: Road, li: int, t_sig: float) -> tuple[int, float]:
+    """:func:`light_phase` of light ``li`` at signal time ``t_sig`` [s], and the signal time
+    before which it is still the phase [s]: the phase's end, less :data:`PHASE_HOLD_EPS_S`.
+
+    A car's signal time only grows, and the phase it computes changes only where ``t_sig -
+    offset`` passes a phase's edge, so a phase read at ``t_sig`` is the one
+    :func:`light_phase` gives at any later time before that bound, to the bit. The
+    closed-form period (:func:`chunk_period`) reads it so once and again only past the
+    bound or at the next light: the phase's remainder (a call of C's ``fmod``) at every
+    sample was an eighth of a Koopman car's period."""
+    phase, ttc = light_phase(road, li, t_sig)
+    return phase, t_sig + ttc - PHASE_HOLD_EPS_S
+
 @njit(**INLINE)
 def grade_force(road: Road, s: float) -> float:
     """``m g sin(theta)`` at ``s`` [N] (grade from the 1 m table)."""
@@ -637,11 +658,13 @@ def gap_period(c: np.ndarray, lead: np.ndarray, track: np.ndarray, dts: np.ndarr
 
 
 @njit(**INLINE)
-def sample_force(road: Road, f_cmd: float, s: float, v: float, t: float, clk: float, si: int,
+def sample_force(road: Road, f_cmd: float, s: float, v: float, phase: int, si: int,
                  li: int, dwell: float, dec: int, guarded: bool, dwell_req: float,
                  a_cap: float = math.inf):
     """The first half of :func:`car_sample`: the force the car applies in the sample (limits,
     stop guard, gap guard) and the guard's state after it.
+
+    :param phase: the phase of light ``li`` at the sample's start (:func:`light_phase`)
 
     :return: ``(f, fg, si, dwell, dec)``: the force applied [N], the grade force
         ``m g sin(theta)`` at ``s`` [N], the next stop sign, the dwell [s], the light decision
@@ -651,7 +674,6 @@ def sample_force(road: Road, f_cmd: float, s: float, v: float, t: float, clk: fl
     fg = grade_force(road, s)
     f_cmd = deliverable(c, v, f_cmd)
     # the stop guard: serve a stop sign after the dwell, then the light's decision
-    t_sig = t + clk
     d_stop = road.stop_pos[si] - s - c[STANDOFF]
     at_line = v < c[STOPPED] and d_stop < c[STOP_ZONE]
     dwell = dwell + dt if at_line else 0.0
@@ -659,7 +681,6 @@ def sample_force(road: Road, f_cmd: float, s: float, v: float, t: float, clk: fl
         si += 1
         dwell = 0.0
         d_stop = road.stop_pos[si] - s - c[STANDOFF]
-    phase = light_phase(road, li, t_sig)[0]
     d_light = road.light_pos[li] - s - c[STANDOFF]
     if phase == 0 and dec == 1:
         dec = 0
@@ -755,8 +776,8 @@ def car_sample(road: Road, f_cmd: float, s: float, v: float, t: float, clk: floa
         the sample (``f`` the force applied [N], ``speeding_m`` the sample's excess speed
         integral [m])
     """
-    f, fg, si, dwell, dec = sample_force(road, f_cmd, s, v, t, clk, si, li, dwell, dec,
-                                         guarded, dwell_req, a_cap)
+    f, fg, si, dwell, dec = sample_force(road, f_cmd, s, v, light_phase(road, li, t + clk)[0],
+                                         si, li, dwell, dec, guarded, dwell_req, a_cap)
     v_new = rk4_speed(road.c, v, f - fg)
     s_new, si, li, dwell, dec, ran_stop, ran_red, speeding, arrived = sample_motion(
         road, s, v, v_new, t, clk, si, li, dwell, dec)
@@ -992,8 +1013,8 @@ def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, s
     psi = work[4, :n_obs]
     gap = work[8, :k]
     plan, tf, tv = lanes[0], lanes[1], lanes[2]
-    red, stops, speeding, net, v_new, a_cap, s, v, f, t, dw, clk, req = lane
-    si, li, dec = ilane[0], ilane[1], ilane[2]
+    red, stops, speeding, net, v_new, a_cap, s, v, f, t, dw, clk, req, until = lane
+    si, li, dec, phase, phase_li = ilane
     started, active, guard = flags[0], flags[1], flags[2]
     m = hi - lo
     for g in range(m):  # the chunk's cars' state into the chunk's own rows (see above)
@@ -1006,6 +1027,7 @@ def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, s
         s[g], v[g], f[g], t[g], dw[g] = S[i], V[i], F[i], T[i], DW[i]
         clk[g], req[g], guard[g] = clock[i], dwell_req[i], guarded[i]
         si[g], li[g], dec[g] = SI[i], LI[i], DEC[i]
+        phase_li[g] = -1  # no phase read yet this period
         VS[i, 0] = v[g]
         FS[i, 0] = f[g]
         lift_scaled(road, v[g], f[g], psi)
@@ -1030,9 +1052,13 @@ def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, s
             if not active[g]:
                 net[g] = 0.0
                 continue
-            f[g], fg, si[g], dw[g], dec[g] = sample_force(road, plan[g, j], s[g], v[g], t[g],
-                                                          clk[g], si[g], li[g], dw[g], dec[g],
-                                                          guard[g], req[g], a_cap[g])
+            t_sig = t[g] + clk[g]
+            if li[g] != phase_li[g] or not t_sig < until[g]:  # read once a phase
+                phase[g], until[g] = light_phase_until(road, li[g], t_sig)
+                phase_li[g] = li[g]
+            f[g], fg, si[g], dw[g], dec[g] = sample_force(road, plan[g, j], s[g], v[g], phase[g],
+                                                          si[g], li[g], dw[g], dec[g], guard[g],
+                                                          req[g], a_cap[g])
             tf[g, j] = f[g]
             net[g] = f[g] - fg
         for g in range(m):  # vector instructions: no branch, no call
@@ -1106,10 +1132,12 @@ def chunk_work(k: int, n_obs: int):
     flags)``: a car's :func:`period_work`; each car's force plan, applied forces and mean
     speeds (3, CHUNK_CARS, k); its red lights, stop signs, speeding, net force, next speed,
     gap guard's cap, position, speed, force, time, dwell, signal clock and required dwell
-    (13, CHUNK_CARS); its next stop sign, next light and light decision (3, CHUNK_CARS);
-    whether it started the period, still drives and is guarded (3, CHUNK_CARS)."""
-    return (period_work(k, n_obs), np.zeros((3, CHUNK_CARS, k)), np.zeros((13, CHUNK_CARS)),
-            np.zeros((3, CHUNK_CARS), dtype=np.int64),
+    and the signal time its light's phase holds until (14, CHUNK_CARS); its next stop sign,
+    next light, light decision, that light's phase and the light the phase is of (5,
+    CHUNK_CARS); whether it started the period, still drives and is guarded (3,
+    CHUNK_CARS)."""
+    return (period_work(k, n_obs), np.zeros((3, CHUNK_CARS, k)), np.zeros((14, CHUNK_CARS)),
+            np.zeros((5, CHUNK_CARS), dtype=np.int64),
             np.zeros((3, CHUNK_CARS), dtype=np.bool_))
 
 

@@ -306,3 +306,23 @@ def test_guarded_seats_take_turns_within_the_cap_plus_the_margin():
     assert worst_turn <= RUNAWAY_MARGIN_MPS + 0.3  # held at the bound (it would go faster)
     assert worst_turn > RUNAWAY_MARGIN_MPS - 1.0
     assert fastest_open > 4.0  # the open road is not clipped
+
+
+def test_a_light_phase_read_once_holds_until_its_bound_and_no_further():
+    """The closed-form period reads a light's phase once and keeps it up to the bound of
+    light_phase_until: at every later signal time before the bound light_phase gives the same
+    phase, and just past the phase's end another one."""
+    road = SpeedAdvisoryEnv(driver="idm").fleet.road
+    n_lights = road.light_pos.shape[0] - 1  # the last row is the sentinel
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        li = int(rng.integers(0, n_lights))
+        t0 = float(rng.uniform(0.0, 2000.0))
+        phase, until = sample.light_phase_until.py_func(road, li, t0)
+        assert phase == sample.light_phase.py_func(road, li, t0)[0]
+        assert t0 < until < t0 + road.cycle[li]
+        for t in np.linspace(t0, until, 50):
+            assert sample.light_phase.py_func(road, li, float(t))[0] == phase
+        after = until + 2.0 * sample.PHASE_HOLD_EPS_S
+        assert sample.light_phase.py_func(road, li, after)[0] != phase
+    assert sample.light_phase_until.py_func(road, n_lights, 5.0) == (0, np.inf)
