@@ -427,6 +427,7 @@ def light_phase_until(road: Road, li: int, t_sig: float) -> tuple[int, float]:
     phase, ttc = light_phase(road, li, t_sig)
     return phase, t_sig + ttc - PHASE_HOLD_EPS_S
 
+
 @njit(**INLINE)
 def grade_force(road: Road, s: float) -> float:
     """``m g sin(theta)`` at ``s`` [N] (grade from the 1 m table)."""
@@ -439,35 +440,44 @@ def grade_force(road: Road, s: float) -> float:
 
 # ---------------------------------------------------------------------------- the vehicle
 @njit(**INLINE)
-def _accel(c: np.ndarray, na: float, v: float) -> float:
-    return (na - v * (c[B_RL] + c[C_RL] * v)) * c[INV_M]
+def _accel(b_rl: float, c_rl: float, inv_m: float, na: float, v: float) -> float:
+    return (na - v * (b_rl + c_rl * v)) * inv_m
 
 
 @njit(**INLINE)
 def rk4_speed(c: np.ndarray, v: float, net: float) -> float:
     """Speed after one sample [m/s] from ``v`` under the net force ``F_tr - m g sin(theta)``
     [N] (:func:`koopenv.vehicle.step_speed`: RK4, never negative, held at rest below the
-    breakaway force).
+    breakaway force): :func:`rk4_step` with the vehicle's constants from ``c``."""
+    return rk4_step(c[DT], c[A_RL], c[B_RL], c[C_RL], c[INV_M], v, net)
+
+
+@njit(**INLINE)
+def rk4_step(dt: float, a_rl: float, b_rl: float, c_rl: float, inv_m: float, v: float,
+             net: float) -> float:
+    """:func:`rk4_speed` on the constants themselves: the sample [s], the road load's
+    ``A`` [N], ``B`` [N s/m], ``C`` [N s^2/m^2] and ``1 / m_eff`` [1/kg].
 
     Without a branch (the stages are computed for a car held at rest too, then dropped), so
     that a loop of it over the cars of a chunk compiles to vector instructions
-    (:func:`chunk_period`)."""
-    dt = c[DT]
-    na = net - c[A_RL]
+    (:func:`chunk_period`); the loop passes the constants in as numbers, read once before
+    it: read from ``c`` inside it, they might have been changed by the loop's own stores as
+    far as the compiler could tell, and it stayed scalar."""
+    na = net - a_rl
     v0 = v if v > 0.0 else 0.0
-    k1 = _accel(c, na, v0)
+    k1 = _accel(b_rl, c_rl, inv_m, na, v0)
     vs = k1 * (0.5 * dt) + v0
     vs = vs if vs > 0.0 else 0.0
-    k2 = _accel(c, na, vs)
+    k2 = _accel(b_rl, c_rl, inv_m, na, vs)
     vs = k2 * (0.5 * dt) + v0
     vs = vs if vs > 0.0 else 0.0
-    k3 = _accel(c, na, vs)
+    k3 = _accel(b_rl, c_rl, inv_m, na, vs)
     vs = k3 * dt + v0
     vs = vs if vs > 0.0 else 0.0
-    k4 = _accel(c, na, vs)
+    k4 = _accel(b_rl, c_rl, inv_m, na, vs)
     out = v0 + ((((k1 + k2 * 2.0) + k3 * 2.0) + k4) * (dt / 6.0))
     out = out if out > 0.0 else 0.0
-    return 0.0 if ((v <= 0.0) & (net <= c[A_RL])) else out
+    return 0.0 if ((v <= 0.0) & (net <= a_rl)) else out
 
 
 @njit(**INLINE)
@@ -1042,6 +1052,7 @@ def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, s
         speeding[g] = 0.0
     traffic_on = TRACK.shape[1] > 0
     a_cap[:] = math.inf
+    a_rl, b_rl, c_rl, inv_m = c[A_RL], c[B_RL], c[C_RL], c[INV_M]  # rk4_step's, read once
     for j in range(k):
         if traffic_on:  # the gap guard's caps, in a loop of their own (in the forces' loop
             for g in range(m):  # they made it slower without traffic too)
@@ -1061,8 +1072,8 @@ def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, s
                                                           req[g], a_cap[g])
             tf[g, j] = f[g]
             net[g] = f[g] - fg
-        for g in range(m):  # vector instructions: no branch, no call
-            v_new[g] = rk4_speed(c, v[g], net[g])
+        for g in range(m):  # vector instructions: no branch, no call, no load from c
+            v_new[g] = rk4_step(dt, a_rl, b_rl, c_rl, inv_m, v[g], net[g])
         for g in range(m):
             i = lo + g
             if not active[g]:  # arrived in the period (a car that idles was written above)
