@@ -258,9 +258,8 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
             for i in np.flatnonzero(~done):
                 infos[i] = self.fleet.info(i, res.term_rows)
         else:
-            infos = ([{"driver": name} for name in self._names] if not len(ended)
-                     else [{"driver": name} if info is None else info
-                           for name, info in zip(self._names, infos, strict=True)])
+            infos = [{"driver": name} if info is None else info
+                     for name, info in zip(self._names, infos, strict=True)]
         if len(ended):
             obs = self.fleet.observe_rows(obs, done)
         return obs, rewards, done, infos
