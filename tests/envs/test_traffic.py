@@ -122,6 +122,36 @@ def test_a_leader_turns_off_where_planned_and_the_next_one_pulls_in():
     assert track[sample.TR_LEAD_S, 1] == pytest.approx(entry + 5.0 * DT)  # one sample on
 
 
+def test_a_chunk_of_leaders_drives_each_as_if_alone():
+    """Leaders drive their samples together (sample.leader_chunk); each must come out as the
+    one-car call gives it, chunk edges and cars not started included."""
+    road = _straight_road(length_m=3000.0, stop_m=(400.0, 1500.0),
+                          light=(900.0, 50.0, 25.0, 4.0, 7.0))
+    n, k = 37, 40  # two full chunks of 16 and a short one
+    rng = np.random.default_rng(0)
+    plan = np.stack([traffic.draw_plan(rng, 3000.0) for _ in range(n)])
+    lead = traffic.empty_lead(n)
+    s_car = rng.uniform(0.0, 1200.0, n)
+    v_car = rng.uniform(0.0, 12.0, n)
+    si = np.searchsorted(road.stop_pos, s_car, side="right")
+    li = np.searchsorted(road.light_pos, s_car, side="right")
+    alone = lead.copy()
+    track = np.zeros((n, len(sample.TRACK_FIELDS), k + 1))
+    track_alone = np.zeros_like(track)
+    for p in range(60):
+        started = rng.random(n) < 0.9
+        t = np.full(n, float(p))
+        sample.leader_periods(tuple(road), started, lead, plan, s_car, v_car, t, np.zeros(n),
+                              si, li, track)
+        for i in np.flatnonzero(started):
+            sample.leader_period(road, alone[i], plan[i], s_car[i], v_car[i], si[i], li[i],
+                                 float(p), track_alone[i])
+        np.testing.assert_array_equal(lead, alone)
+        np.testing.assert_array_equal(track[started], track_alone[started])
+        s_car = s_car + v_car  # the cars move on, so leaders keep pulling in
+    assert lead[:, traffic.L_NEXT].max() >= 1  # some leader turned off in the run
+
+
 # ------------------------------------------------------------------------- the gap guard
 @pytest.mark.parametrize("guarded", [True, False])
 def test_the_gap_guard_stops_a_full_throttle_car_behind_a_stopped_leader(guarded):
@@ -129,8 +159,9 @@ def test_the_gap_guard_stops_a_full_throttle_car_behind_a_stopped_leader(guarded
     s_l = 400.0  # a stopped leader's front
     s, v, t = 0.0, 20.0, 0.0
     gaps = []
+    guard_c = sample.gap_guard_constants(road.c)
     for _ in range(int(60.0 / DT)):
-        cap = sample.gap_guard_accel(road.c, s_l, 0.0, traffic.DEFAULT_HEADWAY_S, s, v)
+        cap = sample.gap_guard_accel(guard_c, s_l, 0.0, traffic.DEFAULT_HEADWAY_S, s, v)
         s, v, f, *_ = sample.car_sample(road, 1e5, s, v, t, 0.0, 0, 0, 0.0, 0, guarded, 0.0,
                                         cap)
         t += DT
@@ -143,8 +174,9 @@ def test_the_gap_guard_keeps_the_headway_behind_a_steady_leader():
     road = _straight_road(length_m=20000.0, limit_mps=30.0)
     s_l = 60.0
     s, v = 0.0, 15.0
+    guard_c = sample.gap_guard_constants(road.c)
     for _ in range(int(120.0 / DT)):
-        cap = sample.gap_guard_accel(road.c, s_l, 15.0, 1.5, s, v)
+        cap = sample.gap_guard_accel(guard_c, s_l, 15.0, 1.5, s, v)
         s, v, *_ = sample.car_sample(road, 1e5, s, v, 0.0, 0.0, 0, 0, 0.0, 0, True, 0.0, cap)
         s_l += 15.0 * DT
     gap = s_l - traffic.LEADER_LENGTH_M - s
