@@ -242,7 +242,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         rewards = rewards.astype(np.float32)
         self._ep_returns += rewards
         self._ep_lengths += 1
-        ended = np.flatnonzero(done) if done.any() else ()  # flatnonzero costs more than any
+        ended = () if truncated is None else np.flatnonzero(done)
         for i in ended:
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = bool(truncated[i])
@@ -265,32 +265,33 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         return obs, rewards, done, infos
 
     def _held_periods(self, infos: list) -> tuple:
-        """The step's ``hold_periods`` periods: each env's summed reward, whether it ended and
-        by a time limit; the last period's result. Fills ``infos`` of the envs that ended.
+        """The step's ``hold_periods`` periods: each env's summed reward, whether it ended,
+        and whether by a time limit (None when no env ended: PPO's common step, spared the
+        arrays); the last period's result. Fills ``infos`` of the envs that ended.
 
         Every env steps the first period, so only the later ones carry a mask (PPO's common
         case, one period a step, has none)."""
-        done = np.zeros(self.num_envs, dtype=bool)
-        truncated = np.zeros(self.num_envs, dtype=bool)
+        done = truncated = None
         live = self._all
         for k in range(self.hold_periods):
             # observed once, after the step's last period (an env that ended earlier has not
             # moved since, so that is its terminal observation)
             res = self.fleet.step(self._actions, live, observe=k == self.hold_periods - 1)
+            ended = res.terminated | res.truncated
             if k == 0:
                 rewards = res.reward + 0.0  # 0.0 + r, as the masked sum adds the later ones
-                ended = res.terminated | res.truncated
             else:
                 rewards[live] += res.reward[live]
-                ended = live & (res.terminated | res.truncated)
+                ended &= live
             if self.render_mode is not None:
                 for i in np.flatnonzero(live):
                     record_history(self._histories[i], self.fleet, i, res.reward[i])
             if ended.any():
                 for i in np.flatnonzero(ended):
                     infos[i] = self.fleet.info(i, res.term_rows)
-            truncated |= ended & res.truncated & ~res.terminated
-            done |= ended
+                cut = ended & res.truncated & ~res.terminated
+                truncated = cut if truncated is None else truncated | cut
+            done = ended if done is None else done | ended
             if k + 1 < self.hold_periods:
                 live = ~done
                 if not live.any():
