@@ -141,7 +141,7 @@ def _step_parallel(tables, sensor_tables, prof_s, prof_v, preview_m, absolute, o
     n = mask.shape[0]
     n_chunks = (n + CHUNK_CARS - 1) // CHUNK_CARS
     ran = 0
-    for b in prange(n_chunks):  # chunks of cars as threads come free
+    for b in prange(n_chunks):  # chunks of cars, shared out evenly (sample.CHUNK_CARS)
         own_scratch = step_scratch(DTS.shape[1], road.expo.shape[0], obs.shape[1])
         ran += _step_cars(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS), road, sensor, prof_s,
                           prof_v, preview_m, absolute, offset_range, preview_s, mapped, advice,

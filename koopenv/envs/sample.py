@@ -160,7 +160,10 @@ the others at the end of every period), for at most 1.4x on an idle machine. Eve
 computed alone, so the results do not depend on the thread count."""
 
 CHUNK_CARS = 16
-"""Cars per task of a parallel batch (threads take the next chunk as they come free)."""
+"""Cars per task of a parallel batch. numba's OpenMP and work-queue threading layers hand
+each thread an equal, contiguous share of the tasks beforehand (with 2 threads, the first
+half and the second half; ``numba.set_parallel_chunksize`` does not change that), so a thread
+that loses its core holds up the whole period."""
 
 
 class Road(NamedTuple):
@@ -1242,7 +1245,7 @@ def _leaders_serial(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK) 
 @njit(parallel=True, **JIT)
 def _leaders_parallel(tables, started, LEAD, PLAN, S, V, T, clock, SI, LI, TRACK) -> None:
     n = started.shape[0]
-    for b in prange((n + CHUNK_CARS - 1) // CHUNK_CARS):  # chunks of leaders as threads come free
+    for b in prange((n + CHUNK_CARS - 1) // CHUNK_CARS):  # chunks, shared out evenly
         fl, il = leader_work()
         _leader_cars(tables, b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS), started, LEAD, PLAN,
                      S, V, T, clock, SI, LI, TRACK, fl, il)
@@ -1433,7 +1436,7 @@ def _person_parallel(tables, sensor_tables, mask, u, v_adv, S, V, F, T, clock, s
     n = mask.shape[0]
     n_chunks = (n + CHUNK_CARS - 1) // CHUNK_CARS
     crossed = 0
-    for b in prange(n_chunks):  # chunks of cars as threads come free
+    for b in prange(n_chunks):  # chunks of cars, shared out evenly (CHUNK_CARS)
         crossed += _person_cars(b * CHUNK_CARS, min(n, (b + 1) * CHUNK_CARS), road, sensor, mask,
                                 u, v_adv, S, V, F, T, clock, soc, arrived, SI, LI, DW, dwell_req,
                                 DEC, guarded, LEAD, TRACK, VS, FS, DTS, SUMS, params, pf, buffer,
