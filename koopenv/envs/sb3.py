@@ -201,7 +201,10 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         """Each env's seat specification, as the short infos report it (set at resets)."""
         self._t_start = time.time()
         self._ep_returns = np.zeros(num_envs)
-        self._ep_lengths = np.zeros(num_envs, dtype=np.int64)
+        self._steps = 0
+        """Steps since the last :meth:`reset` of all envs; an episode's length is this less
+        its start (one counter a step, not an array add)."""
+        self._ep_starts = np.zeros(num_envs, dtype=np.int64)
         self._all = np.ones(num_envs, dtype=bool)
         self._renderer = None
         # One HUD trace per env, kept only when rendering (it costs a Python loop per step)
@@ -221,7 +224,8 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         self._names = [self.fleet.driver_name(i) for i in range(self.num_envs)]
         self._started = True
         self._ep_returns[:] = 0.0
-        self._ep_lengths[:] = 0
+        self._steps = 0
+        self._ep_starts[:] = 0
         self.reset_infos = [self.fleet.info(i) for i in range(self.num_envs)]
         return self.fleet.observe()
 
@@ -241,25 +245,27 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
         # The returned (float32) rewards are summed, so ``r`` is what a caller adding them gets
         rewards = rewards.astype(np.float32)
         self._ep_returns += rewards
-        self._ep_lengths += 1
+        self._steps += 1
         ended = () if truncated is None else np.flatnonzero(done)
         for i in ended:
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = bool(truncated[i])
             infos[i]["episode"] = {"r": float(self._ep_returns[i]),
-                                   "l": int(self._ep_lengths[i]),
+                                   "l": self._steps - int(self._ep_starts[i]),
                                    "t": round(time.time() - self._t_start, 6)}
             self._ep_returns[i] = 0.0
-            self._ep_lengths[i] = 0
+            self._ep_starts[i] = self._steps
             self.fleet.reset(i, self.fleet.rngs[i])
             self._names[i] = self.fleet.driver_name(i)  # a population draws a new driver
             self._start_history(i)
         if self.full_infos:
             for i in np.flatnonzero(~done):
                 infos[i] = self.fleet.info(i, res.term_rows)
-        else:
+        elif len(ended):
             infos = [{"driver": name} if info is None else info
                      for name, info in zip(self._names, infos, strict=True)]
+        else:
+            infos = [{"driver": name} for name in self._names]
         if len(ended):
             obs = self.fleet.observe_rows(obs, done)
         return obs, rewards, done, infos
@@ -286,7 +292,7 @@ class SB3SpeedAdvisoryVecEnv(ArrayVecEnv):
             if self.render_mode is not None:
                 for i in np.flatnonzero(live):
                     record_history(self._histories[i], self.fleet, i, res.reward[i])
-            if ended.any():
+            if np.count_nonzero(ended):  # 0.4 us at N = 16, ended.any() 1.4 us
                 for i in np.flatnonzero(ended):
                     infos[i] = self.fleet.info(i, res.term_rows)
                 cut = ended & res.truncated & ~res.terminated
