@@ -27,7 +27,11 @@ driving = 40 samples of 25 ms):
     python scripts/bench_env.py [--seconds 3] [--koopman koopman:17] [--human human:18]
         [--out results/bench/env.md]
 
-Machines are noisy: run it two or three times and quote the medians.
+Machines are noisy, and this one's speed can change by 2x within a minute: every quantity is
+measured in ``--rounds`` short runs taken in turn with the ones it is compared with (CartPole-v1
+and the single envs; each env with and without traffic), and the table quotes the medians, so
+that a change of the machine's state moves both sides of a ratio alike. Run it two or three
+times and quote the medians.
 """
 
 from __future__ import annotations
@@ -54,7 +58,10 @@ class Settings:
     """What to measure."""
 
     seconds: float = 3.0
-    """Duration of each throughput measurement [s]."""
+    """Time spent measuring each throughput, all its rounds together [s]."""
+    rounds: int = 5
+    """Runs of each throughput measurement, taken in turn with the others of its group; the
+    table quotes their median."""
     koopman: str = "koopman:17"
     """The Koopman seat measured."""
     human: str = "human:18"
@@ -98,21 +105,25 @@ class NoOpEnv(gym.Env):
         return self._obs.copy(), 0.0, False, False, {}
 
 
-def noop_single(seconds: float) -> float:
-    env = gym.make("koopenv-bench/NoOp-v0", max_episode_steps=700)  # about a trip's length
-    return benchmark_step(env, target_duration=seconds, seed=0)
-
-
-def single(driver, seconds: float, traffic: bool = False) -> float:
+def single_env(driver, traffic: bool = False) -> gym.Env:
+    """A single env of ``driver``, compiled / loaded and stepped once outside the measurement."""
     env = gym.make(ENV_ID, driver=driver, traffic=traffic)
     env.reset(seed=0)
-    env.step(env.action_space.sample())  # compile / load outside the measurement
-    return benchmark_step(env, target_duration=seconds, seed=0)
+    env.step(env.action_space.sample())
+    return env
 
 
-def vector(n: int, driver, seconds: float, traffic: bool = False) -> float:
-    venv = SpeedAdvisoryVectorEnv(n, driver=driver, traffic=traffic)
-    return benchmark_vector_step(venv, target_duration=seconds, seed=0)
+def in_turn(envs: dict, seconds: float, rounds: int) -> dict[str, float]:
+    """Steps per second of each env (env-steps per second of a vector env), the median of
+    ``rounds`` runs of ``seconds / rounds`` each, the envs taken in turn round by round
+    (Gymnasium's ``benchmark_step`` / ``benchmark_vector_step``, seed 0)."""
+    runs: dict[str, list[float]] = {name: [] for name in envs}
+    for _ in range(rounds):
+        for name, env in envs.items():
+            bench = (benchmark_vector_step if isinstance(env, gym.vector.VectorEnv)
+                     else benchmark_step)
+            runs[name].append(bench(env, target_duration=seconds / rounds, seed=0))
+    return {name: float(np.median(r)) for name, r in runs.items()}
 
 
 def ppo_share(total_steps: int, hold_periods: int = 1, n_steps: int = 256
@@ -180,38 +191,42 @@ def main() -> None:
         print(f"{what:<48s} {value:>12s} {unit:<14s} target {target:<12s} met: "
               f"{'yes' if ok else 'no'}", flush=True)
 
-    cart = benchmark_step(gym.make("CartPole-v1"), target_duration=cfg.seconds, seed=0)
-    k1 = single(cfg.koopman, cfg.seconds)
-    cart2 = benchmark_step(gym.make("CartPole-v1"), target_duration=cfg.seconds, seed=0)
-    cart = float(np.median([cart, cart2]))
+    gym.register("koopenv-bench/NoOp-v0", entry_point=NoOpEnv)
+    one = in_turn({"cart": gym.make("CartPole-v1"), "k": single_env(cfg.koopman),
+                   "kt": single_env(cfg.koopman, traffic=True),
+                   "nop": gym.make("koopenv-bench/NoOp-v0", max_episode_steps=700),  # a trip
+                   "h": single_env(cfg.human)}, cfg.seconds, cfg.rounds)
+    cart, k1, k1t, nop, h1 = one["cart"], one["k"], one["kt"], one["nop"], one["h"]
     row(f"{cfg.koopman} single env / CartPole-v1", f"{k1 / cart:.3f}x",
         f"({k1:.0f} / {cart:.0f})", ">= 0.3x", k1 / cart >= 0.3)
-    gym.register("koopenv-bench/NoOp-v0", entry_point=NoOpEnv)
-    nop = noop_single(cfg.seconds)
     row("no-op env with koopenv's spaces / CartPole-v1", f"{nop / cart:.3f}x",
         f"({nop:.0f} / {cart:.0f})", "(ceiling)", True)
-    kv = vector(cfg.vector_n, cfg.koopman, cfg.seconds)
-    row(f"{cfg.koopman} vector env, N = {cfg.vector_n}", f"{kv:.0f}", "env-steps/s",
-        ">= 600000", kv >= 600_000)
-    k1t = single(cfg.koopman, cfg.seconds, traffic=True)
+    n = cfg.vector_n
+    kvec = in_turn({"k": SpeedAdvisoryVectorEnv(n, driver=cfg.koopman),
+                    "kt": SpeedAdvisoryVectorEnv(n, driver=cfg.koopman, traffic=True)},
+                   cfg.seconds, cfg.rounds)
+    kv, kvt = kvec["k"], kvec["kt"]
+    row(f"{cfg.koopman} vector env, N = {n}", f"{kv:.0f}", "env-steps/s", ">= 600000",
+        kv >= 600_000)
     row(f"{cfg.koopman} single env, no traffic / traffic", f"{k1 / k1t:.2f}x",
         f"({k1:.0f} / {k1t:.0f})", "<= 2x", k1 / k1t <= 2.0)
-    kvt = vector(cfg.vector_n, cfg.koopman, cfg.seconds, traffic=True)
-    row(f"{cfg.koopman} vector env N = {cfg.vector_n}, no traffic / traffic", f"{kv / kvt:.2f}x",
+    row(f"{cfg.koopman} vector env N = {n}, no traffic / traffic", f"{kv / kvt:.2f}x",
         f"({kv:.0f} / {kvt:.0f})", "<= 2x", kv / kvt <= 2.0)
-    h1 = single(cfg.human, cfg.seconds)
     row(f"{cfg.human} single env", f"{h1:.0f}", "steps/s", ">= 5000", h1 >= 5000)
-    hv = vector(cfg.vector_n, cfg.human, cfg.seconds)
-    row(f"{cfg.human} vector env, N = {cfg.vector_n}", f"{hv:.0f}", "env-steps/s",
-        ">= 100000", hv >= 100_000)
-    hvt = vector(cfg.vector_n, cfg.human, cfg.seconds, traffic=True)
-    row(f"{cfg.human} vector env N = {cfg.vector_n}, no traffic / traffic", f"{hv / hvt:.2f}x",
+    hvec = in_turn({"h": SpeedAdvisoryVectorEnv(n, driver=cfg.human),
+                    "ht": SpeedAdvisoryVectorEnv(n, driver=cfg.human, traffic=True)},
+                   cfg.seconds, cfg.rounds)
+    hv, hvt = hvec["h"], hvec["ht"]
+    row(f"{cfg.human} vector env, N = {n}", f"{hv:.0f}", "env-steps/s", ">= 100000",
+        hv >= 100_000)
+    row(f"{cfg.human} vector env N = {n}, no traffic / traffic", f"{hv / hvt:.2f}x",
         f"({hv:.0f} / {hvt:.0f})", "<= 2x", hv / hvt <= 2.0)
-    cv = vector(cfg.custom_n, Tracker(), cfg.seconds)
-    row(f"custom array driver, vector env N = {cfg.custom_n}", f"{cv:.0f}", "env-steps/s",
-        ">= 20000", cv >= 20_000)
-    iv = vector(cfg.custom_n, "idm", cfg.seconds)
-    row(f"idm, vector env N = {cfg.custom_n}", f"{iv:.0f}", "env-steps/s", "(reference)", True)
+    m = cfg.custom_n
+    light = in_turn({"c": SpeedAdvisoryVectorEnv(m, driver=Tracker()),
+                     "i": SpeedAdvisoryVectorEnv(m, driver="idm")}, cfg.seconds, cfg.rounds)
+    row(f"custom array driver, vector env N = {m}", f"{light['c']:.0f}", "env-steps/s",
+        ">= 20000", light["c"] >= 20_000)
+    row(f"idm, vector env N = {m}", f"{light['i']:.0f}", "env-steps/s", "(reference)", True)
     share, learn = ppo_share(cfg.ppo_steps)
     row(f"env share of PPO learn ({cfg.ppo_steps} steps, {learn:.1f} s)", f"{100 * share:.1f}",
         "%", "<= 10 %", share <= 0.10)
