@@ -126,6 +126,16 @@ def in_turn(envs: dict, seconds: float, rounds: int) -> dict[str, float]:
     return {name: float(np.median(r)) for name, r in runs.items()}
 
 
+def with_and_without_traffic(n: int, driver, seconds: float, rounds: int
+                             ) -> tuple[float, float]:
+    """Env-steps per second of a vector env of ``n`` ``driver`` seats without and with
+    traffic, measured in turn (:func:`in_turn`)."""
+    got = in_turn({"plain": SpeedAdvisoryVectorEnv(n, driver=driver),
+                   "traffic": SpeedAdvisoryVectorEnv(n, driver=driver, traffic=True)},
+                  seconds, rounds)
+    return got["plain"], got["traffic"]
+
+
 def ppo_share(total_steps: int, hold_periods: int = 1, n_steps: int = 256
               ) -> tuple[float, float]:
     """(env share of PPO's learn time, learn time [s]).
@@ -191,6 +201,10 @@ def main() -> None:
         print(f"{what:<48s} {value:>12s} {unit:<14s} target {target:<12s} met: "
               f"{'yes' if ok else 'no'}", flush=True)
 
+    def traffic_row(what, plain, busy):
+        row(f"{what}, no traffic / traffic", f"{plain / busy:.2f}x",
+            f"({plain:.0f} / {busy:.0f})", "<= 2x", plain / busy <= 2.0)
+
     gym.register("koopenv-bench/NoOp-v0", entry_point=NoOpEnv)
     one = in_turn({"cart": gym.make("CartPole-v1"), "k": single_env(cfg.koopman),
                    "kt": single_env(cfg.koopman, traffic=True),
@@ -202,25 +216,16 @@ def main() -> None:
     row("no-op env with koopenv's spaces / CartPole-v1", f"{nop / cart:.3f}x",
         f"({nop:.0f} / {cart:.0f})", "(ceiling)", True)
     n = cfg.vector_n
-    kvec = in_turn({"k": SpeedAdvisoryVectorEnv(n, driver=cfg.koopman),
-                    "kt": SpeedAdvisoryVectorEnv(n, driver=cfg.koopman, traffic=True)},
-                   cfg.seconds, cfg.rounds)
-    kv, kvt = kvec["k"], kvec["kt"]
+    kv, kvt = with_and_without_traffic(n, cfg.koopman, cfg.seconds, cfg.rounds)
     row(f"{cfg.koopman} vector env, N = {n}", f"{kv:.0f}", "env-steps/s", ">= 600000",
         kv >= 600_000)
-    row(f"{cfg.koopman} single env, no traffic / traffic", f"{k1 / k1t:.2f}x",
-        f"({k1:.0f} / {k1t:.0f})", "<= 2x", k1 / k1t <= 2.0)
-    row(f"{cfg.koopman} vector env N = {n}, no traffic / traffic", f"{kv / kvt:.2f}x",
-        f"({kv:.0f} / {kvt:.0f})", "<= 2x", kv / kvt <= 2.0)
+    traffic_row(f"{cfg.koopman} single env", k1, k1t)
+    traffic_row(f"{cfg.koopman} vector env N = {n}", kv, kvt)
     row(f"{cfg.human} single env", f"{h1:.0f}", "steps/s", ">= 5000", h1 >= 5000)
-    hvec = in_turn({"h": SpeedAdvisoryVectorEnv(n, driver=cfg.human),
-                    "ht": SpeedAdvisoryVectorEnv(n, driver=cfg.human, traffic=True)},
-                   cfg.seconds, cfg.rounds)
-    hv, hvt = hvec["h"], hvec["ht"]
+    hv, hvt = with_and_without_traffic(n, cfg.human, cfg.seconds, cfg.rounds)
     row(f"{cfg.human} vector env, N = {n}", f"{hv:.0f}", "env-steps/s", ">= 100000",
         hv >= 100_000)
-    row(f"{cfg.human} vector env N = {n}, no traffic / traffic", f"{hv / hvt:.2f}x",
-        f"({hv:.0f} / {hvt:.0f})", "<= 2x", hv / hvt <= 2.0)
+    traffic_row(f"{cfg.human} vector env N = {n}", hv, hvt)
     m = cfg.custom_n
     light = in_turn({"c": SpeedAdvisoryVectorEnv(m, driver=Tracker()),
                      "i": SpeedAdvisoryVectorEnv(m, driver="idm")}, cfg.seconds, cfg.rounds)
