@@ -425,11 +425,24 @@ def light_phase_until(road: Road, li: int, t_sig: float) -> tuple[int, float]:
     A car's signal time only grows, and the phase it computes changes only where ``t_sig -
     offset`` passes a phase's edge, so a phase read at ``t_sig`` is the one
     :func:`light_phase` gives at any later time before that bound, to the bit. The
-    closed-form period (:func:`chunk_period`) reads it so once and again only past the
-    bound or at the next light: the phase's remainder (a call of C's ``fmod``) at every
-    sample was an eighth of a Koopman car's period."""
+    closed-form period (:func:`chunk_period`) and the leaders (:func:`leader_chunk`) read it
+    so once and again only past the bound or at the next light (:func:`held_phase`): the
+    phase's remainder (a call of C's ``fmod``) at every sample was an eighth of a Koopman
+    car's period."""
     phase, ttc = light_phase(road, li, t_sig)
     return phase, t_sig + ttc - PHASE_HOLD_EPS_S
+
+
+@njit(**INLINE)
+def held_phase(road: Road, li: int, t_sig: float, phase: int, until: float,
+               phase_li: int) -> tuple[int, float, int]:
+    """The phase of light ``li`` at signal time ``t_sig`` [s] from the one held since it was
+    last read (``phase`` of light ``phase_li``, good before ``until``): read anew
+    (:func:`light_phase_until`) only past that bound or at another light. Returns ``(phase,
+    until, phase_li)`` to hold on; ``phase_li = -1`` holds nothing."""
+    if li != phase_li or not t_sig < until:
+        phase, until = light_phase_until(road, li, t_sig)
+    return phase, until, li
 
 
 @njit(**INLINE)
@@ -667,10 +680,9 @@ def leader_chunk(road: Road, lo: int, hi: int, started, LEAD, PLAN, S, V, T, clo
                     d_stop = stop_pos[lsi] - s_l
             else:
                 dwell = 0.0
-            if lli != il[3, g] or not t_sig < fl[3, g]:  # read once a phase
-                il[2, g], fl[3, g] = light_phase_until(road, lli, t_sig)
-                il[3, g] = lli
-            phase = il[2, g]
+            phase, fl[3, g], il[3, g] = held_phase(road, lli, t_sig, il[2, g], fl[3, g],
+                                                   il[3, g])
+            il[2, g] = phase
             d_light = light_pos[lli] - s_l
             halt = phase == 2 or (phase == 1 and d_light > v_l * v_l / (-2.0 * amin))
             d_line = np_minimum(d_stop, d_light if halt else math.inf)
@@ -1136,9 +1148,8 @@ def chunk_period(road, lo, hi, mask, u, v_adv, rows, gains, S, V, F, T, clock, s
                 net[g] = 0.0
                 continue
             t_sig = t[g] + clk[g]
-            if li[g] != phase_li[g] or not t_sig < until[g]:  # read once a phase
-                phase[g], until[g] = light_phase_until(road, li[g], t_sig)
-                phase_li[g] = li[g]
+            phase[g], until[g], phase_li[g] = held_phase(road, li[g], t_sig, phase[g],
+                                                         until[g], phase_li[g])
             f[g], fg, si[g], dw[g], dec[g] = sample_force(road, plan[g, j], s[g], v[g], phase[g],
                                                           si[g], li[g], dw[g], dec[g], guard[g],
                                                           req[g], a_cap[g])
